@@ -1,0 +1,157 @@
+"""The ``heedful`` command line: ``run`` (the main job) and ``profile`` (module costs)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from heedful import __version__
+
+
+def _config_data(args: argparse.Namespace) -> dict[str, Any]:
+    """Config file first, then the flags that were given (flags win)."""
+    from heedful.config import load_config_file
+
+    data: dict[str, Any] = load_config_file(args.config) if args.config else {}
+    if args.variant:
+        data["variant"] = args.variant
+    if args.pose_mode:
+        data["pose_mode"] = args.pose_mode
+    for module in ("detector", "pose"):
+        lam = getattr(args, f"lambda_{module}")
+        if lam is not None:
+            data.setdefault("lambdas", {})[module] = lam
+        budget = getattr(args, f"budget_{module}")
+        if budget is not None:
+            data.setdefault("budget", {})[module] = _budget(budget, f"--budget-{module}")
+    return data
+
+
+def _budget(text: str, flag: str) -> dict[str, float]:
+    """``25`` (ms of module time per s of video) or ``30%`` (share of every-frame compute)."""
+    try:
+        if text.endswith("%"):
+            return {"share": float(text[:-1]) / 100.0}
+        return {"ms_per_s": float(text)}
+    except ValueError:
+        raise SystemExit(f"{flag} must be ms per second (e.g. 25) or a share (e.g. 30%), got {text!r}") from None
+
+
+def _build_config(data: dict[str, Any]) -> Any:
+    from heedful.config import BudgetSpec, config_from_dict
+
+    budget = data.pop("budget", None)
+    config = config_from_dict(data)
+    if budget:
+        specs = {}
+        for name, spec in budget.items():
+            if not isinstance(spec, dict):
+                raise SystemExit(f"budget.{name} must be a table with ms_per_s or share, got {spec!r}")
+            specs[name] = BudgetSpec(**spec)
+        config = config.replace(budget=specs)
+    return config
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--detector", default="auto", help="auto | yolox | picodet | fastestdet | onnx:PATH | mediapipe | yolo:MODEL")
+    p.add_argument("--pose", default="wholebody", help="wholebody | body | rtm:PATH | none")
+    p.add_argument("--models-dir", default=None, help="folder with the COCO ONNX models (default: $HEEDFUL_MODELS or ../shared/data/models)")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from heedful.config import ConfigError
+    from heedful.io.sources import SourceError, open_source
+    from heedful.modules.registry import build_detector, build_pose
+    from heedful.pipeline import Pipeline
+    from heedful.runtime.offline import run_source
+
+    try:
+        config = _build_config(_config_data(args))
+    except ConfigError as exc:
+        print(f"heedful: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    spec: str | int = int(args.source) if args.source.isdigit() else args.source
+    try:
+        source = open_source(spec, fps=args.fps, realtime=args.realtime)
+    except SourceError as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    try:
+        detector = build_detector(args.detector, args.models_dir)
+        pose = build_pose(args.pose)
+    except (FileNotFoundError, ValueError, ImportError) as exc:
+        source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "frames.jsonl").unlink(missing_ok=True)  # a new run starts a new log
+    pipeline = Pipeline(detector, pose, config)
+    with source:
+        summary = run_source(
+            pipeline, source, out, video_out=args.video_out, max_frames=args.max_frames, progress=not args.quiet
+        )
+    mods = ", ".join(f"{k} {v['runs']}/{summary['frames']} frames" for k, v in summary["modules"].items())
+    print(f"heedful: {summary['frames']} frames ({summary['stopped_by']}); ran {mods}; outputs in {out}")
+    return 0
+
+
+def cmd_profile(args: argparse.Namespace) -> int:
+    from heedful.modules.profile import profile_modules
+
+    result = profile_modules(args.detector, args.pose, args.models_dir, args.source, args.frames)
+    print(json.dumps(result, indent=2))
+    if args.out:
+        from heedful.io.sinks import write_json_atomic
+
+        write_json_atomic(args.out, result)
+        print(f"heedful: profile written to {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="heedful", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"heedful {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="schedule perception modules over a video, camera or stream")
+    run.add_argument("--source", required=True, help="video file, camera index or stream URL")
+    run.add_argument("--out", required=True, help="output folder")
+    _add_common(run)
+    run.add_argument("--config", default=None, help="YAML or TOML config file (docs/config.md)")
+    run.add_argument("--variant", choices=("heedful", "paper"), default=None)
+    run.add_argument("--pose-mode", choices=("person", "frame"), default=None)
+    run.add_argument("--lambda-detector", type=float, default=None, help="nats per ms")
+    run.add_argument("--lambda-pose", type=float, default=None, help="nats per ms")
+    run.add_argument("--budget-detector", default=None, help="ms per s of video, or a share like 30%%")
+    run.add_argument("--budget-pose", default=None, help="ms per s of video, or a share like 30%%")
+    run.add_argument("--fps", type=float, default=None, help="re-time the source to F frames per second")
+    run.add_argument("--realtime", action="store_true", help="play a file at its own rate")
+    run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
+    run.add_argument("--max-frames", type=int, default=None)
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    prof = sub.add_parser("profile", help="measure each module's cost on this machine")
+    _add_common(prof)
+    prof.add_argument("--source", default=None, help="clip to profile on (default: a shared clip)")
+    prof.add_argument("--frames", type=int, default=30)
+    prof.add_argument("--out", default=None, help="write the profile JSON here")
+    prof.set_defaults(func=cmd_profile)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    import os
+
+    os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ logging
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""Typed configuration of the scheduling loop, validated on construction.
+
+Every parameter of the method lives in one frozen dataclass here (or in the scene/tracking
+parameter classes it nests). :func:`config_from_dict` builds a :class:`Config` from plain data
+(YAML or TOML, see docs/config.md) and names the bad field, its value and the valid range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from heedful.scene.regions import SceneParams
+from heedful.tracking.kalman import KalmanParams
+from heedful.tracking.tracker import TrackerParams
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong; the message names the field, the value and the valid range."""
+
+
+def _positive(obj: Any, *names: str, allow_zero: bool = False) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        ok = (
+            isinstance(value, int | float)
+            and np.isfinite(value)
+            and (value >= 0 if allow_zero else value > 0)
+        )
+        if not ok:
+            bound = ">= 0" if allow_zero else "> 0"
+            raise ConfigError(f"{type(obj).__name__}.{name} must be a finite number {bound}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class MotionNoise:
+    """Process-noise scale of a track whose patch is moving / stationary (docs/motion-noise.md)."""
+
+    moving_scale: float = 2.0
+    still_scale: float = 0.1
+
+    def __post_init__(self) -> None:
+        _positive(self, "moving_scale", "still_scale")
+
+
+@dataclass(frozen=True)
+class DetectionRewardParams:
+    """heedful's scene-discovery term (docs/rewards.md)."""
+
+    discovery_rate_hz: float = 0.2  # prior rate at which unseen objects enter, per second
+    change_boost: float = 4.0  # extra rate, relative, when background change nears the trigger
+    typical_box_fraction: float = 0.25  # size of a newly found box, as a fraction of the frame
+    new_object_relevance: float = 1.0  # relevance prior of an object not yet seen
+
+    def __post_init__(self) -> None:
+        _positive(self, "discovery_rate_hz", "change_boost", allow_zero=True)
+        _positive(self, "typical_box_fraction")
+        if not 0 <= self.new_object_relevance <= 1:
+            raise ConfigError(
+                f"DetectionRewardParams.new_object_relevance must be in [0, 1], got {self.new_object_relevance!r}"
+            )
+
+
+@dataclass(frozen=True)
+class PoseRewardParams:
+    """Pose uncertainty model (paper IV-B and heedful's held-estimate extension)."""
+
+    confidence_eps: float = 1e-3  # clamp of the extrapolated confidence to [eps, 1 - eps]
+    prior_confidence: float = 0.5  # assumed confidence of a person never posed
+    sigma_floor_px: float = 1.0  # heedful: no keypoint is located better than this (px)
+    drift_moving: float = 0.10  # heedful: articulation drift, fraction of person scale per sqrt(s)
+    drift_still: float = 0.02
+    person_class: str = "person"
+
+    def __post_init__(self) -> None:
+        if not 0 < self.confidence_eps < 0.5:
+            raise ConfigError(
+                f"PoseRewardParams.confidence_eps must be in (0, 0.5), got {self.confidence_eps!r}"
+            )
+        if not 0 < self.prior_confidence < 1:
+            raise ConfigError(
+                f"PoseRewardParams.prior_confidence must be in (0, 1), got {self.prior_confidence!r}"
+            )
+        _positive(self, "sigma_floor_px", "drift_moving", "drift_still", allow_zero=True)
+
+
+@dataclass(frozen=True)
+class BudgetSpec:
+    """A compute target for one module: ``ms_per_s`` of module time per second of video, or
+    ``share``, the fraction of what running on every frame would cost."""
+
+    ms_per_s: float | None = None
+    share: float | None = None
+
+    def __post_init__(self) -> None:
+        if (self.ms_per_s is None) == (self.share is None):
+            raise ConfigError("BudgetSpec needs exactly one of ms_per_s or share")
+        if self.ms_per_s is not None and not self.ms_per_s > 0:
+            raise ConfigError(f"BudgetSpec.ms_per_s must be > 0, got {self.ms_per_s!r}")
+        if self.share is not None and not 0 < self.share <= 1:
+            raise ConfigError(f"BudgetSpec.share must be in (0, 1], got {self.share!r}")
+
+
+VARIANTS = ("heedful", "paper")
+POSE_MODES = ("person", "frame")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything the scheduling loop needs besides the modules themselves."""
+
+    variant: str = "heedful"
+    pose_mode: str = "person"
+    lambdas: dict[str, float] = field(default_factory=dict)  # nats per ms; unset: from ``worth``
+    worth: dict[str, float] = field(default_factory=lambda: {"detector": 4.0, "pose": 3.0})
+    budget: dict[str, BudgetSpec] = field(default_factory=dict)
+    scene: SceneParams = field(default_factory=SceneParams)
+    tracker: TrackerParams = field(default_factory=TrackerParams)
+    motion: MotionNoise = field(default_factory=MotionNoise)
+    detection: DetectionRewardParams = field(default_factory=DetectionRewardParams)
+    pose: PoseRewardParams = field(default_factory=PoseRewardParams)
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"Config.variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.pose_mode not in POSE_MODES:
+            raise ConfigError(f"Config.pose_mode must be one of {POSE_MODES}, got {self.pose_mode!r}")
+        for name, lam in self.lambdas.items():
+            if not (isinstance(lam, int | float) and np.isfinite(lam) and lam >= 0):
+                raise ConfigError(
+                    f"Config.lambdas.{name} must be a finite number >= 0 (nats per ms), got {lam!r}"
+                )
+        for name, value in self.worth.items():
+            if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
+                raise ConfigError(f"Config.worth.{name} must be a finite number > 0 (nats), got {value!r}")
+        for name, spec in self.budget.items():
+            if not isinstance(spec, BudgetSpec):
+                raise ConfigError(f"Config.budget.{name} must be a BudgetSpec, got {spec!r}")
+
+    def lam(self, module: str, nominal_cost_ms: float, keypoints: int = 1) -> float:
+        """lambda_j: the configured one, else worth_j (per keypoint for pose) over the nominal cost."""
+        if module in self.lambdas:
+            return float(self.lambdas[module])
+        worth = self.worth.get(module, 4.0) * (keypoints if module == "pose" else 1)
+        return float(worth / max(nominal_cost_ms, 1e-6))
+
+    def replace(self, **changes: Any) -> Config:
+        return dataclasses.replace(self, **changes)
+
+
+def _build(cls: type, data: Any, path: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path or 'config'} must be a table of fields, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown field {path + '.' if path else ''}{unknown[0]}; valid fields: {sorted(names)}"
+        )
+    kwargs = {key: _value(hints[key], value, f"{path}.{key}" if path else key) for key, value in data.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{path or 'config'}: {exc}") from exc
+
+
+def _value(hint: Any, value: Any, path: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, path)  # type: ignore[arg-type]
+    if origin is dict:
+        _, value_hint = typing.get_args(hint)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path} must be a table, got {value!r}")
+        return {str(k): _value(value_hint, v, f"{path}.{k}") for k, v in value.items()}
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        hint = next(a for a in typing.get_args(hint) if a is not type(None))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{path} must be a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path} must be an integer, got {value!r}")
+        return value
+    if hint is str and not isinstance(value, str):
+        raise ConfigError(f"{path} must be a string, got {value!r}")
+    return value
+
+
+def config_from_dict(data: dict[str, Any]) -> Config:
+    """Build and validate a :class:`Config` from nested plain data."""
+    return _build(Config, data, "")
+
+
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    """Read a YAML (.yaml/.yml) or TOML (.toml) file into plain data."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        data = yaml.safe_load(text) or {}
+    elif path.suffix == ".toml":
+        import tomllib
+
+        data = tomllib.loads(text)
+    else:
+        raise ConfigError(f"config file {path} must end in .yaml, .yml or .toml")
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a table of fields at the top level")
+    return data
+
+
+__all__ = [
+    "BudgetSpec",
+    "Config",
+    "ConfigError",
+    "DetectionRewardParams",
+    "KalmanParams",
+    "MotionNoise",
+    "PoseRewardParams",
+    "SceneParams",
+    "TrackerParams",
+    "config_from_dict",
+    "load_config_file",
+]

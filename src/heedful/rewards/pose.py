@@ -1,0 +1,121 @@
+"""Information gain of running the whole-body pose module (paper IV-B), in nats.
+
+Pure functions over arrays of people (n) and keypoints (D). Each gain is returned per person,
+so per-person selection sums or picks them; the frame-level gain is their sum.
+
+Paper equations implemented here:
+- confidence extrapolation from the last two runs, clamped (Eq. "s_hat"); heedful clamps to
+  [eps, 1 - eps], since a confidence of 1 gives sigma = 0 and an infinite gain, and measures the
+  slope per second (timestamps) rather than per frame index;
+- sigma_d = -sigma_base_d log(s_hat_d) (Eq. "sigma"), with sigma_base_d = 2 k_d sqrt(w h): the
+  pixel standard deviation that COCO's OKS assigns keypoint d (sigma k_d) on a person of area w h;
+- H_pre = D sum_s r_s ln[(w_s + sigma_w)(h_s + sigma_h)] (Eq. "H_pre", uniform-in-box entropy);
+- H_pose = sum_s r_s [D log(2 pi e) + sum_d 2 log sigma_d] (Eq. "H_pose");
+- G2 = H_pre - H_pose (Eq. "G2 pose").
+
+heedful's default variant replaces H_pre by the entropy of the pose estimate currently held
+(carried with the box since the last pose run, its variance growing with time and motion, capped
+by the uniform-in-box entropy), so the gain is zero right after a run and grows with staleness.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+LOG_2PI_E = float(np.log(2 * np.pi * np.e))
+
+
+def extrapolate_confidence(
+    s_last: np.ndarray,
+    s_prev: np.ndarray | None,
+    t_last: np.ndarray | float,
+    t_prev: np.ndarray | float | None,
+    t_now: np.ndarray | float,
+    eps: float = 1e-3,
+) -> np.ndarray:
+    """s_hat = clamp(s_last + (s_last - s_prev) / (t_last - t_prev) * (t_now - t_last), eps, 1 - eps).
+
+    Without a previous run (``s_prev`` None or ``t_prev`` not before ``t_last``) the slope is 0.
+    Arrays broadcast: ``s_*`` (n, D), times (n,) or scalars.
+    """
+    s_last = np.asarray(s_last, dtype=np.float64)
+    if s_prev is None or t_prev is None:
+        return np.clip(s_last, eps, 1 - eps)
+    lead = s_last.shape[:-1]
+    t_last_a = np.broadcast_to(np.asarray(t_last, dtype=np.float64), lead)
+    t_prev_a = np.broadcast_to(np.asarray(t_prev, dtype=np.float64), lead)
+    ahead = np.broadcast_to(np.asarray(t_now, dtype=np.float64), lead) - t_last_a
+    span = t_last_a - t_prev_a
+    ok = np.isfinite(span) & (span > 0)
+    slope = np.where(
+        ok[..., None], (s_last - np.asarray(s_prev, float)) / np.where(ok, span, 1.0)[..., None], 0.0
+    )
+    s_hat = s_last + slope * ahead[..., None]
+    return np.clip(s_hat, eps, 1 - eps)
+
+
+def sigma_base(layout_sigmas: np.ndarray, box_w: np.ndarray, box_h: np.ndarray) -> np.ndarray:
+    """(n, D) base pixel std 2 k_d sqrt(w h) of each keypoint (COCO OKS's per-keypoint spread)."""
+    scale = np.sqrt(np.maximum(np.asarray(box_w, float) * np.asarray(box_h, float), 1.0))
+    return 2.0 * np.asarray(layout_sigmas, float)[None, :] * scale[:, None]
+
+
+def keypoint_sigma(s_hat: np.ndarray, base: np.ndarray, floor_px: float = 0.0) -> np.ndarray:
+    """sigma_d = -sigma_base_d log(s_hat_d) (paper), optionally floored at ``floor_px`` pixels."""
+    sigma = -np.asarray(base, float) * np.log(np.asarray(s_hat, float))
+    return np.maximum(sigma, floor_px) if floor_px > 0 else sigma
+
+
+def box_entropy(w: np.ndarray, h: np.ndarray, sigma_w: np.ndarray, sigma_h: np.ndarray) -> np.ndarray:
+    """ln[(w + sigma_w)(h + sigma_h)]: entropy of one keypoint uniform in the (uncertain) box."""
+    area = (np.asarray(w, float) + np.asarray(sigma_w, float)) * (np.asarray(h, float) + sigma_h)
+    return np.log(np.maximum(area, 1e-12))
+
+
+def h_pre(count: np.ndarray, box_ent: np.ndarray, relevance: np.ndarray) -> np.ndarray:
+    """Per-person terms of H_pre = D sum_s r_s ln[(w + sigma_w)(h + sigma_h)] (D per person)."""
+    return np.asarray(count, float) * np.asarray(relevance, float) * np.asarray(box_ent, float)
+
+
+def h_pose(sigma: np.ndarray, produced: np.ndarray, relevance: np.ndarray) -> np.ndarray:
+    """Per-person terms of H_pose = sum_s r_s [D log(2 pi e) + sum_d 2 log sigma_d] over produced d."""
+    sigma = np.asarray(sigma, float)
+    produced = np.asarray(produced, bool)
+    logs = np.where(produced, 2.0 * np.log(np.where(produced, sigma, 1.0)), 0.0)
+    count = produced.sum(axis=-1)
+    return np.asarray(relevance, float) * (count * LOG_2PI_E + logs.sum(axis=-1))
+
+
+def gain_paper(
+    box_ent: np.ndarray, sigma: np.ndarray, produced: np.ndarray, relevance: np.ndarray
+) -> np.ndarray:
+    """Per-person G2^pose = H_pre - H_pose, exactly as the paper writes it."""
+    count = np.asarray(produced, bool).sum(axis=-1)
+    return h_pre(count, box_ent, relevance) - h_pose(sigma, produced, relevance)
+
+
+def held_variance(sigma_at_run: np.ndarray, box_var_growth: np.ndarray, drift_var: np.ndarray) -> np.ndarray:
+    """(n, D) per-coordinate variance of the carried pose: the run's own sigma^2 plus the box's
+    positional variance gained since the run plus articulation drift (both per person)."""
+    grow = np.maximum(np.asarray(box_var_growth, float), 0.0) + np.maximum(np.asarray(drift_var, float), 0.0)
+    return np.asarray(sigma_at_run, float) ** 2 + grow[:, None]
+
+
+def gain_heedful(
+    held_var: np.ndarray,
+    sigma_after: np.ndarray,
+    box_ent: np.ndarray,
+    produced: np.ndarray,
+    relevance: np.ndarray,
+) -> np.ndarray:
+    """Per-person r_s sum_d max(0, min(H_held_d, H_box) - H_after_d).
+
+    H_held_d = log(2 pi e) + log var_held_d (2-D isotropic Gaussian), capped by the uniform-in-box
+    entropy H_box; H_after_d = log(2 pi e) + 2 log sigma_d is the paper's per-keypoint H_pose.
+    """
+    produced = np.asarray(produced, bool)
+    held = LOG_2PI_E + np.log(np.maximum(np.asarray(held_var, float), 1e-300))
+    held = np.minimum(held, np.asarray(box_ent, float)[:, None])
+    after = LOG_2PI_E + 2.0 * np.log(np.maximum(np.asarray(sigma_after, float), 1e-150))
+    per_kp = np.where(produced, np.maximum(held - after, 0.0), 0.0)
+    return np.asarray(relevance, float) * per_kp.sum(axis=-1)

@@ -1,0 +1,65 @@
+"""Frame differencing and colour-histogram change (paper III-A.1 and IV-A).
+
+- ``luminance_diff``: Delta L = Y . |I_k - I_{k-1}| with Y = (0.299, 0.587, 0.114) (Eq. 1);
+- ``change_ratio``: CR = share of pixels of a patch with Delta L > zeta (Eq. 2);
+- ``chi_square``: the per-channel chi-square distance of normalised RGB histograms, averaged over
+  the three channels (IV-A, "D_H"). We use the symmetric form 1/2 sum (p - q)^2 / (p + q), which
+  lies in [0, 1] for normalised histograms, so one threshold holds for any image size.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+_LUMA_ROW = LUMA.reshape(1, 3)
+
+
+def luminance_diff(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    """(H, W) grey difference of the absolute RGB difference of two uint8 frames (Eq. 1)."""
+    if prev.shape != cur.shape:
+        raise ValueError(f"frames to difference differ in shape: {prev.shape} vs {cur.shape}")
+    diff = cv2.absdiff(np.ascontiguousarray(cur), np.ascontiguousarray(prev))
+    return cv2.transform(diff.astype(np.float32), _LUMA_ROW).reshape(diff.shape[:2])
+
+
+def change_ratio(delta_l: np.ndarray, zeta: float, mask: np.ndarray | None = None) -> float:
+    """CR: share of (masked) pixels whose luminance difference exceeds ``zeta`` (Eq. 2); 0 if empty."""
+    above = delta_l > zeta
+    if mask is None:
+        return float(above.mean()) if above.size else 0.0
+    count = int(mask.sum())
+    return float(above[mask].sum() / count) if count else 0.0
+
+
+def box_change_ratios(delta_l: np.ndarray, boxes: np.ndarray, zeta: float) -> np.ndarray:
+    """CR of each ``xyxy`` box (in ``delta_l`` pixels) via an integral image: O(1) per box."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if not len(boxes):
+        return np.zeros(0)
+    h, w = delta_l.shape
+    integral = cv2.integral((delta_l > zeta).astype(np.uint8))
+    x1 = np.clip(np.floor(boxes[:, 0]), 0, w).astype(int)
+    y1 = np.clip(np.floor(boxes[:, 1]), 0, h).astype(int)
+    x2 = np.clip(np.ceil(boxes[:, 2]), 0, w).astype(int)
+    y2 = np.clip(np.ceil(boxes[:, 3]), 0, h).astype(int)
+    area = (x2 - x1) * (y2 - y1)
+    count = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
+    return np.where(area > 0, count / np.maximum(area, 1), 0.0)
+
+
+def histograms(image: np.ndarray, bins: int = 32, mask: np.ndarray | None = None) -> np.ndarray:
+    """(3, bins) per-channel histograms of a uint8 RGB image, each normalised to sum 1."""
+    m = None if mask is None else mask.astype(np.uint8)
+    image = np.ascontiguousarray(image)
+    out = np.stack([cv2.calcHist([image], [c], m, [bins], [0, 256])[:, 0] for c in range(3)]).astype(np.float64)
+    total = out.sum(axis=1, keepdims=True)
+    return np.divide(out, total, out=np.zeros_like(out), where=total > 0)
+
+
+def chi_square(p: np.ndarray, q: np.ndarray) -> float:
+    """D_H: mean over channels of 1/2 sum (p - q)^2 / (p + q), for (3, bins) normalised histograms."""
+    s = p + q
+    d = np.divide((p - q) ** 2, s, out=np.zeros_like(s), where=s > 0)
+    return float(0.5 * d.sum(axis=1).mean())

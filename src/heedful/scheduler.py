@@ -1,0 +1,116 @@
+"""The module selector (paper Eq. "selector") and the budget controller that sets lambda.
+
+Eq. "selector": pi*[k] = argmax_a sum_j a_j rho_j s.t. a_j >= G1_j. With independent rewards
+this decomposes: module j runs iff rho_j > 0 or G1_j = 1 (:func:`decide`). The same rule per
+target (one pose crop per person) is :func:`decide_targets`; :func:`select_within_budget` is the
+budget-constrained variant for several modules on one device. None of them touch the rewards.
+
+:class:`BudgetController` replaces a fixed lambda by one adjusted online so that a module's
+compute meets a target in ms of module time per second of video (docs/budget.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Decision:
+    """One module's decision on one frame; ``per_target`` holds per-person terms when used."""
+
+    module: str
+    g1: bool
+    g1_reason: str
+    gain: float
+    cost_ms: float
+    lam: float
+    reward: float
+    run: bool
+    per_target: dict[int, dict] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        out = {
+            "g1": self.g1,
+            "g1_reason": self.g1_reason,
+            "gain": self.gain,
+            "cost_ms": self.cost_ms,
+            "lambda": self.lam,
+            "reward": self.reward,
+            "run": self.run,
+        }
+        if self.per_target:
+            out["targets"] = {str(k): v for k, v in self.per_target.items()}
+        return out
+
+
+def decide(reward: float, g1: bool) -> bool:
+    """Run iff the reward is positive or the hard trigger fired."""
+    return bool(g1 or reward > 0)
+
+
+def decide_targets(gains: np.ndarray, cost_ms: np.ndarray, lam: float, g1: np.ndarray) -> np.ndarray:
+    """Per-target selection: target s is run iff gain_s - lambda C_s > 0 or G1_s."""
+    rewards = np.asarray(gains, float) - lam * np.asarray(cost_ms, float)
+    return np.asarray(g1, bool) | (rewards > 0)
+
+
+def select_within_budget(decisions: list[Decision], budget_ms: float) -> list[Decision]:
+    """Budget-constrained selector for modules sharing one device: hard-triggered modules first,
+    then positive-reward modules by reward per ms while the summed cost fits ``budget_ms``."""
+    chosen = [d for d in decisions if d.g1]
+    used = sum(d.cost_ms for d in chosen)
+    optional = sorted(
+        (d for d in decisions if not d.g1 and d.reward > 0),
+        key=lambda d: d.reward / max(d.cost_ms, 1e-9),
+        reverse=True,
+    )
+    for d in optional:
+        if used + d.cost_ms <= budget_ms:
+            chosen.append(d)
+            used += d.cost_ms
+    names = {d.module for d in chosen}
+    for d in decisions:
+        d.run = d.module in names
+    return decisions
+
+
+@dataclass
+class BudgetController:
+    """Integral control of log lambda toward a compute target.
+
+    The module's compute rate u (ms per s of video) is an exponential moving average over a
+    window of ``window_s`` seconds of video; every frame, log lambda moves by
+    ``gain_per_s * dt * log(u / target)``: too much compute raises the price, too little lowers
+    it. Working in log space keeps lambda positive and the step relative, so the loop is stable
+    for lambdas of any magnitude (a detector's fraction of a nat per ms or a pose model's tens).
+    """
+
+    target_ms_per_s: float
+    lam: float
+    gain_per_s: float = 2.0
+    window_s: float = 1.0
+    lam_min: float = 1e-6
+    lam_max: float = 1e6
+    rate: float = float("nan")
+
+    def __post_init__(self) -> None:
+        if not self.target_ms_per_s > 0:
+            raise ValueError(f"budget target must be > 0 ms per second, got {self.target_ms_per_s}")
+        if not self.lam > 0:
+            raise ValueError(f"BudgetController.lam must be > 0, got {self.lam}")
+
+    def update(self, dt: float, ms_used: float) -> float:
+        """Account ``ms_used`` spent on a frame lasting ``dt`` s; returns the new lambda."""
+        if dt <= 0:
+            return self.lam
+        inst = ms_used / dt
+        if not np.isfinite(self.rate):
+            self.rate = inst
+        else:
+            a = min(dt / self.window_s, 1.0)
+            self.rate += a * (inst - self.rate)
+        error = np.log(max(self.rate, 1e-3 * self.target_ms_per_s) / self.target_ms_per_s)
+        self.lam = float(np.clip(self.lam * np.exp(self.gain_per_s * dt * error), self.lam_min, self.lam_max))
+        return self.lam

@@ -1,0 +1,135 @@
+"""BoT-SORT's constant-velocity Kalman filter on (x, y, w, h), batched over tracks.
+
+State per track: ``[cx, cy, w, h, vcx, vcy, vw, vh]`` (pixels and pixels per second); the
+measurement is ``[cx, cy, w, h]``. As in BoT-SORT (Aharon et al., 2022) every noise standard
+deviation is proportional to the box's width or height; the weights ``std_weight_position``
+(1/20) and ``std_weight_velocity`` (1/160) are BoT-SORT's, defined per frame of a 30 FPS
+stream. heedful carries time in seconds, so the transition uses the real ``dt`` and the process
+noise is scaled by ``dt / ref_dt`` (white-noise accumulation): at ``dt == ref_dt`` this is
+exactly BoT-SORT's filter.
+
+Motion enters through the process noise (``noise_scale`` per track, see docs/motion-noise.md):
+the covariance of a linear-Gaussian filter never depends on the measured velocity, so without
+this a fast box and a still box would grow uncertain at the same rate.
+
+Arrays: ``mean`` (n, 8), ``cov`` (n, 8, 8); 1-D state vectors per track, never column vectors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+H = np.hstack([np.eye(4), np.zeros((4, 4))])  # measurement matrix: state -> (cx, cy, w, h)
+
+
+@dataclass(frozen=True)
+class KalmanParams:
+    std_weight_position: float = 1.0 / 20
+    std_weight_velocity: float = 1.0 / 160
+    ref_dt: float = 1.0 / 30
+    min_size: float = 1.0  # px: floor on w, h used to scale noise (keeps covariances PD)
+
+    def __post_init__(self) -> None:
+        for name in ("std_weight_position", "std_weight_velocity", "ref_dt", "min_size"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"KalmanParams.{name} must be a positive finite number, got {value}")
+
+
+def _sizes(mean: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    w = np.maximum(np.abs(mean[:, 2]), p.min_size)
+    h = np.maximum(np.abs(mean[:, 3]), p.min_size)
+    return w, h
+
+
+def initiate(measurement: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """New tracks from (m, 4) measurements ``(cx, cy, w, h)``: zero velocity, BoT-SORT's spread."""
+    z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
+    mean = np.concatenate([z, np.zeros_like(z)], axis=1)
+    w, h = _sizes(mean, p)
+    wp, wv = p.std_weight_position, p.std_weight_velocity
+    per_s = 1.0 / p.ref_dt  # BoT-SORT's velocity stds are per frame; ours are per second
+    std = np.stack(
+        [2 * wp * w, 2 * wp * h, 2 * wp * w, 2 * wp * h]
+        + [10 * wv * w * per_s, 10 * wv * h * per_s, 10 * wv * w * per_s, 10 * wv * h * per_s],
+        axis=1,
+    )
+    cov = np.einsum("ni,ij->nij", std**2, np.eye(8))
+    return mean, cov
+
+
+def transition(dt: float) -> np.ndarray:
+    """Constant-velocity transition matrix for a step of ``dt`` seconds."""
+    f = np.eye(8)
+    f[:4, 4:] = dt * np.eye(4)
+    return f
+
+
+def process_noise(
+    mean: np.ndarray, dt: float, p: KalmanParams, noise_scale: np.ndarray | None = None
+) -> np.ndarray:
+    """(n, 8, 8) process noise for a step of ``dt`` s, scaled per track by ``noise_scale``."""
+    w, h = _sizes(mean, p)
+    wp, wv = p.std_weight_position, p.std_weight_velocity
+    per_s = 1.0 / p.ref_dt
+    std = np.stack(
+        [wp * w, wp * h, wp * w, wp * h] + [wv * w * per_s, wv * h * per_s, wv * w * per_s, wv * h * per_s],
+        axis=1,
+    )
+    scale = (dt / p.ref_dt) * (np.ones(len(mean)) if noise_scale is None else np.asarray(noise_scale, float))
+    return np.einsum("ni,ij->nij", std**2 * scale[:, None], np.eye(8))
+
+
+def measurement_noise(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
+    """(n, 4, 4) measurement noise R of the detector for boxes of the tracks' current size."""
+    w, h = _sizes(mean, p)
+    wp = p.std_weight_position
+    std = np.stack([wp * w, wp * h, wp * w, wp * h], axis=1)
+    return np.einsum("ni,ij->nij", std**2, np.eye(4))
+
+
+def predict(
+    mean: np.ndarray, cov: np.ndarray, dt: float, p: KalmanParams, noise_scale: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Prior (mean, cov) after ``dt`` seconds; ``dt`` must be positive."""
+    if not dt > 0:
+        raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
+    f = transition(dt)
+    q = process_noise(mean, dt, p, noise_scale)
+    new_mean = mean @ f.T
+    new_cov = f @ cov @ f.T + q
+    return new_mean, _symmetrize(new_cov)
+
+
+def project(mean: np.ndarray, cov: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Measurement-space mean, ``H P H^T`` and ``R`` for every track."""
+    return mean @ H.T, H @ cov @ H.T, measurement_noise(mean, p)
+
+
+def update(
+    mean: np.ndarray, cov: np.ndarray, measurement: np.ndarray, p: KalmanParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior (mean, cov) of each track given its (n, 4) measurement; Joseph form for stability."""
+    z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
+    z_pred, hph, r = project(mean, cov, p)
+    s = hph + r
+    pht = cov @ H.T  # (n, 8, 4)
+    gain = np.linalg.solve(s, np.transpose(pht, (0, 2, 1))).transpose(0, 2, 1)  # P H^T S^-1
+    innovation = z - z_pred
+    new_mean = mean + np.einsum("nij,nj->ni", gain, innovation)
+    i_kh = np.eye(8)[None] - gain @ H
+    new_cov = i_kh @ cov @ np.transpose(i_kh, (0, 2, 1)) + gain @ r @ np.transpose(gain, (0, 2, 1))
+    return new_mean, _symmetrize(new_cov)
+
+
+def entropy(cov: np.ndarray) -> np.ndarray:
+    """Differential entropy in nats of each Gaussian: 1/2 log((2 pi e)^d det P)."""
+    d = cov.shape[-1]
+    _, logdet = np.linalg.slogdet(cov)
+    return 0.5 * (d * np.log(2 * np.pi * np.e) + logdet)
+
+
+def _symmetrize(cov: np.ndarray) -> np.ndarray:
+    return 0.5 * (cov + np.transpose(cov, (0, 2, 1)))

@@ -1,0 +1,76 @@
+"""Poses carried with their track's box between pose runs (estimation while skipped).
+
+For each track the last pose is stored relative to the box it was estimated in. While the pose
+module is skipped, the pose follows the track's current box (translation and scale) and its
+confidences are extrapolated from the last two runs (paper Eq. "s_hat"); such poses are flagged
+``estimated``. The memory also keeps what the pose rewards need: the times of the last two runs,
+the per-keypoint sigma of the last run and the box's positional variance at that time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from heedful.rewards.pose import extrapolate_confidence
+
+
+@dataclass
+class PoseMemo:
+    rel_xy: np.ndarray  # (k, 2) keypoints in box-normalised coordinates of the run's box
+    conf_last: np.ndarray  # (k,)
+    conf_prev: np.ndarray | None
+    t_last: float
+    t_prev: float | None
+    sigma_last: np.ndarray  # (k,) pixel std of each keypoint at the last run
+    box_var_at_run: float  # mean positional variance (px^2) of the track's box at the last run
+    produced: np.ndarray  # (k,) bool: keypoints the backend produced at the last run
+
+
+class PoseMemory:
+    """Per-track pose memos; bounded by the live tracks (call :meth:`prune`)."""
+
+    def __init__(self) -> None:
+        self._memos: dict[int, PoseMemo] = {}
+
+    def __contains__(self, track_id: int) -> bool:
+        return track_id in self._memos
+
+    def __len__(self) -> int:
+        return len(self._memos)
+
+    def get(self, track_id: int) -> PoseMemo | None:
+        return self._memos.get(track_id)
+
+    def record(
+        self, track_id: int, xy: np.ndarray, conf: np.ndarray, box: np.ndarray, t: float, sigma: np.ndarray,
+        box_var: float,
+    ) -> None:  # fmt: skip
+        x1, y1, x2, y2 = np.asarray(box, float)
+        size = np.array([max(x2 - x1, 1e-6), max(y2 - y1, 1e-6)])
+        rel = (np.asarray(xy, float) - [x1, y1]) / size
+        old = self._memos.get(track_id)
+        self._memos[track_id] = PoseMemo(
+            rel_xy=rel,
+            conf_last=np.asarray(conf, float).copy(),
+            conf_prev=None if old is None else old.conf_last,
+            t_last=float(t),
+            t_prev=None if old is None else old.t_last,
+            sigma_last=np.asarray(sigma, float).copy(),
+            box_var_at_run=float(box_var),
+            produced=np.asarray(conf, float) > 0,
+        )
+
+    def estimate(self, track_id: int, box: np.ndarray, t: float, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        """Keypoints carried with ``box`` (xyxy) and confidences extrapolated to time ``t``."""
+        memo = self._memos[track_id]
+        x1, y1, x2, y2 = np.asarray(box, float)
+        xy = memo.rel_xy * [x2 - x1, y2 - y1] + [x1, y1]
+        conf = extrapolate_confidence(memo.conf_last, memo.conf_prev, memo.t_last, memo.t_prev, t, eps)
+        return xy, np.where(memo.produced, conf, 0.0)
+
+    def prune(self, live_ids: np.ndarray) -> None:
+        live = set(int(i) for i in live_ids)
+        for tid in [k for k in self._memos if k not in live]:
+            del self._memos[tid]

@@ -1,0 +1,165 @@
+"""Multi-object tracker: Kalman prediction every frame, IoU association when the detector runs.
+
+Lifecycle rules (docs/tracking.md):
+- a frame on which the detector did not run is *predicted only*: it is not a missed detection
+  and never shortens a track's life (norfair#304);
+- a track dies after ``max_misses`` consecutive detector runs without a match, or when its
+  predicted box has left the image;
+- association is class-consistent: a detection can only continue a track of its own class;
+- unmatched detections with ``score >= new_track_score`` start tracks; track ids count per
+  tracker instance, never on the class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from heedful.tracking import kalman
+from heedful.types import Detections, box_iou, xywh_center_to_xyxy, xyxy_to_xywh_center
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    match_iou: float = 0.3
+    new_track_score: float = 0.3
+    max_misses: int = 3
+    kalman: kalman.KalmanParams = field(default_factory=kalman.KalmanParams)
+
+    def __post_init__(self) -> None:
+        for name in ("match_iou", "new_track_score"):
+            value = getattr(self, name)
+            if not 0 <= value <= 1:
+                raise ValueError(f"TrackerParams.{name} must be in [0, 1], got {value}")
+        if self.max_misses < 1:
+            raise ValueError(f"TrackerParams.max_misses must be >= 1, got {self.max_misses}")
+
+
+@dataclass
+class UpdateResult:
+    """What one detector run did to the tracks."""
+
+    matched: list[tuple[int, int]]  # (track id, detection index)
+    born: list[int]
+    died: list[int]
+
+
+class Tracker:
+    """Tracks as parallel arrays; prior (``prior_cov``) and posterior (``cov``) kept side by side."""
+
+    def __init__(self, params: TrackerParams | None = None) -> None:
+        self.params = params or TrackerParams()
+        self._next_id = 1
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.mean = np.zeros((0, 8))
+        self.cov = np.zeros((0, 8, 8))
+        self.prior_cov = np.zeros((0, 8, 8))
+        self.class_id = np.zeros(0, dtype=np.int64)
+        self.class_name = np.zeros(0, dtype=object)
+        self.score = np.zeros(0)
+        self.misses = np.zeros(0, dtype=np.int64)
+        self.hits = np.zeros(0, dtype=np.int64)
+        self.born_t = np.zeros(0)
+        self.last_update_t = np.zeros(0)
+        self.observed = np.zeros(0, dtype=bool)  # updated by a detection on the current frame
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def xyxy(self) -> np.ndarray:
+        return xywh_center_to_xyxy(self.mean[:, :4]) if len(self) else np.zeros((0, 4))
+
+    def index_of(self, track_id: int) -> int:
+        hit = np.flatnonzero(self.ids == track_id)
+        if not len(hit):
+            raise KeyError(f"no track with id {track_id}")
+        return int(hit[0])
+
+    def predict(self, dt: float, noise_scale: np.ndarray | None = None) -> None:
+        """Advance every track by ``dt`` seconds (a frame without a detector run ends here)."""
+        self.observed[:] = False
+        if not len(self):
+            return
+        self.mean, self.cov = kalman.predict(self.mean, self.cov, dt, self.params.kalman, noise_scale)
+        self.prior_cov = self.cov.copy()
+
+    def update(
+        self, detections: Detections, t: float, image_size: tuple[int, int] | None = None
+    ) -> UpdateResult:
+        """Associate a detector run with the tracks, update, give birth and bury."""
+        p = self.params
+        n, m = len(self), len(detections)
+        iou = box_iou(self.xyxy, detections.xyxy) if n and m else np.zeros((n, m))
+        if n and m:
+            same = self.class_id[:, None] == detections.class_id[None, :]
+            iou = np.where(same, iou, 0.0)
+        matched: list[tuple[int, int]] = []
+        if n and m:
+            rows, cols = linear_sum_assignment(1.0 - iou)
+            keep = iou[rows, cols] >= p.match_iou
+            rows, cols = rows[keep], cols[keep]
+            if len(rows):
+                z = xyxy_to_xywh_center(detections.xyxy[cols])
+                self.mean[rows], self.cov[rows] = kalman.update(self.mean[rows], self.cov[rows], z, p.kalman)
+                self.score[rows] = detections.score[cols]
+                self.misses[rows] = 0
+                self.hits[rows] += 1
+                self.last_update_t[rows] = t
+                self.observed[rows] = True
+            matched = [(int(self.ids[r]), int(c)) for r, c in zip(rows, cols)]
+        else:
+            rows = cols = np.zeros(0, dtype=np.int64)
+        unmatched_tracks = np.setdiff1d(np.arange(n), rows)
+        self.misses[unmatched_tracks] += 1
+        dead = self.misses >= p.max_misses
+        if image_size is not None and n:
+            dead |= self._outside(image_size)
+        died = [int(i) for i in self.ids[dead]]
+        self._keep(~dead)
+        unmatched_dets = np.setdiff1d(np.arange(m), cols)
+        fresh = unmatched_dets[detections.score[unmatched_dets] >= p.new_track_score]
+        born = self._birth(detections[fresh], t) if len(fresh) else []
+        return UpdateResult(matched, born, died)
+
+    def drop_outside(self, image_size: tuple[int, int]) -> list[int]:
+        """Remove tracks whose predicted box has left the image; returns their ids."""
+        if not len(self):
+            return []
+        out = self._outside(image_size)
+        died = [int(i) for i in self.ids[out]]
+        self._keep(~out)
+        return died
+
+    def _outside(self, image_size: tuple[int, int]) -> np.ndarray:
+        h, w = image_size
+        b = self.xyxy
+        return (b[:, 2] <= 0) | (b[:, 3] <= 0) | (b[:, 0] >= w) | (b[:, 1] >= h)
+
+    def _birth(self, det: Detections, t: float) -> list[int]:
+        mean, cov = kalman.initiate(xyxy_to_xywh_center(det.xyxy), self.params.kalman)
+        ids = np.arange(self._next_id, self._next_id + len(det))
+        self._next_id += len(det)
+        k = len(det)
+        self.ids = np.concatenate([self.ids, ids])
+        self.mean = np.concatenate([self.mean, mean])
+        self.cov = np.concatenate([self.cov, cov])
+        self.prior_cov = np.concatenate([self.prior_cov, cov])
+        self.class_id = np.concatenate([self.class_id, det.class_id])
+        self.class_name = np.concatenate([self.class_name, det.class_name])
+        self.score = np.concatenate([self.score, det.score])
+        self.misses = np.concatenate([self.misses, np.zeros(k, dtype=np.int64)])
+        self.hits = np.concatenate([self.hits, np.ones(k, dtype=np.int64)])
+        self.born_t = np.concatenate([self.born_t, np.full(k, t)])
+        self.last_update_t = np.concatenate([self.last_update_t, np.full(k, t)])
+        self.observed = np.concatenate([self.observed, np.ones(k, dtype=bool)])
+        return [int(i) for i in ids]
+
+    def _keep(self, mask: np.ndarray) -> None:
+        for name in (
+            "ids", "mean", "cov", "prior_cov", "class_id", "class_name", "score", "misses", "hits",
+            "born_t", "last_update_t", "observed",
+        ):  # fmt: skip
+            setattr(self, name, getattr(self, name)[mask])

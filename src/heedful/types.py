@@ -1,0 +1,237 @@
+"""Core data types: frames, detections and poses.
+
+Boxes are ``xyxy`` float pixels at every boundary; time is seconds from the source.
+Containers hold parallel numpy arrays and check their shapes on construction, naming the
+expected and the actual shape when something is wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from heedful.layouts import KeypointLayout
+
+
+def _check_shape(name: str, array: np.ndarray, expected: tuple[int | None, ...]) -> None:
+    ok = array.ndim == len(expected) and all(e is None or e == a for e, a in zip(expected, array.shape))
+    if not ok:
+        want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
+        raise ValueError(f"{name} must have shape {want}, got {tuple(array.shape)}")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One decoded frame: ``image`` is RGB uint8 (H, W, 3); ``t`` is seconds from the source."""
+
+    index: int
+    t: float
+    image: np.ndarray
+    source_id: str = "0"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.image, np.ndarray):
+            raise TypeError(f"Frame.image must be a numpy array, got {type(self.image).__name__}")
+        _check_shape("Frame.image", self.image, (None, None, 3))
+        if self.image.dtype != np.uint8:
+            raise ValueError(f"Frame.image must be uint8 RGB, got dtype {self.image.dtype}")
+        if not np.isfinite(self.t):
+            raise ValueError(f"Frame.t must be a finite number of seconds, got {self.t}")
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+
+@dataclass
+class Detections:
+    """Boxes in ``xyxy`` float pixels with score, class and (optional) track id.
+
+    ``track_id`` is -1 where no track is assigned.
+    """
+
+    xyxy: np.ndarray
+    score: np.ndarray
+    class_id: np.ndarray
+    class_name: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+    track_id: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+
+    def __post_init__(self) -> None:
+        self.xyxy = np.asarray(self.xyxy, dtype=np.float64)
+        if self.xyxy.size == 0:
+            self.xyxy = self.xyxy.reshape(0, 4)
+        _check_shape("Detections.xyxy", self.xyxy, (None, 4))
+        n = len(self.xyxy)
+        self.score = np.asarray(self.score, dtype=np.float64).reshape(-1)
+        self.class_id = np.asarray(self.class_id, dtype=np.int64).reshape(-1)
+        if self.class_name is None:
+            self.class_name = np.array([str(c) for c in self.class_id], dtype=object)
+        self.class_name = np.asarray(self.class_name, dtype=object).reshape(-1)
+        if self.track_id is None:
+            self.track_id = np.full(n, -1, dtype=np.int64)
+        self.track_id = np.asarray(self.track_id, dtype=np.int64).reshape(-1)
+        for name in ("score", "class_id", "class_name", "track_id"):
+            _check_shape(f"Detections.{name}", getattr(self, name), (n,))
+        if not np.all(np.isfinite(self.xyxy)):
+            raise ValueError("Detections.xyxy contains NaN or infinite values")
+        if n and np.any(self.xyxy[:, 2:] < self.xyxy[:, :2]):
+            bad = int(np.argmax(np.any(self.xyxy[:, 2:] < self.xyxy[:, :2], axis=1)))
+            raise ValueError(f"Detections.xyxy row {bad} is inverted (x2 < x1 or y2 < y1): {self.xyxy[bad]}")
+        if not np.all(np.isfinite(self.score)):
+            raise ValueError("Detections.score contains NaN or infinite values")
+
+    @classmethod
+    def empty(cls) -> Detections:
+        return cls(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=object))
+
+    def __len__(self) -> int:
+        return len(self.xyxy)
+
+    def __getitem__(self, index: np.ndarray | slice | list[int]) -> Detections:
+        return Detections(
+            self.xyxy[index],
+            self.score[index],
+            self.class_id[index],
+            self.class_name[index],
+            self.track_id[index],
+        )
+
+    @staticmethod
+    def concatenate(parts: list[Detections]) -> Detections:
+        if not parts:
+            return Detections.empty()
+        return Detections(
+            np.concatenate([p.xyxy for p in parts]),
+            np.concatenate([p.score for p in parts]),
+            np.concatenate([p.class_id for p in parts]),
+            np.concatenate([p.class_name for p in parts]),
+            np.concatenate([p.track_id for p in parts]),
+        )
+
+
+@dataclass
+class Poses:
+    """Keypoints of ``n`` people: ``xy`` (n, k, 2) float pixels, ``confidence`` (n, k) in [0, 1].
+
+    ``box`` (n, 4) is the ``xyxy`` crop each pose was estimated in (or carried with), ``track_id``
+    the track it belongs to (-1 if none) and ``estimated`` whether it is a carried estimate rather
+    than a fresh model output. A keypoint the backend did not produce has confidence 0.
+    """
+
+    xy: np.ndarray
+    confidence: np.ndarray
+    layout: KeypointLayout
+    box: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+    track_id: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+    estimated: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+
+    def __post_init__(self) -> None:
+        k = self.layout.num_keypoints
+        self.xy = np.asarray(self.xy, dtype=np.float64)
+        if self.xy.size == 0:
+            self.xy = self.xy.reshape(0, k, 2)
+        _check_shape("Poses.xy", self.xy, (None, k, 2))
+        n = len(self.xy)
+        self.confidence = (
+            np.asarray(self.confidence, dtype=np.float64).reshape(n, -1) if n else np.zeros((0, k))
+        )
+        _check_shape("Poses.confidence", self.confidence, (n, k))
+        if self.box is None:
+            self.box = _boxes_around(self.xy, self.confidence)
+        self.box = np.asarray(self.box, dtype=np.float64).reshape(-1, 4)
+        _check_shape("Poses.box", self.box, (n, 4))
+        if self.track_id is None:
+            self.track_id = np.full(n, -1, dtype=np.int64)
+        self.track_id = np.asarray(self.track_id, dtype=np.int64).reshape(-1)
+        _check_shape("Poses.track_id", self.track_id, (n,))
+        if self.estimated is None:
+            self.estimated = np.zeros(n, dtype=bool)
+        self.estimated = np.asarray(self.estimated, dtype=bool).reshape(-1)
+        _check_shape("Poses.estimated", self.estimated, (n,))
+        if not np.all(np.isfinite(self.xy)):
+            raise ValueError("Poses.xy contains NaN or infinite values")
+        if (
+            not np.all(np.isfinite(self.confidence))
+            or np.any(self.confidence < 0)
+            or np.any(self.confidence > 1)
+        ):
+            raise ValueError("Poses.confidence must be finite and within [0, 1]")
+
+    @classmethod
+    def empty(cls, layout: KeypointLayout) -> Poses:
+        k = layout.num_keypoints
+        return cls(np.zeros((0, k, 2)), np.zeros((0, k)), layout)
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+    def __getitem__(self, index: np.ndarray | slice | list[int]) -> Poses:
+        return Poses(
+            self.xy[index],
+            self.confidence[index],
+            self.layout,
+            self.box[index],
+            self.track_id[index],
+            self.estimated[index],
+        )
+
+    @staticmethod
+    def concatenate(parts: list[Poses], layout: KeypointLayout) -> Poses:
+        if not parts:
+            return Poses.empty(layout)
+        for p in parts:
+            if p.layout.name != layout.name:
+                raise ValueError(f"cannot concatenate poses of layout {p.layout.name!r} into {layout.name!r}")
+        return Poses(
+            np.concatenate([p.xy for p in parts]),
+            np.concatenate([p.confidence for p in parts]),
+            layout,
+            np.concatenate([p.box for p in parts]),
+            np.concatenate([p.track_id for p in parts]),
+            np.concatenate([p.estimated for p in parts]),
+        )
+
+
+def _boxes_around(xy: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+    """Tight ``xyxy`` boxes around the keypoints with confidence > 0 (zeros where none)."""
+    out = np.zeros((len(xy), 4))
+    for i in range(len(xy)):
+        seen = confidence[i] > 0
+        if np.any(seen):
+            pts = xy[i][seen]
+            out[i] = [pts[:, 0].min(), pts[:, 1].min(), pts[:, 0].max(), pts[:, 1].max()]
+    return out
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of ``xyxy`` boxes: (n, 4) x (m, 4) -> (n, m)."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
+    area_a = np.prod(np.clip(a[:, 2:] - a[:, :2], 0, None), axis=1)
+    area_b = np.prod(np.clip(b[:, 2:] - b[:, :2], 0, None), axis=1)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def xyxy_to_xywh_center(xyxy: np.ndarray) -> np.ndarray:
+    """``xyxy`` -> (cx, cy, w, h)."""
+    xyxy = np.asarray(xyxy, dtype=np.float64).reshape(-1, 4)
+    wh = xyxy[:, 2:] - xyxy[:, :2]
+    return np.concatenate([xyxy[:, :2] + wh / 2, wh], axis=1)
+
+
+def xywh_center_to_xyxy(xywh: np.ndarray) -> np.ndarray:
+    """(cx, cy, w, h) -> ``xyxy``."""
+    xywh = np.asarray(xywh, dtype=np.float64).reshape(-1, 4)
+    half = xywh[:, 2:] / 2
+    return np.concatenate([xywh[:, :2] - half, xywh[:, :2] + half], axis=1)

@@ -1,0 +1,16 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from heedful.paths import data_root
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The shared data folder; tests that need it are skipped with the reason when it is absent."""
+    root = data_root()
+    if root is None:
+        pytest.skip("shared data folder not found: set HEEDFUL_DATA to the folder holding clips/, gt/, models/")
+    return root
