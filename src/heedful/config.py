@@ -54,13 +54,14 @@ class DetectionRewardParams:
     """heedful's scene-discovery term (docs/rewards.md)."""
 
     discovery_rate_hz: float = 0.2  # prior rate at which unseen objects enter, per second
-    change_boost: float = 4.0  # extra rate, relative, when background change nears the trigger
+    change_rate_hz: float = 10.0  # arrival rate when the background changes by reference_cr or more
+    reference_cr: float = 0.02  # background change ratio taken as "something is moving out there"
     typical_box_fraction: float = 0.25  # size of a newly found box, as a fraction of the frame
     new_object_relevance: float = 1.0  # relevance prior of an object not yet seen
 
     def __post_init__(self) -> None:
-        _positive(self, "discovery_rate_hz", "change_boost", allow_zero=True)
-        _positive(self, "typical_box_fraction")
+        _positive(self, "discovery_rate_hz", "change_rate_hz", allow_zero=True)
+        _positive(self, "typical_box_fraction", "reference_cr")
         if not 0 <= self.new_object_relevance <= 1:
             raise ConfigError(
                 f"DetectionRewardParams.new_object_relevance must be in [0, 1], got {self.new_object_relevance!r}"
@@ -74,8 +75,8 @@ class PoseRewardParams:
     confidence_eps: float = 1e-3  # clamp of the extrapolated confidence to [eps, 1 - eps]
     prior_confidence: float = 0.5  # assumed confidence of a person never posed
     sigma_floor_px: float = 1.0  # heedful: no keypoint is located better than this (px)
-    drift_moving: float = 0.10  # heedful: articulation drift, fraction of person scale per sqrt(s)
-    drift_still: float = 0.02
+    drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
+    drift_still: float = 0.05
     person_class: str = "person"
 
     def __post_init__(self) -> None:
@@ -118,7 +119,7 @@ class Config:
     variant: str = "heedful"
     pose_mode: str = "person"
     lambdas: dict[str, float] = field(default_factory=dict)  # nats per ms; unset: from ``worth``
-    worth: dict[str, float] = field(default_factory=lambda: {"detector": 4.0, "pose": 3.0})
+    worth: dict[str, float] = field(default_factory=lambda: {"detector": 4.0, "pose": 2.0})
     budget: dict[str, BudgetSpec] = field(default_factory=dict)
     scene: SceneParams = field(default_factory=SceneParams)
     tracker: TrackerParams = field(default_factory=TrackerParams)

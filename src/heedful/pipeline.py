@@ -98,11 +98,14 @@ class Pipeline:
             produced = getattr(pose, "produced_mask", None)
             count = pose.layout.num_keypoints if produced is None else int(np.sum(produced))
             self.lams["pose"] = self.config.lam("pose", pose.cost.prior_ms, count)
+        # worth-derived pose lambda: re-derived from the keypoints the backend really produces
+        self._pose_lambda_pending = pose is not None and "pose" not in self.config.lambdas
         self.budgets = {
             name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self.lams[name])
             for name, spec in self.config.budget.items()
         }
         self._last_det_t: float | None = None
+        self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
         self._last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._persons_at_last_pose: set[int] = set()
 
@@ -124,7 +127,7 @@ class Pipeline:
         self.relevance = dict(zip(prev_ids.tolist(), rel.tolist())) if len(rel) == len(prev_ids) else {}
 
         decisions: dict[str, Decision] = {}
-        det = self._detector_decision(frame, analysis, t)
+        det = self._detector_decision(frame, analysis, dt)
         decisions["detector"] = det
         died: list[int] = []
         born: list[int] = []
@@ -135,6 +138,7 @@ class Pipeline:
             result = self.tracker.update(detections, t, (frame.height, frame.width))
             died, born = result.died, result.born
             self._last_det_t = t
+            self._expected_arrivals = 0.0
         else:
             died = self.tracker.drop_outside((frame.height, frame.width))
         for tid in born:
@@ -166,7 +170,7 @@ class Pipeline:
         )
 
     # -- detector ---------------------------------------------------------------------------
-    def _detector_decision(self, frame: Frame, analysis, t: float) -> Decision:  # type: ignore[no-untyped-def]
+    def _detector_decision(self, frame: Frame, analysis, dt: float | None) -> Decision:  # type: ignore[no-untyped-def]
         cfg, tr = self.config, self.tracker
         g1, why = (
             (True, "first frame") if analysis.first else (bool(analysis.bg_changed), "background change")
@@ -177,23 +181,22 @@ class Pipeline:
             gain = float(det_rewards.gain_paper(hph, r, rel).sum())
         else:
             gain = float(det_rewards.gain_mutual_information(hph, r, rel).sum())
-            gain += self._discovery_gain(frame, analysis, t)
+            gain += self._discovery_gain(frame, analysis, dt)
         cost = self.detector.cost_ms
         lam = self.lams["detector"]
         rho = reward(gain, lam, cost)
         return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1))
 
-    def _discovery_gain(self, frame: Frame, analysis, t: float) -> float:  # type: ignore[no-untyped-def]
+    def _discovery_gain(self, frame: Frame, analysis, dt: float | None) -> float:  # type: ignore[no-untyped-def]
         p = self.config.detection
-        since = np.inf if self._last_det_t is None else t - self._last_det_t
+        if dt is not None:
+            rate = det_rewards.arrival_rate(analysis.bg_cr, p.discovery_rate_hz, p.change_rate_hz, p.reference_cr)
+            self._expected_arrivals += rate * dt
         frac = p.typical_box_fraction
         box = np.array([[0.0, 0.0, frac * frame.width, frac * frame.height, 0, 0, 0, 0]])
         r_typ = kalman.measurement_noise(box, self.config.tracker.kalman)[0]
         info = det_rewards.new_object_information(frame.width, frame.height, r_typ)
-        prob = det_rewards.discovery_probability(
-            since, analysis.bg_cr, self.config.scene.bg_change_ratio, p.discovery_rate_hz, p.change_boost
-        )
-        return det_rewards.discovery_gain(prob, info, p.new_object_relevance)
+        return det_rewards.discovery_gain(self._expected_arrivals, info, p.new_object_relevance)
 
     # -- pose -------------------------------------------------------------------------------
     def _person_index(self) -> np.ndarray:
@@ -228,7 +231,7 @@ class Pipeline:
             g1 = bool(new.any())
             why = "person entered" if g1 else ""
             gain = float(gains.sum())
-            total_cost = cost * len(chosen)
+            total_cost = cost * max(len(chosen), 1)
             # the frame's reward: the summed reward of the people chosen, else the best one's
             per_reward = gains - lam * cost
             rho = float(per_reward[sel].sum()) if chosen else float(per_reward.max(initial=-lam * cost))
@@ -309,6 +312,10 @@ class Pipeline:
                 box_var = 0.5 * (tr.cov[row, 0, 0] + tr.cov[row, 1, 1])
                 self.memory.record(tid, out.xy[i], conf, boxes[i], t, sigma, box_var)
                 fresh[tid] = (out.xy[i], conf)
+            produced = int((out.confidence > 0).sum(axis=1).max(initial=0))
+            if self._pose_lambda_pending and produced and "pose" not in self.budgets:
+                self.lams["pose"] = self.config.lam("pose", self.pose.cost.prior_ms, produced)
+                self._pose_lambda_pending = False
         idx = self._person_index()
         xy, conf, boxes, ids, est = [], [], [], [], []
         for row in idx:

@@ -1,7 +1,7 @@
 """Synthetic scenes whose truth is known, and deterministic modules that report that truth.
 
-A :class:`SyntheticScene` draws coloured rectangles (objects and people) moving at constant
-velocity over a fixed textured background; :class:`TruthDetector` returns the true boxes of the
+A :class:`SyntheticScene` draws checkerboard-textured rectangles (objects and people) moving at
+constant velocity over a fixed textured background; :class:`TruthDetector` returns the true boxes of the
 frame it is given and :class:`TruthPose` keypoints at fixed places in each person's true box.
 They drive the tests of the scheduling loop without any model, and let users check their own
 configuration on scenes where the right answer is known.
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -76,16 +77,39 @@ class SyntheticScene:
             b = a.box(t)
             if b is None:
                 continue
-            x1, y1, x2, y2 = np.clip(np.round(b).astype(int), 0, [self.width, self.height] * 2)
-            image[y1:y2, x1:x2] = a.color
-            # a little texture so that motion inside the patch is visible to frame differencing
-            image[y1:y2:6, x1:x2] = np.array(a.color, dtype=np.uint8) // 2
+            bx, by, bx2, by2 = np.round(b).astype(int)
+            x1, y1, x2, y2 = np.clip([bx, by, bx2, by2], 0, [self.width, self.height] * 2)
+            if x2 <= x1 or y2 <= y1:
+                continue
+            # a checkerboard anchored to the actor, so that motion in any direction changes the
+            # pixels inside its patch (frame differencing) while a still actor changes none
+            cells = _checker(by2 - by, bx2 - bx)[y1 - by : y2 - by, x1 - bx : x2 - bx]
+            color = np.array(a.color, dtype=np.uint8)
+            image[y1:y2, x1:x2] = np.where(cells[..., None], _contrast(color), color)
         return image
 
     def frames(self, duration_s: float) -> Iterator[Frame]:
         for i in range(int(round(duration_s * self.fps))):
             t = i / self.fps
             yield Frame(i, t, self.render(t), "synthetic")
+
+
+CHECKER_PX = 8  # side of the cells of an actor's checkerboard texture
+
+
+@lru_cache(maxsize=256)
+def _checker(h: int, w: int) -> np.ndarray:
+    yy, xx = np.indices((max(h, 0), max(w, 0)))
+    return ((yy // CHECKER_PX + xx // CHECKER_PX) % 2).astype(bool)
+
+
+def _contrast(color: np.ndarray) -> np.ndarray:
+    """The texture's second colour: darker for a light colour, lighter for a dark one, so that the
+    cells differ by well over the default change threshold (zeta = 25 grey levels) in luminance."""
+    luma = float(np.dot([0.299, 0.587, 0.114], color))
+    if luma >= 100:
+        return (color // 3).astype(np.uint8)
+    return (255 - (255 - color.astype(int)) // 3).astype(np.uint8)
 
 
 class TruthDetector(DetectorModule):

@@ -48,7 +48,11 @@ def skier(shared_data: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     gt = json.loads((folder / "test_coco_wholebody.json").read_text())
     ann = next(a for a in gt["annotations"] if a["image_id"] == 785)
     x, y, w, h = ann["bbox"]
-    return _rgb(folder / "000000000785.jpg"), np.array([x, y, x + w, y + h]), np.array(ann["keypoints"]).reshape(17, 3)
+    return (
+        _rgb(folder / "000000000785.jpg"),
+        np.array([x, y, x + w, y + h]),
+        np.array(ann["keypoints"]).reshape(17, 3),
+    )
 
 
 @pytest.mark.parametrize("complexity", [0, 2])
@@ -82,7 +86,9 @@ def test_skier_coco17(pose: MediaPipePose, skier: tuple) -> None:
     xy, conf = poses.xy[0], poses.confidence[0]
     assert np.all((conf >= 0) & (conf <= 1)) and conf.mean() > 0.5
     x0, y0, x1, y1 = padded_crop_box(box, image.shape[1], image.shape[0], pose.padding)
-    assert np.all((xy[:, 0] >= x0 - 10) & (xy[:, 0] <= x1 + 10) & (xy[:, 1] >= y0 - 10) & (xy[:, 1] <= y1 + 10))
+    assert np.all(
+        (xy[:, 0] >= x0 - 10) & (xy[:, 0] <= x1 + 10) & (xy[:, 1] >= y0 - 10) & (xy[:, 1] <= y1 + 10)
+    )
     diag = np.hypot(box[2] - box[0], box[3] - box[1])
     for k in (9, 10):  # wrists near the labelled wrists (subject's left / right kept apart)
         assert kpts[k, 2] > 0

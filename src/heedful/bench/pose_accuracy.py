@@ -13,7 +13,11 @@
   BlazePose-full run (pixel error; a regression check, not human labels).
 
 OKS is cocoapi's (see :func:`heedful.layouts.oks`); a ground-truth keypoint counts when its
-visibility value is > 0, and a person / part with no visible label is left out of that mean.
+visibility value is > 0, and a person / part with no visible label is left out of that mean. As in
+cocoapi the predicted confidences play no part: a point the module did not produce (confidence 0)
+is scored where the module put it (Holistic parks a missing hand on the pose wrist and a missing
+face on the nose, so a missing hand still earns a little OKS). ``found_fraction`` says how often
+each whole-body part was produced.
 Crop times are per crop in ms, the first call of each module excluded as warm-up.
 
 Run ``python -m heedful.bench.pose_accuracy --out docs/pose_accuracy.json``.
@@ -141,10 +145,18 @@ def evaluate_wholebody(
         if wholebody:
             entry["found"] = {p: bool(np.any(conf[a:b] > 0)) for p, (a, b) in WHOLEBODY_PARTS.items()}
         per_person.append(entry)
+    found = {}
+    if wholebody and per_person:
+        found = {
+            "found_fraction": {
+                p: float(np.mean([e["found"][p] for e in per_person])) for p in WHOLEBODY_PARTS
+            }
+        }
     return {
         "backend": module.backend,
         "layout": module.layout.name,
         **_summary(per_person, keys),
+        **found,
         "per_person": per_person,
     }
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,44 +38,47 @@ def require(module: str, extra: str) -> None:
 
 @dataclass
 class CostEstimate:
-    """Running estimate of a module's inference time in ms (EMA over measured runs).
+    """Running estimate of a module's inference time in ms: the median of the last ``window``
+    measured runs, the first ``warmup`` runs excluded (they include lazy initialisation).
 
-    ``prior_ms`` is used until the first measurement after warm-up; ``alpha`` is the EMA weight
-    of a new measurement. ``samples`` keeps the most recent measurements for reporting.
+    ``prior_ms`` is used until the first counted measurement, and always when ``fixed`` (simulated
+    or profiled costs). A median, not a mean: one run slowed by a busy machine must not make the
+    module look expensive, since an expensive-looking module runs less and so corrects it less.
     """
 
     prior_ms: float
-    alpha: float = 0.1
-    warmup: int = 1
-    fixed: bool = False  # True: keep prior_ms whatever is measured (simulated or profiled costs)
-    value_ms: float = float("nan")
+    window: int = 15
+    warmup: int = 2
+    fixed: bool = False
     count: int = 0
     seen: int = 0
 
     def __post_init__(self) -> None:
         if not (self.prior_ms > 0 and np.isfinite(self.prior_ms)):
             raise ValueError(f"CostEstimate.prior_ms must be a positive number of ms, got {self.prior_ms}")
-        if not 0 < self.alpha <= 1:
-            raise ValueError(f"CostEstimate.alpha must be in (0, 1], got {self.alpha}")
-        self._recent: list[float] = []
+        if self.window < 1:
+            raise ValueError(f"CostEstimate.window must be >= 1, got {self.window}")
+        self._recent: deque[float] = deque(maxlen=self.window)
+        self._all: deque[float] = deque(maxlen=1000)
 
     @property
     def ms(self) -> float:
-        return self.prior_ms if self.count == 0 or self.fixed else self.value_ms
+        if self.fixed or not self._recent:
+            return self.prior_ms
+        return float(np.median(self._recent))
 
     def observe(self, ms: float) -> None:
         self.seen += 1
         if self.seen <= self.warmup or not np.isfinite(ms) or ms < 0:
             return
-        self.value_ms = ms if self.count == 0 else (1 - self.alpha) * self.value_ms + self.alpha * ms
-        self.count += 1
         self._recent.append(ms)
-        if len(self._recent) > 1000:
-            del self._recent[:500]
+        self._all.append(ms)
+        self.count += 1
 
     @property
     def recent(self) -> list[float]:
-        return list(self._recent)
+        """Up to the last 1000 counted measurements (ms)."""
+        return list(self._all)
 
 
 class DetectorModule(ABC):
@@ -84,7 +88,7 @@ class DetectorModule(ABC):
     name = "detector"
     backend = "abstract"
 
-    def __init__(self, prior_ms: float = 20.0, warmup: int = 1) -> None:
+    def __init__(self, prior_ms: float = 20.0, warmup: int = 2) -> None:
         self.cost = CostEstimate(prior_ms=prior_ms, warmup=warmup)
         self.last_ms = float("nan")
 
@@ -115,7 +119,7 @@ class PoseModule(ABC):
     backend = "abstract"
     layout: KeypointLayout
 
-    def __init__(self, prior_ms: float = 40.0, warmup: int = 1) -> None:
+    def __init__(self, prior_ms: float = 40.0, warmup: int = 2) -> None:
         self.cost = CostEstimate(prior_ms=prior_ms, warmup=warmup)
         self.last_crop_ms: list[float] = []
 

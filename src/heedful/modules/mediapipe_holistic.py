@@ -21,8 +21,10 @@ written onto :data:`heedful.layouts.COCO_WHOLEBODY133` with the tables below:
   COCO-WholeBody hand order (wrist, thumb 1-4, forefinger 1-4, middle 1-4, ring 1-4, pinky 1-4).
   Holistic's ``left_hand_landmarks`` is the *subject's* left hand: in the expanded
   ``holistic_landmark_cpu.binarypb`` its ROI is built from pose landmarks 15/17/19 (left wrist,
-  pinky, index), and on the COCO-WholeBody images its wrist lands on the labelled left wrist. So
-  left goes to 91-111 and right to 112-132, unswapped.
+  pinky, index). Checked on the squat video ``tfjs_pose_squats/pose_squats.mp4``: each hand's
+  root lies 2-16 px from the same-side pose wrist and 47-312 px from the other one, and on a
+  COCO-WholeBody image the right hand's root lies 5 px from the labelled right wrist. So left
+  goes to 91-111 and right to 112-132, unswapped.
 
 Confidence of face and hand points: MediaPipe gives no per-point score for them, so every point
 of a part that Holistic produced gets :data:`PART_CONFIDENCE` (0.9) and every point of a part it

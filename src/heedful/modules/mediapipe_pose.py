@@ -5,10 +5,11 @@ inside the image, cropped, and given to ``mediapipe.solutions.pose.Pose``; the l
 to the crop) are mapped back to image pixels. In the crop, everything further than ``mask_margin``
 (default 0.05 of the box size) outside the box is painted mid-grey (128), so that MediaPipe's own
 single-person detector inside the crop does not lock onto a neighbour: on the crowded PoseTrack18
-frames this lifts the body OKS from about 0.42-0.50 to 0.60-0.64 at paddings 0.15-0.3, with COCO-
-WholeBody unchanged or better (``mask_margin=None`` turns it off). The 33 landmarks are reported as COCO-17 through
-:data:`heedful.layouts.MEDIAPIPE33_TO_COCO17` (``layout="coco17"``, the default) or all kept
-(``layout="mediapipe33"``). Confidence is the landmark's ``visibility`` clipped to [0, 1]; where
+frames this lifts the body OKS from about 0.42-0.50 to 0.60-0.64 at paddings 0.15-0.3, with
+COCO-WholeBody unchanged or better (``mask_margin=None`` turns it off).
+
+The 33 landmarks are reported as COCO-17 through :data:`heedful.layouts.MEDIAPIPE33_TO_COCO17`
+(``layout="coco17"``, the default) or all kept (``layout="mediapipe33"``). Confidence is the landmark's ``visibility`` clipped to [0, 1]; where
 MediaPipe finds no pose in the crop every keypoint has confidence 0 (and sits at the box centre).
 
 Multi-person safety: MediaPipe Pose is a single-person *tracker* — outside static mode it derives
@@ -99,7 +100,9 @@ class CropRunner:
         if not 0.0 <= padding <= 2.0:
             raise ValueError(f"padding must be in [0, 2] (a fraction of the box size), got {padding}")
         if mask_margin is not None and not mask_margin >= 0.0:
-            raise ValueError(f"mask_margin must be None or >= 0 (a fraction of the box size), got {mask_margin}")
+            raise ValueError(
+                f"mask_margin must be None or >= 0 (a fraction of the box size), got {mask_margin}"
+            )
         self.mask_margin = mask_margin
         if max_instances < 1:
             raise ValueError(f"max_instances must be >= 1, got {max_instances}")

@@ -56,7 +56,11 @@ def profile_modules(
                 if i >= 2:
                     crop_ms.extend(pose.last_crop_ms)
     return {
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "processor": platform.processor()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "processor": platform.processor(),
+        },
         "clip": Path(clip).name,
         "modules": {
             "detector": {"backend": detector.backend, **_stats(det_ms)},

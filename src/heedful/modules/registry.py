@@ -16,7 +16,11 @@ from pathlib import Path
 from heedful.modules.base import DetectorModule, PoseModule
 from heedful.paths import models_dir as default_models_dir
 
-ONNX_FILES = {"yolox": "yolox_nano.onnx", "picodet": "picodet_s_320_coco.onnx", "fastestdet": "FastestDet.onnx"}
+ONNX_FILES = {
+    "yolox": "yolox_nano.onnx",
+    "picodet": "picodet_s_320_coco.onnx",
+    "fastestdet": "FastestDet.onnx",
+}
 DETECTORS = ("auto", *ONNX_FILES, "onnx:PATH", "mediapipe", "yolo:MODEL")
 POSES = ("wholebody", "body", "rtm:PATH", "none")
 

@@ -9,9 +9,10 @@ track's relevance, and return one gain per track so that per-target selection ca
 - ``gain_mutual_information`` (heedful's default): the Gaussian mutual information between the
   state and one detection, 1/2 log det(H P H^T + R) - 1/2 log det(R) = 1/2 log det(I + R^-1 HPH^T),
   which is never negative and is what a measurement can actually teach.
-- ``discovery_gain``: the information of finding an object that entered unseen; it grows with
-  the time since the detector last ran and with sub-threshold background change, so an empty
-  scene is re-checked at a rate set by the detector's cost (docs/rewards.md).
+- ``discovery_gain``: the expected information of finding objects that entered unseen: the
+  expected number of arrivals since the detector last ran (a rate integrated over time, raised by
+  sub-threshold background change, :func:`arrival_rate`) times the information of one new box,
+  so an empty scene is re-checked at a rate set by the detector's cost (docs/rewards.md).
 """
 
 from __future__ import annotations
@@ -47,19 +48,17 @@ def new_object_information(image_w: float, image_h: float, r_typical: np.ndarray
     return max(uniform - measured, 0.0)
 
 
-def discovery_probability(
-    since_run_s: float, bg_cr: float, bg_cr_threshold: float, rate_hz: float, change_boost: float
-) -> float:
-    """Chance that an object entered unseen during ``since_run_s`` seconds: a Poisson arrival
-    rate ``rate_hz`` raised by up to ``1 + change_boost`` as the background change ratio nears
-    the hard-trigger threshold: p = 1 - exp(-rate * (1 + boost * min(CR / CR_thr, 1)) * tau)."""
-    level = min(bg_cr / bg_cr_threshold, 1.0) if bg_cr_threshold > 0 else 0.0
-    rate = rate_hz * (1.0 + change_boost * level)
-    if not rate > 0:  # no arrivals: p = 0 even for tau = inf (0 * inf would be NaN)
-        return 0.0
-    return float(1.0 - np.exp(-rate * max(since_run_s, 0.0)))
+def arrival_rate(bg_cr: float, base_hz: float, change_hz: float, reference_cr: float) -> float:
+    """Rate (per second) at which unseen objects are expected to enter: a prior ``base_hz`` plus
+    ``change_hz`` times (CR_bg / CR_ref)^2 clipped to 1, where CR_bg is the background change ratio.
+    The square keeps compression noise (CR ~ 0.001) from counting while a person or object moving
+    on the background (CR of a few per cent) raises the rate to ``change_hz`` within a frame."""
+    level = min(max(bg_cr, 0.0) / reference_cr, 1.0) if reference_cr > 0 else 0.0
+    return float(base_hz + change_hz * level**2)
 
 
-def discovery_gain(probability: float, information: float, relevance_prior: float) -> float:
-    """Expected gain of the discovery term: p * I_new * r_prior."""
-    return float(probability * information * relevance_prior)
+def discovery_gain(expected_arrivals: float, information: float, relevance_prior: float) -> float:
+    """Expected gain of the discovery term: E[N_new] * I_new * r_prior, where E[N_new] is the
+    arrival rate integrated over the time since the detector last ran (so it grows without bound
+    and an empty scene is re-checked at a period set by the detector's priced cost)."""
+    return float(max(expected_arrivals, 0.0) * information * relevance_prior)

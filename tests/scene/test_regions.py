@@ -1,0 +1,187 @@
+"""SceneAnalyzer: first frame, motion status of patches (Eq. 3), background hard trigger."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heedful.scene.regions import SceneAnalyzer, SceneParams
+
+H, W = 120, 160
+
+
+def _texture(seed: int = 0, h: int = H, w: int = W) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
+
+
+def _full_res() -> SceneAnalyzer:
+    return SceneAnalyzer(SceneParams(analysis_width=0))
+
+
+def test_first_frame_is_new() -> None:
+    a = _full_res()
+    res = a.analyze(_texture(), np.array([[0, 0, 10, 10], [20, 20, 40, 40]]))
+    assert res.first and res.bg_changed
+    assert res.patch_cr.shape == (2,) and not res.moving.any()
+    assert res.scale == 1.0
+
+
+def test_size_change_counts_as_first() -> None:
+    a = _full_res()
+    a.analyze(_texture(), np.zeros((0, 4)))
+    assert not a.analyze(_texture(), np.zeros((0, 4))).first
+    assert a.analyze(_texture(h=60, w=80), np.zeros((0, 4))).first
+
+
+def test_static_scene_nothing_moves() -> None:
+    a = _full_res()
+    img = _texture()
+    boxes = np.array([[10, 10, 40, 50]])
+    a.analyze(img, boxes)
+    res = a.analyze(img.copy(), boxes)
+    assert not res.first
+    assert res.patch_cr[0] == 0.0 and not res.moving[0]
+    assert res.bg_cr == 0.0 and res.bg_hist == 0.0 and not res.bg_changed
+
+
+def test_moving_patch_marked_moving_static_not() -> None:
+    a = _full_res()
+    bg = np.full((H, W, 3), 90, np.uint8)
+    f0 = bg.copy()
+    f0[20:50, 20:50] = 250  # a bright square that moves by 8 px
+    f0[70:100, 100:130] = 10  # a dark square that stays
+    f1 = bg.copy()
+    f1[20:50, 28:58] = 250
+    f1[70:100, 100:130] = 10
+    boxes = np.array([[20, 20, 50, 50], [100, 70, 130, 100]], float)
+    a.analyze(f0, boxes)
+    res = a.analyze(f1, boxes)
+    # moving square: 8 columns left uncovered of 30 -> CR = 8/30
+    assert res.patch_cr[0] == pytest.approx(8 / 30)
+    assert res.patch_cr[1] == 0.0
+    np.testing.assert_array_equal(res.moving, [True, False])
+    # the 8 newly covered columns 50..57 lie in the background
+    bg_pixels = H * W - 2 * 30 * 30
+    assert res.bg_cr == pytest.approx(8 * 30 / bg_pixels)
+    assert not res.bg_changed
+
+
+@pytest.mark.parametrize(("epsilon", "moving"), [(0.2, True), (0.3, False)])
+def test_epsilon_threshold(epsilon: float, moving: bool) -> None:
+    a = SceneAnalyzer(SceneParams(analysis_width=0, epsilon=epsilon))
+    f0 = np.zeros((H, W, 3), np.uint8)
+    f1 = f0.copy()
+    f1[0:10, 0:25] = 255  # 250 of 1000 pixels of the box change: CR = 0.25
+    box = np.array([[0, 0, 100, 10]], float)
+    a.analyze(f0, box)
+    res = a.analyze(f1, box)
+    assert res.patch_cr[0] == pytest.approx(0.25)
+    assert bool(res.moving[0]) is moving
+
+
+def test_whole_frame_change_sets_bg_changed() -> None:
+    a = _full_res()
+    a.analyze(np.full((H, W, 3), 30, np.uint8), np.array([[10, 10, 30, 30]]))
+    res = a.analyze(_texture(5), np.array([[10, 10, 30, 30]]))
+    assert res.bg_cr > 0.5 and res.bg_hist > 0.05 and res.bg_changed
+
+
+def test_hard_trigger_needs_both_cr_and_histogram() -> None:
+    """Two noise images of the same distribution: nearly every pixel changes but the colour
+    histograms agree, so the trigger (CR AND D_H, paper IV-A) stays off; new colours fire it."""
+    a = _full_res()
+    a.analyze(_texture(1), np.zeros((0, 4)))
+    res = a.analyze(_texture(2), np.zeros((0, 4)))
+    assert res.bg_cr > 0.9 and res.bg_hist < 0.01 and not res.bg_changed
+    res = a.analyze((_texture(3) // 4).astype(np.uint8), np.zeros((0, 4)))  # a new, darker image
+    assert res.bg_cr > 0.5 and res.bg_hist > 0.05 and res.bg_changed
+
+
+def test_small_change_does_not_set_bg_changed() -> None:
+    a = _full_res()
+    img = _texture()
+    a.analyze(img, np.zeros((0, 4)))
+    img2 = img.copy()
+    img2[0:10, 0:10] = 255 - img2[0:10, 0:10]  # 100 of 19200 pixels
+    res = a.analyze(img2, np.zeros((0, 4)))
+    assert 0 < res.bg_cr < 0.15 and not res.bg_changed
+
+
+def test_change_inside_boxes_is_not_background() -> None:
+    a = _full_res()
+    img = np.full((H, W, 3), 50, np.uint8)
+    box = np.array([[0, 0, 100, 100]], float)
+    a.analyze(img, box)
+    img2 = img.copy()
+    img2[:100, :100] = 255
+    res = a.analyze(img2, box)
+    assert res.patch_cr[0] == 1.0 and res.bg_cr == 0.0 and not res.bg_changed
+
+
+def test_boxes_covering_the_frame_judge_the_whole_frame() -> None:
+    a = _full_res()
+    box = np.array([[-5, -5, W + 5, H + 5]], float)
+    a.analyze(np.zeros((H, W, 3), np.uint8), box)
+    res = a.analyze(_texture(), box)
+    assert res.bg_cr > 0.5 and res.bg_changed
+
+
+def test_box_outside_the_frame_masks_nothing() -> None:
+    """A box entirely outside the image (negative coordinates) must not mask the background."""
+    a = _full_res()
+    img = _texture()
+    a.analyze(img, np.zeros((0, 4)))
+    img2 = img.copy()
+    img2[:, : W // 2] = 255 - img2[:, : W // 2]
+    ref = _full_res()
+    ref.analyze(img, np.zeros((0, 4)))
+    want = ref.analyze(img2, np.zeros((0, 4))).bg_cr
+    for box in ([-30, -30, -10, -10], [-30, 10, -1, 50], [W + 10, 10, W + 40, 50]):
+        a2 = _full_res()
+        a2.analyze(img, np.zeros((0, 4)))
+        res = a2.analyze(img2, np.array([box], float))
+        assert res.bg_cr == pytest.approx(want), box
+        assert res.patch_cr[0] == 0.0
+
+
+def test_analysis_width_downscaling_keeps_boxes_consistent() -> None:
+    big_h, big_w = 480, 640
+    f0 = np.full((big_h, big_w, 3), 90, np.uint8)
+    f0[100:300, 100:300] = 250
+    f1 = np.full((big_h, big_w, 3), 90, np.uint8)
+    f1[100:300, 140:340] = 250  # moved 40 px: 40/200 of the box uncovered
+    boxes = np.array([[100, 100, 300, 300], [400, 300, 600, 460]], float)
+    full = SceneAnalyzer(SceneParams(analysis_width=0))
+    small = SceneAnalyzer(SceneParams(analysis_width=160))
+    for a in (full, small):
+        a.analyze(f0, boxes)
+    r_full, r_small = full.analyze(f1, boxes), small.analyze(f1, boxes)
+    assert r_small.scale == pytest.approx(160 / 640)
+    assert r_full.patch_cr[0] == pytest.approx(0.2)
+    assert r_small.patch_cr[0] == pytest.approx(0.2, abs=0.03)
+    assert r_small.patch_cr[1] == 0.0
+    np.testing.assert_array_equal(r_full.moving, r_small.moving)
+    assert r_small.bg_cr == pytest.approx(r_full.bg_cr, abs=0.01)
+
+
+def test_narrow_image_not_upscaled() -> None:
+    a = SceneAnalyzer(SceneParams(analysis_width=320))
+    assert a.analyze(_texture(), np.zeros((0, 4))).scale == 1.0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"zeta": -1.0}, "zeta"),
+        ({"zeta": 256.0}, "zeta"),
+        ({"epsilon": 1.5}, "epsilon"),
+        ({"bg_change_ratio": -0.1}, "bg_change_ratio"),
+        ({"bg_hist_distance": 2.0}, "bg_hist_distance"),
+        ({"hist_bins": 1}, "hist_bins"),
+        ({"hist_bins": 257}, "hist_bins"),
+        ({"analysis_width": -1}, "analysis_width"),
+    ],
+)
+def test_params_validation_names_the_field(kwargs: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=f"SceneParams.{field}"):
+        SceneParams(**kwargs)

@@ -1,0 +1,223 @@
+"""Tracker lifecycle: births, class-consistent matching, deaths, predict-only frames, ids, velocity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heedful.tracking.tracker import Tracker, TrackerParams
+from heedful.types import Detections
+
+DT = 1.0 / 30
+
+
+def dets(boxes: list[list[float]], classes: list[int] | None = None, scores: list[float] | None = None) -> Detections:
+    n = len(boxes)
+    classes = classes if classes is not None else [0] * n
+    names = ["person" if c == 0 else f"c{c}" for c in classes]
+    return Detections(
+        np.array(boxes, float).reshape(-1, 4), scores if scores is not None else [0.9] * n, classes, names
+    )
+
+
+def test_empty_tracker_predict_and_update_are_no_ops() -> None:
+    tr = Tracker()
+    tr.predict(DT)
+    res = tr.update(Detections.empty(), 0.0)
+    assert len(tr) == 0 and res.matched == [] and res.born == [] and res.died == []
+    assert tr.xyxy.shape == (0, 4)
+
+
+def test_births_with_fields_set() -> None:
+    tr = Tracker()
+    res = tr.update(dets([[0, 0, 10, 20], [50, 50, 70, 90]], [0, 2]), t=1.5)
+    assert res.born == [1, 2] and res.matched == [] and res.died == []
+    np.testing.assert_array_equal(tr.ids, [1, 2])
+    np.testing.assert_allclose(tr.xyxy, [[0, 0, 10, 20], [50, 50, 70, 90]])
+    np.testing.assert_array_equal(tr.class_id, [0, 2])
+    assert list(tr.class_name) == ["person", "c2"]
+    np.testing.assert_array_equal(tr.born_t, [1.5, 1.5])
+    np.testing.assert_array_equal(tr.last_update_t, [1.5, 1.5])
+    np.testing.assert_array_equal(tr.hits, [1, 1])
+    np.testing.assert_array_equal(tr.misses, [0, 0])
+    assert tr.observed.all()
+    np.testing.assert_array_equal(tr.prior_cov, tr.cov)
+    assert tr.index_of(2) == 1
+    with pytest.raises(KeyError, match="99"):
+        tr.index_of(99)
+
+
+@pytest.mark.parametrize(("score", "born"), [(0.29, False), (0.3, True), (0.9, True)])
+def test_birth_needs_new_track_score(score: float, born: bool) -> None:
+    tr = Tracker(TrackerParams(new_track_score=0.3))
+    res = tr.update(dets([[0, 0, 10, 10]], scores=[score]), 0.0)
+    assert bool(res.born) is born
+
+
+def test_matching_updates_the_right_track() -> None:
+    tr = Tracker()
+    tr.update(dets([[0, 0, 20, 20], [100, 100, 140, 140]]), 0.0)
+    tr.predict(DT)
+    # detections in the other order, slightly moved
+    res = tr.update(dets([[102, 101, 142, 141], [1, 1, 21, 21]], scores=[0.8, 0.7]), DT)
+    assert sorted(res.matched) == [(1, 1), (2, 0)]
+    assert res.born == [] and res.died == []
+    np.testing.assert_array_equal(tr.hits, [2, 2])
+    np.testing.assert_allclose(tr.score, [0.7, 0.8])
+    assert tr.observed.all()
+    np.testing.assert_array_equal(tr.last_update_t, [DT, DT])
+    assert tr.xyxy[1, 0] > 100  # moved toward the measurement
+
+
+def test_low_iou_is_not_a_match() -> None:
+    tr = Tracker(TrackerParams(match_iou=0.3))
+    tr.update(dets([[0, 0, 10, 10]]), 0.0)
+    tr.predict(DT)
+    res = tr.update(dets([[8, 8, 18, 18]]), DT)  # IoU 4/196
+    assert res.matched == [] and res.born == [2]
+    np.testing.assert_array_equal(tr.misses, [1, 0])
+
+
+def test_other_class_never_continues_a_track() -> None:
+    tr = Tracker()
+    tr.update(dets([[0, 0, 50, 50]], [0]), 0.0)
+    for k in range(1, 4):
+        tr.predict(DT)
+        res = tr.update(dets([[0, 0, 50, 50]], [1]), k * DT)  # identical box, other class
+        assert all(tid != 1 for tid, _ in res.matched)
+    # the person track died after 3 misses, the other-class track lives on (born once, then matched)
+    assert 1 not in tr.ids
+    assert list(tr.class_id) == [1]
+
+
+def test_class_consistent_assignment_prefers_same_class() -> None:
+    tr = Tracker()
+    tr.update(dets([[0, 0, 50, 50], [0, 0, 50, 50]], [0, 1]), 0.0)
+    tr.predict(DT)
+    res = tr.update(dets([[1, 1, 51, 51], [0, 0, 50, 50]], [1, 0]), DT)
+    assert sorted(res.matched) == [(1, 1), (2, 0)]
+
+
+@pytest.mark.parametrize("max_misses", [1, 2, 3, 5])
+def test_death_after_max_misses_detector_runs(max_misses: int) -> None:
+    tr = Tracker(TrackerParams(max_misses=max_misses))
+    tr.update(dets([[0, 0, 20, 20]]), 0.0)
+    for k in range(1, max_misses):
+        tr.predict(DT)
+        res = tr.update(Detections.empty(), k * DT)
+        assert res.died == [] and tr.misses[0] == k
+    tr.predict(DT)
+    res = tr.update(Detections.empty(), max_misses * DT)
+    assert res.died == [1] and len(tr) == 0
+
+
+def test_a_match_resets_misses() -> None:
+    tr = Tracker(TrackerParams(max_misses=2))
+    tr.update(dets([[0, 0, 20, 20]]), 0.0)
+    tr.predict(DT)
+    tr.update(Detections.empty(), DT)
+    assert tr.misses[0] == 1
+    tr.predict(DT)
+    tr.update(dets([[0, 0, 20, 20]]), 2 * DT)
+    assert tr.misses[0] == 0
+    tr.predict(DT)
+    res = tr.update(Detections.empty(), 3 * DT)
+    assert res.died == [] and len(tr) == 1
+
+
+def test_predict_only_frames_never_miss_or_kill() -> None:
+    tr = Tracker(TrackerParams(max_misses=1))
+    tr.update(dets([[100, 100, 140, 180]]), 0.0)
+    for _ in range(1000):
+        tr.predict(DT)
+        assert not tr.observed.any()
+    assert len(tr) == 1 and tr.misses[0] == 0 and tr.ids[0] == 1
+    assert np.all(np.isfinite(tr.cov))
+    # a still track stays where it was
+    np.testing.assert_allclose(tr.xyxy[0], [100, 100, 140, 180], atol=1e-9)
+
+
+def test_predict_clears_observed_only() -> None:
+    tr = Tracker()
+    tr.update(dets([[0, 0, 20, 20]]), 0.0)
+    assert tr.observed.all()
+    tr.predict(DT)
+    assert not tr.observed.any()
+
+
+@pytest.mark.parametrize(
+    ("box", "gone"),
+    [
+        ([-30, 10, -5, 40], True),  # left of the image
+        ([10, -40, 30, -1], True),  # above
+        ([200, 10, 230, 40], True),  # right of a 200-wide image
+        ([10, 100, 30, 130], True),  # below a 100-high image
+        ([-10, 10, 5, 40], False),  # partly inside
+        ([190, 90, 230, 130], False),
+    ],
+)
+def test_drop_when_the_box_leaves_the_image(box: list[float], gone: bool) -> None:
+    image_size = (100, 200)  # (h, w)
+    tr = Tracker()
+    tr.update(dets([box]), 0.0)
+    assert tr.drop_outside(image_size) == ([1] if gone else [])
+    assert len(tr) == (0 if gone else 1)
+
+
+def test_update_with_image_size_buries_tracks_outside() -> None:
+    tr = Tracker()
+    tr.update(dets([[0, 0, 10, 10], [50, 50, 60, 60]]), 0.0)
+    tr.mean[0, :2] = [-100.0, -100.0]  # pretend it drifted away
+    res = tr.update(dets([[50, 50, 60, 60]]), DT, image_size=(100, 100))
+    assert res.died == [1] and list(tr.ids) == [2]
+
+
+def test_ids_unique_never_reused_and_per_instance() -> None:
+    tr = Tracker(TrackerParams(max_misses=1))
+    seen: list[int] = []
+    for k in range(5):
+        res = tr.update(dets([[k * 100, 0, k * 100 + 10, 10]]), k * DT)  # far apart: always new
+        seen += res.born
+        tr.predict(DT)
+    assert seen == [1, 2, 3, 4, 5] and len(set(seen)) == len(seen)
+    other = Tracker()
+    assert other.update(dets([[0, 0, 10, 10]]), 0.0).born == [1]  # its own counter
+    assert tr.update(dets([[900, 0, 910, 10]]), 1.0).born == [6]  # unaffected by the other
+
+
+@pytest.mark.parametrize("fps", [30.0, 15.0])
+def test_velocity_in_px_per_second(fps: float) -> None:
+    """A box moving 900 px/s (30 px per frame at 30 FPS) converges to vx ~ 900 px/s at any fps."""
+    dt = 1.0 / fps
+    speed = 900.0
+    tr = Tracker()
+    tr.update(dets([[0, 100, 150, 220]]), 0.0)  # wide enough to match before velocity is known
+    for k in range(1, 61):
+        x = speed * k * dt
+        tr.predict(dt)
+        res = tr.update(dets([[x, 100, x + 150, 220]]), k * dt)
+        assert res.matched == [(1, 0)]
+    assert tr.mean[0, 4] == pytest.approx(speed, rel=0.02)
+    assert abs(tr.mean[0, 5]) < 5.0
+    assert tr.xyxy[0, 0] == pytest.approx(speed * 60 * dt, abs=1.0)
+
+
+def test_noise_scale_per_track() -> None:
+    tr = Tracker()
+    tr.update(dets([[0, 0, 20, 20], [100, 100, 120, 120]]), 0.0)
+    tr.predict(DT, np.array([5.0, 0.1]))
+    assert tr.cov[0, 0, 0] > tr.cov[1, 0, 0]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"match_iou": 1.5}, "match_iou"),
+        ({"match_iou": -0.1}, "match_iou"),
+        ({"new_track_score": 2.0}, "new_track_score"),
+        ({"max_misses": 0}, "max_misses"),
+    ],
+)
+def test_params_validation(kwargs: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=f"TrackerParams.{field}"):
+        TrackerParams(**kwargs)
