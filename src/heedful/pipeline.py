@@ -153,7 +153,7 @@ class Pipeline:
             if targets:
                 module_ms["pose"] = ms
         self.memory.prune(self.tracker.ids)
-        self._update_budgets(dt, module_ms, frame)
+        self._update_budgets(dt, self._charged_ms(module_ms, len(targets)), frame)
         ran: list[str] = [name for name in ("detector", "pose") if name in module_ms]
         sched_ms = (self.clock() - start) * 1000.0 - sum(module_ms.values())
         return FrameRecord(
@@ -340,6 +340,17 @@ class Pipeline:
         return poses, ms
 
     # -- budget, state, records ----------------------------------------------------------------
+    def _charged_ms(self, module_ms: dict[str, float], pose_crops: int) -> dict[str, float]:
+        """Compute charged to the budgets: a module whose cost is fixed (simulated or profiled,
+        ``cost.fixed``) is charged that cost per run (per crop for pose), as its reward prices it;
+        any other module its measured time."""
+        charged = dict(module_ms)
+        for name, module, count in (("detector", self.detector, 1), ("pose", self.pose, pose_crops)):
+            cost = getattr(module, "cost", None)
+            if name in charged and cost is not None and cost.fixed:
+                charged[name] = float(module.cost_ms) * count  # type: ignore[union-attr]
+        return charged
+
     def _update_budgets(self, dt: float | None, module_ms: dict[str, float], frame: Frame) -> None:
         if dt is None:
             return

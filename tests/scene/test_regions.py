@@ -14,8 +14,17 @@ def _texture(seed: int = 0, h: int = H, w: int = W) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
 
 
+# explicit thresholds, so the tests do not depend on tuned defaults
+BG_CR, BG_HIST = 0.15, 0.05
+
+
+def _params(**kwargs: float) -> SceneParams:
+    base = {"analysis_width": 0, "bg_change_ratio": BG_CR, "bg_hist_distance": BG_HIST}
+    return SceneParams(**{**base, **kwargs})  # type: ignore[arg-type]
+
+
 def _full_res() -> SceneAnalyzer:
-    return SceneAnalyzer(SceneParams(analysis_width=0))
+    return SceneAnalyzer(_params())
 
 
 def test_first_frame_is_new() -> None:
@@ -68,7 +77,7 @@ def test_moving_patch_marked_moving_static_not() -> None:
 
 @pytest.mark.parametrize(("epsilon", "moving"), [(0.2, True), (0.3, False)])
 def test_epsilon_threshold(epsilon: float, moving: bool) -> None:
-    a = SceneAnalyzer(SceneParams(analysis_width=0, epsilon=epsilon))
+    a = SceneAnalyzer(_params(epsilon=epsilon))
     f0 = np.zeros((H, W, 3), np.uint8)
     f1 = f0.copy()
     f1[0:10, 0:25] = 255  # 250 of 1000 pixels of the box change: CR = 0.25
@@ -83,7 +92,7 @@ def test_whole_frame_change_sets_bg_changed() -> None:
     a = _full_res()
     a.analyze(np.full((H, W, 3), 30, np.uint8), np.array([[10, 10, 30, 30]]))
     res = a.analyze(_texture(5), np.array([[10, 10, 30, 30]]))
-    assert res.bg_cr > 0.5 and res.bg_hist > 0.05 and res.bg_changed
+    assert res.bg_cr > 0.5 and res.bg_hist > BG_HIST and res.bg_changed
 
 
 def test_hard_trigger_needs_both_cr_and_histogram() -> None:
@@ -94,7 +103,7 @@ def test_hard_trigger_needs_both_cr_and_histogram() -> None:
     res = a.analyze(_texture(2), np.zeros((0, 4)))
     assert res.bg_cr > 0.9 and res.bg_hist < 0.01 and not res.bg_changed
     res = a.analyze((_texture(3) // 4).astype(np.uint8), np.zeros((0, 4)))  # a new, darker image
-    assert res.bg_cr > 0.5 and res.bg_hist > 0.05 and res.bg_changed
+    assert res.bg_cr > 0.5 and res.bg_hist > BG_HIST and res.bg_changed
 
 
 def test_small_change_does_not_set_bg_changed() -> None:
@@ -104,7 +113,7 @@ def test_small_change_does_not_set_bg_changed() -> None:
     img2 = img.copy()
     img2[0:10, 0:10] = 255 - img2[0:10, 0:10]  # 100 of 19200 pixels
     res = a.analyze(img2, np.zeros((0, 4)))
-    assert 0 < res.bg_cr < 0.15 and not res.bg_changed
+    assert 0 < res.bg_cr < BG_CR and not res.bg_changed
 
 
 def test_change_inside_boxes_is_not_background() -> None:
@@ -151,8 +160,8 @@ def test_analysis_width_downscaling_keeps_boxes_consistent() -> None:
     f1 = np.full((big_h, big_w, 3), 90, np.uint8)
     f1[100:300, 140:340] = 250  # moved 40 px: 40/200 of the box uncovered
     boxes = np.array([[100, 100, 300, 300], [400, 300, 600, 460]], float)
-    full = SceneAnalyzer(SceneParams(analysis_width=0))
-    small = SceneAnalyzer(SceneParams(analysis_width=160))
+    full = SceneAnalyzer(_params())
+    small = SceneAnalyzer(_params(analysis_width=160))
     for a in (full, small):
         a.analyze(f0, boxes)
     r_full, r_small = full.analyze(f1, boxes), small.analyze(f1, boxes)

@@ -91,7 +91,9 @@ def test_keypoint_not_produced_at_last_run_stays_zero() -> None:
 
 def test_degenerate_box_does_not_divide_by_zero() -> None:
     mem = PoseMemory()
-    mem.record(1, np.array([[5.0, 5.0]]), np.array([0.5]), np.array([5.0, 5.0, 5.0, 5.0]), 0.0, np.ones(1), 0.0)
+    mem.record(
+        1, np.array([[5.0, 5.0]]), np.array([0.5]), np.array([5.0, 5.0, 5.0, 5.0]), 0.0, np.ones(1), 0.0
+    )
     memo = mem.get(1)
     assert memo is not None and np.all(np.isfinite(memo.rel_xy))
 

@@ -11,7 +11,9 @@ from heedful.types import Detections
 DT = 1.0 / 30
 
 
-def dets(boxes: list[list[float]], classes: list[int] | None = None, scores: list[float] | None = None) -> Detections:
+def dets(
+    boxes: list[list[float]], classes: list[int] | None = None, scores: list[float] | None = None
+) -> Detections:
     n = len(boxes)
     classes = classes if classes is not None else [0] * n
     names = ["person" if c == 0 else f"c{c}" for c in classes]
@@ -79,7 +81,7 @@ def test_low_iou_is_not_a_match() -> None:
 
 
 def test_other_class_never_continues_a_track() -> None:
-    tr = Tracker()
+    tr = Tracker(TrackerParams(max_misses=3))
     tr.update(dets([[0, 0, 50, 50]], [0]), 0.0)
     for k in range(1, 4):
         tr.predict(DT)

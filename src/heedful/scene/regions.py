@@ -23,8 +23,8 @@ from heedful.scene.change import box_change_ratios, change_ratio, chi_square, hi
 class SceneParams:
     zeta: float = 25.0  # luminance difference (0-255) above which a pixel has changed (Eq. 2)
     epsilon: float = 0.05  # patch change ratio above which a patch is moving (Eq. 3)
-    bg_change_ratio: float = 0.15  # background CR threshold of the detector's hard trigger
-    bg_hist_distance: float = 0.05  # background chi-square threshold of the hard trigger
+    bg_change_ratio: float = 0.01  # background CR threshold of the detector's hard trigger
+    bg_hist_distance: float = 0.002  # background chi-square threshold of the hard trigger
     hist_bins: int = 32
     analysis_width: int = 320  # px; 0 analyses at full resolution
 

@@ -1,0 +1,360 @@
+"""The scheduling loop on synthetic scenes whose truth is known.
+
+Every test drives :class:`heedful.pipeline.Pipeline` with :class:`TruthDetector` /
+:class:`TruthPose` (fixed simulated costs: 20 ms per detector run, 40 ms per pose crop) over a
+:class:`SyntheticScene` at 30 FPS, and checks what the loop decided, frame by frame.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from heedful.config import BudgetSpec, Config
+from heedful.pipeline import FrameRecord, Pipeline
+from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
+from heedful.types import Frame
+
+FPS = 30.0
+DET_MS = 20.0
+POSE_MS = 40.0
+VARIANTS = ("heedful", "paper")
+
+
+def still_objects(n: int) -> list[Actor]:
+    """Up to three still, non-person objects spread over a 640x480 frame."""
+    objects = [
+        Actor("cup", (100, 100), (60, 80), class_id=41, color=(200, 60, 60)),
+        Actor("chair", (300, 260), (120, 150), class_id=56, color=(60, 200, 60)),
+        Actor("box", (470, 60), (80, 80), class_id=1, color=(60, 60, 200)),
+    ]
+    return objects[:n]
+
+
+def run(
+    scene: SyntheticScene,
+    config: Config | None = None,
+    seconds: float = 10.0,
+    pose: bool = False,
+) -> tuple[Pipeline, list[FrameRecord]]:
+    detector = TruthDetector(scene, prior_ms=DET_MS)
+    pose_module = TruthPose(scene, prior_ms=POSE_MS) if pose else None
+    pipeline = Pipeline(detector, pose_module, config or Config())
+    records = [pipeline.step(frame) for frame in scene.frames(seconds)]
+    return pipeline, records
+
+
+def runs(records: list[FrameRecord], module: str = "detector") -> int:
+    return sum(module in r.ran for r in records)
+
+
+def track_ids(record: FrameRecord, class_name: str | None = None) -> set[int]:
+    return {t["id"] for t in record.tracks if class_name is None or t["class"] == class_name}
+
+
+# -- static scenes ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_static_scene_detector_runs_rarely(variant: str) -> None:
+    scene = SyntheticScene(actors=still_objects(2))
+    pipeline, records = run(scene, Config(variant=variant), seconds=20.0)
+    assert len(records) == 600
+    assert records[0].decisions["detector"].g1 and records[0].decisions["detector"].g1_reason == "first frame"
+    # the scene never changes: no hard trigger after the first frame
+    assert not any(r.decisions["detector"].g1 for r in records[1:])
+    assert runs(records) < len(records) / 3
+    # ... and the objects stay tracked, with the ids of the first frame
+    assert all(track_ids(r) == {1, 2} for r in records)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="default parameters: with three still objects the heedful detector runs on ~51% of frames "
+    "(304/600; paper variant 125/600); see the report on still_scale and worth.detector",
+)
+def test_static_scene_three_objects_detector_runs_rarely() -> None:
+    scene = SyntheticScene(actors=still_objects(3))
+    _, records = run(scene, Config(), seconds=20.0)
+    assert runs(records) < len(records) / 3
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_static_scene_detector_runs_less_as_lambda_rises(variant: str) -> None:
+    scene = SyntheticScene(actors=still_objects(2))
+    counts = []
+    for lam in (0.2, 0.4, 0.8):  # nats per ms; the default is worth 4 nats / 20 ms = 0.2
+        _, records = run(scene, Config(variant=variant, lambdas={"detector": lam}), seconds=10.0)
+        counts.append(runs(records))
+    assert counts[0] > counts[1] > counts[2] >= 1, counts
+
+
+def test_static_scene_detector_runs_less_as_worth_rises() -> None:
+    scene = SyntheticScene(actors=still_objects(3))
+    counts = []
+    for worth in (4.0, 8.0, 16.0):
+        _, records = run(scene, Config(worth={"detector": worth, "pose": 2.0}), seconds=10.0)
+        counts.append(runs(records))
+    assert counts[0] > counts[1] > counts[2] >= 1, counts
+
+
+# -- objects entering ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("worth", [4.0, 1000.0])
+def test_object_appearing_fires_the_hard_trigger(variant: str, worth: float) -> None:
+    """A big object (a third of the frame) appears at t = 5 s in a still scene: G1 on that frame.
+
+    With a prohibitive worth the detector would otherwise never run again after the first frame,
+    so the run on frame 150 is the trigger's."""
+    big = Actor("box", (300, 40), (320, 300), t_in=5.0, class_id=1, color=(230, 230, 40))
+    scene = SyntheticScene(actors=[*still_objects(2)[:1], big])
+    _, records = run(scene, Config(variant=variant, worth={"detector": worth, "pose": 2.0}), seconds=6.0)
+    k = int(5.0 * FPS)
+    assert not records[k - 1].decisions["detector"].g1
+    entered = records[k].decisions["detector"]
+    assert entered.g1 and entered.g1_reason == "background change"
+    assert entered.run and "detector" in records[k].ran
+    assert records[k].scene["bg_changed"]
+    assert len(track_ids(records[k])) == 2 and len(track_ids(records[k - 1])) == 1
+    if worth > 100:
+        assert runs(records[1:k]) == 0
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_object_sliding_in_fast_is_detected_within_one_frame(variant: str) -> None:
+    """A big textured object sliding in from the left edge at 600 px/s changes the background
+    (its checkerboard moves 20 px a frame) enough to fire G1 within a frame of appearing."""
+    slider = Actor(
+        "box", (-300, 100), (300, 300), velocity=(600.0, 0.0), t_in=5.0, class_id=1, color=(230, 230, 40)
+    )
+    scene = SyntheticScene(actors=[*still_objects(1), slider])
+    _, records = run(scene, Config(variant=variant, worth={"detector": 1000.0, "pose": 2.0}), seconds=6.0)
+    visible = next(r.index for r in records if len(scene.truth(r.t)) == 2)
+    window = records[visible : visible + 2]
+    assert any(r.decisions["detector"].g1 for r in window)
+    assert any("detector" in r.ran for r in window)
+    assert len(track_ids(records[visible + 1])) == 2
+
+
+def test_object_sliding_in_slowly_is_found_by_the_discovery_term() -> None:
+    """A slow slide-in changes too few pixels per frame for the hard trigger; heedful's discovery
+    term re-checks an otherwise quiet scene, so the object is tracked within a few seconds."""
+    slider = Actor(
+        "box", (-150, 150), (150, 150), velocity=(30.0, 0.0), t_in=2.0, class_id=1, color=(230, 230, 40)
+    )
+    scene = SyntheticScene(actors=[slider])
+    _, records = run(scene, Config(), seconds=8.0)
+    visible = next(r.index for r in records if len(scene.truth(r.t)) == 1)
+    found = next((r.index for r in records if len(r.tracks) == 1), None)
+    assert found is not None, "the sliding object was never detected"
+    assert (found - visible) / FPS < 3.0
+
+
+# -- motion -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_fast_object_makes_the_detector_run_more_than_a_slow_one(variant: str) -> None:
+    counts = {}
+    for speed in (5.0, 120.0):  # px/s; the object stays inside the frame for the whole run
+        mover = Actor(
+            "box", (100, 150), (80, 80), velocity=(speed, 0.3 * speed), class_id=1, color=(230, 230, 40)
+        )
+        _, records = run(SyntheticScene(actors=[mover]), Config(variant=variant), seconds=4.0)
+        assert all(track_ids(r) == {1} for r in records)
+        counts[speed] = runs(records)
+    assert counts[120.0] > counts[5.0], counts
+
+
+# -- pose -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("pose_mode", ["person", "frame"])
+def test_person_entering_triggers_pose_on_first_tracked_frame(variant: str, pose_mode: str) -> None:
+    person = Actor(
+        "person", (380, 120), (90, 220), velocity=(-20.0, 0.0), t_in=2.0, class_id=0, color=(60, 200, 60)
+    )
+    scene = SyntheticScene(actors=[*still_objects(1), person])
+    config = Config(variant=variant, pose_mode=pose_mode, worth={"detector": 4.0, "pose": 1000.0})
+    _, records = run(scene, config, seconds=4.0, pose=True)
+    first = next(r for r in records if track_ids(r, "person"))
+    assert first.t >= 2.0
+    (pid,) = track_ids(first, "person")
+    dec = first.decisions["pose"]
+    assert dec.g1 and dec.g1_reason == "person entered"
+    assert "pose" in first.ran and pid in first.pose_targets
+    if pose_mode == "person":
+        assert dec.per_target[pid]["g1"] and dec.per_target[pid]["run"]
+    # with a prohibitive worth the pose module never runs on that person again
+    later = [r for r in records if r.index > first.index]
+    assert later and not any(pid in r.pose_targets for r in later)
+
+
+def test_still_person_is_skipped_while_moving_people_are_posed() -> None:
+    scene = SyntheticScene(
+        actors=[
+            Actor("person", (60, 120), (90, 220), class_id=0, color=(200, 60, 60)),
+            Actor("person", (250, 100), (90, 220), velocity=(40.0, 0.0), class_id=0, color=(60, 200, 60)),
+            Actor("person", (330, 150), (90, 220), velocity=(-25.0, 15.0), class_id=0, color=(60, 60, 200)),
+        ]
+    )
+    _, records = run(scene, Config(), seconds=6.0, pose=True)
+    assert all(track_ids(r, "person") == {1, 2, 3} for r in records)
+    posed = Counter(t for r in records for t in r.pose_targets)
+    chosen = Counter(t for r in records for t, d in r.decisions["pose"].per_target.items() if d["run"])
+    assert posed == chosen
+    # the still person (id 1): posed on entry and refreshed now and then, far less than the others
+    assert 1 <= posed[1] <= 0.25 * min(posed[2], posed[3]), posed
+    # frames where the still person is skipped while a moving one is posed
+    assert sum(1 not in r.pose_targets and bool(r.pose_targets) for r in records) > len(records) / 3
+
+
+def test_estimated_poses_follow_the_box_between_runs() -> None:
+    person = Actor("person", (100, 120), (90, 220), velocity=(60.0, 10.0), class_id=0, color=(60, 200, 60))
+    scene = SyntheticScene(actors=[person])
+    config = Config(worth={"detector": 4.0, "pose": 1000.0})  # pose only on entry, then carried
+    _, records = run(scene, config, seconds=3.0, pose=True)
+    assert records[0].pose_targets == [1] and not records[0].poses.estimated[0]
+    ran_at = records[0].to_dict()
+    box0 = np.array(ran_at["tracks"][0]["xyxy"])
+    rel0 = (np.array(ran_at["poses"][0]["keypoints"])[:, :2] - box0[:2]) / (box0[2:] - box0[:2])
+    skipped = [r for r in records[1:] if "pose" not in r.ran]
+    assert len(skipped) == len(records) - 1
+    for r in skipped:
+        out = r.to_dict()
+        (p,) = out["poses"]
+        assert p["track_id"] == 1 and p["estimated"] is True
+        box = np.array(out["tracks"][0]["xyxy"])
+        kp = np.array(p["keypoints"])[:, :2]
+        np.testing.assert_allclose((kp - box[:2]) / (box[2:] - box[:2]), rel0, atol=0.02)
+    # the box (and with it the carried pose) really moved, following the person
+    last = skipped[-1].to_dict()
+    moved = np.array(last["poses"][0]["keypoints"])[:, :2].mean(0) - np.array(
+        ran_at["poses"][0]["keypoints"]
+    )[:, :2].mean(0)
+    assert moved[0] > 0.5 * 60.0 * skipped[-1].t
+    truth = scene.truth(skipped[-1].t).xyxy[0]
+    assert np.abs(np.array(last["tracks"][0]["xyxy"]) - truth).max() < 10.0
+
+
+# -- track lifecycle ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_skipped_frames_never_delete_tracks(variant: str) -> None:
+    slow = Actor("ball", (200, 200), (70, 70), velocity=(4.0, 2.0), class_id=32, color=(230, 230, 40))
+    scene = SyntheticScene(actors=[*still_objects(3), slow])
+    config = Config(variant=variant, lambdas={"detector": 1e3})  # 20,000 nats per run: never worth it
+    pipeline, records = run(scene, config, seconds=12.0)
+    assert runs(records) <= 3  # the first frame (G1) and at most a couple of triggers
+    assert records[0].ran == ["detector"]
+    assert all(track_ids(r) == {1, 2, 3, 4} for r in records)
+    assert pipeline.detector.calls == runs(records)  # type: ignore[attr-defined]
+    # unobserved tracks grow uncertain but live on
+    entropy = [next(t["entropy"] for t in r.tracks if t["id"] == 4) for r in records[-300:]]
+    assert entropy[-1] > entropy[0]
+    assert not any(t["observed"] for r in records[1:] if "detector" not in r.ran for t in r.tracks)
+
+
+# -- budgets --------------------------------------------------------------------------------------
+
+
+def budget_scene() -> SyntheticScene:
+    return SyntheticScene(
+        actors=[
+            Actor("cup", (60, 120), (90, 120), class_id=41, color=(200, 60, 60)),
+            Actor("person", (250, 100), (90, 220), velocity=(40.0, 0.0), class_id=0, color=(60, 200, 60)),
+            Actor("box", (400, 300), (100, 100), velocity=(-20.0, -10.0), class_id=1, color=(60, 60, 200)),
+        ]
+    )
+
+
+def detector_ms_per_s(records: list[FrameRecord]) -> float:
+    """Simulated detector compute per second of video: runs times the fixed cost."""
+    return runs(records) * DET_MS / (len(records) / FPS)
+
+
+@pytest.mark.parametrize(
+    ("spec", "target"),
+    [
+        (BudgetSpec(ms_per_s=100.0), 100.0),
+        (BudgetSpec(ms_per_s=200.0), 200.0),
+        (BudgetSpec(share=0.25), 0.25 * DET_MS * FPS),
+        (BudgetSpec(share=0.5), 0.5 * DET_MS * FPS),
+    ],
+    ids=["100ms_per_s", "200ms_per_s", "share25", "share50"],
+)
+def test_detector_budget_converges(spec: BudgetSpec, target: float) -> None:
+    _, records = run(budget_scene(), Config(budget={"detector": spec}), seconds=9.0)
+    rate = detector_ms_per_s(records[int(5 * FPS) :])  # the last 4 s, after 5 s of video
+    assert abs(rate - target) <= 0.15 * target, (rate, target)
+    lams = [r.decisions["detector"].lam for r in records]
+    assert lams[-1] != lams[0]  # lambda was adjusted, not the fixed one
+
+
+# -- records --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("pose_mode", ["person", "frame"])
+def test_both_variants_run_end_to_end_and_records_are_json(variant: str, pose_mode: str) -> None:
+    scene = SyntheticScene(
+        actors=[
+            *still_objects(2),
+            Actor("person", (250, 100), (90, 220), velocity=(40.0, 0.0), class_id=0, color=(60, 200, 60)),
+            Actor(
+                "person",
+                (500, 200),
+                (80, 200),
+                velocity=(-30.0, 0.0),
+                t_in=0.5,
+                class_id=0,
+                color=(200, 200, 200),
+            ),
+        ]
+    )
+    _, records = run(scene, Config(variant=variant, pose_mode=pose_mode), seconds=2.0, pose=True)
+    assert runs(records) >= 1 and runs(records, "pose") >= 1
+    for r in records:
+        out = json.loads(json.dumps(r.to_dict()))
+        assert {"index", "t", "ran", "decisions", "tracks", "poses"} <= set(out)
+        assert out["index"] == r.index and out["t"] == pytest.approx(r.t)
+        assert set(out["decisions"]) == {"detector", "pose"}
+        for d in out["decisions"].values():
+            assert {"g1", "gain", "cost_ms", "lambda", "reward", "run"} <= set(d)
+            assert isinstance(d["g1"], bool) and isinstance(d["run"], bool)
+        assert set(out["ran"]) == {m for m, d in out["decisions"].items() if d["run"]}
+        for t in out["tracks"]:
+            assert {"id", "xyxy", "class", "score", "relevance", "observed", "entropy"} <= set(t)
+            assert len(t["xyxy"]) == 4
+        persons = {t["id"] for t in out["tracks"] if t["class"] == "person"}
+        for p in out["poses"]:
+            assert {"track_id", "layout", "keypoints", "estimated"} <= set(p)
+            assert p["track_id"] in persons and p["layout"] == "coco17"
+            assert np.array(p["keypoints"]).shape == (17, 3)
+            assert p["estimated"] == (p["track_id"] not in r.pose_targets)
+    assert len(track_ids(records[-1], "person")) == 2
+
+
+# -- time -----------------------------------------------------------------------------------------
+
+
+def test_repeated_and_backward_timestamps_are_repaired() -> None:
+    scene = SyntheticScene(
+        actors=[*still_objects(2), Actor("person", (250, 100), (90, 220), velocity=(40.0, 0.0))]
+    )
+    pipeline = Pipeline(TruthDetector(scene), TruthPose(scene), Config())
+    raw = [k / 30 for k in (0, 1, 2, 2, 4, 5, 3, 7, 8, 8, 10, 0, 12)]
+    records = [pipeline.step(Frame(i, t, scene.render(max(t, 0.0)))) for i, t in enumerate(raw)]
+    times = np.array([r.t for r in records])
+    assert np.all(np.diff(times) > 0)
+    reasons = [rep["reason"] for rep in pipeline.timebase.repairs]
+    assert reasons == ["repeated", "backward", "repeated", "backward"]
+    assert [rep["index"] for rep in pipeline.timebase.repairs] == [3, 6, 9, 11]
+    assert all(len(r.tracks) == 3 for r in records)
