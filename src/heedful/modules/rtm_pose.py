@@ -193,7 +193,9 @@ class RtmWholeBody(PoseModule):
             return LAYOUT_BY_K[k]
         chosen = get_layout(layout)
         if chosen.num_keypoints != k:
-            raise ValueError(f"{model} outputs K={k} keypoints but layout {layout!r} has {chosen.num_keypoints}")
+            raise ValueError(
+                f"{model} outputs K={k} keypoints but layout {layout!r} has {chosen.num_keypoints}"
+            )
         return chosen
 
     def _run(self, crop: np.ndarray) -> list[np.ndarray]:
@@ -209,7 +211,9 @@ class RtmWholeBody(PoseModule):
         scale = fix_aspect_ratio(scale, self.input_size)
         img = image[:, :, ::-1] if self.channels == "bgr" else image
         crop = cv2.warpAffine(
-            np.ascontiguousarray(img), warp_matrix(center, scale, self.input_size), self.input_size,
+            np.ascontiguousarray(img),
+            warp_matrix(center, scale, self.input_size),
+            self.input_size,
             flags=cv2.INTER_LINEAR,
         )
         return crop, center, scale

@@ -1,0 +1,154 @@
+"""End to end: ``heedful run`` on real clips, its outputs, and its errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from heedful.cli import main
+from heedful.io.sinks import read_jsonl
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bikes(shared_data: Path) -> Path:
+    """The quick start's clip (data/bikes.mp4) or its twin in the shared data."""
+    local = REPO / "data" / "bikes.mp4"
+    return local if local.exists() else shared_data / "clips" / "street-cuts.mp4"
+
+
+def _shot_cuts(path: Path) -> list[int]:
+    """Frames whose whole-image colour histogram differs sharply from the previous frame's
+    (an independent cut detector: Bhattacharyya distance of 3-D colour histograms > 0.2)."""
+    cap = cv2.VideoCapture(str(path))
+    prev, cuts, i = None, [], 0
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        hist = cv2.calcHist([img], [0, 1, 2], None, [8, 8, 8], [0, 256] * 3)
+        cv2.normalize(hist, hist)
+        if prev is not None and cv2.compareHist(prev, hist, cv2.HISTCMP_BHATTACHARYYA) > 0.2:
+            cuts.append(i)
+        prev, i = hist, i + 1
+    return cuts
+
+
+@pytest.fixture(scope="module")
+def bikes_run(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> tuple[Path, Path]:
+    clip = _bikes(shared_data)
+    out = tmp_path_factory.mktemp("bikes")
+    assert main(["run", "--source", str(clip), "--out", str(out), "--video-out", "--quiet"]) == 0
+    return clip, out
+
+
+@pytest.mark.slow
+def test_run_writes_every_output(bikes_run: tuple[Path, Path]) -> None:
+    clip, out = bikes_run
+    records = read_jsonl(out / "frames.jsonl")
+    cap = cv2.VideoCapture(str(clip))
+    assert len(records) == int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    assert [r["index"] for r in records] == list(range(len(records)))
+    assert np.all(np.diff([r["t"] for r in records]) > 0)
+    first = records[0]
+    assert set(first["decisions"]) >= {"detector", "pose"}
+    assert set(first["decisions"]["detector"]) >= {"g1", "gain", "cost_ms", "lambda", "reward", "run"}
+    for rec in records:
+        for track in rec["tracks"]:
+            assert set(track) >= {"id", "xyxy", "class", "score", "relevance", "observed"}
+        for pose in rec["poses"]:
+            assert set(pose) >= {"track_id", "layout", "keypoints", "estimated"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == len(records)
+    assert summary["modules"]["detector"]["runs"] == sum("detector" in r["ran"] for r in records)
+    video = cv2.VideoCapture(str(out / "annotated.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == len(records)
+
+
+@pytest.mark.slow
+def test_detector_runs_at_every_shot_cut(bikes_run: tuple[Path, Path]) -> None:
+    clip, out = bikes_run
+    records = read_jsonl(out / "frames.jsonl")
+    cuts = _shot_cuts(clip)
+    assert len(cuts) >= 3, f"the clip should have shot cuts, found {cuts}"
+    ran = {r["index"] for r in records if "detector" in r["ran"]}
+    late = [c for c in cuts if not ({c, c + 1} & ran)]
+    assert not late, f"detector did not run within one frame of cuts {late} (cuts {cuts})"
+
+
+@pytest.mark.slow
+def test_scheduling_saves_compute_on_static_stretches(bikes_run: tuple[Path, Path]) -> None:
+    """Within shots, the detector runs on far fewer frames than an unscheduled module would."""
+    clip, out = bikes_run
+    records = read_jsonl(out / "frames.jsonl")
+    cuts = set(_shot_cuts(clip))
+    inside = [r for r in records if r["index"] not in cuts and r["index"] - 1 not in cuts and r["index"] > 1]
+    share = sum("detector" in r["ran"] for r in inside) / len(inside)
+    assert share < 0.7, f"detector ran on {share:.0%} of within-shot frames"
+    with_person = [r for r in inside if any(t["class"] == "person" for t in r["tracks"])]
+    if with_person:
+        pose_share = sum("pose" in r["ran"] for r in with_person) / len(with_person)
+        assert pose_share < 0.7, f"pose ran on {pose_share:.0%} of frames with a person"
+
+
+def test_bad_config_fails_before_work(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("scene:\n  zetta: 3\n")
+    out = tmp_path / "out"
+    code = main(["run", "--source", "missing.mp4", "--out", str(out), "--config", str(cfg)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "zetta" in err and "valid fields" in err
+    assert not (out / "frames.jsonl").exists()
+
+
+@pytest.mark.parametrize(
+    "field, value, words",
+    [("lambdas", "{detector: -1}", ["lambdas.detector", "-1"]), ("scene", "{epsilon: 2}", ["epsilon", "2"])],
+)
+def test_out_of_range_config_names_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], field: str, value: str, words: list[str]
+) -> None:
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"{field}: {value}\n")
+    assert main(["run", "--source", "x.mp4", "--out", str(tmp_path / "o"), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert all(w in err for w in words), err
+
+
+def test_missing_source_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--source", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "o")]) == 2
+    assert "nope.mp4" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_stop_mid_file_keeps_a_valid_log(tmp_path: Path, shared_data: Path, sig: signal.Signals) -> None:
+    out = tmp_path / "out"
+    clip = shared_data / "clips" / "one-by-one-person.mp4"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "heedful.cli", "run", "--source", str(clip), "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = out / "frames.jsonl"
+    deadline = time.time() + 60
+    while time.time() < deadline and (not log.exists() or log.stat().st_size < 20000):
+        time.sleep(0.1)
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    lines = log.read_bytes().split(b"\n")
+    whole = [json.loads(line) for line in lines[:-1]]
+    assert len(whole) > 5
+    assert [r["index"] for r in whole] == list(range(len(whole)))
+    if sig != signal.SIGKILL:
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["frames"] == len(whole)
+        assert summary["stopped_by"].startswith(("interrupted", "terminated"))
