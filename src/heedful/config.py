@@ -168,10 +168,8 @@ def _build(cls: type, data: Any, path: str) -> Any:
     kwargs = {key: _value(hints[key], value, f"{path}.{key}" if path else key) for key, value in data.items()}
     try:
         return cls(**kwargs)
-    except ConfigError:
-        raise
-    except (ValueError, TypeError) as exc:
-        raise ConfigError(f"{path or 'config'}: {exc}") from exc
+    except (ValueError, TypeError) as exc:  # ConfigError included: say where in the file it was
+        raise ConfigError(f"{path}: {exc}" if path else str(exc)) from exc
 
 
 def _value(hint: Any, value: Any, path: str) -> Any:

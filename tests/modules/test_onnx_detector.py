@@ -185,7 +185,8 @@ def test_cost_estimate_updates(shared_data: Path, frames: dict[str, np.ndarray])
     det = OnnxDetector(shared_data / "models" / "FastestDet.onnx", prior_ms=123.0)
     assert det.cost_ms == 123.0 and det.cost.count == 0
     frame = Frame(0, 0.0, frames["person"])
-    det(frame)  # warm-up run, not counted
+    for _ in range(det.cost.warmup):  # warm-up runs, not counted
+        det(frame)
     assert det.cost.count == 0
     det(frame)
     det(frame)

@@ -24,16 +24,19 @@ class MissingDependencyError(ImportError):
     """An optional backend is not installed; the message gives the exact command to fix it."""
 
 
-def require(module: str, extra: str) -> None:
-    """Import ``module`` or raise a :class:`MissingDependencyError` naming the pip extra."""
+def require(module: str, extra: str, command: str | None = None) -> None:
+    """Import ``module`` or raise a :class:`MissingDependencyError` naming the pip extra.
+
+    ``command`` replaces the default ``pip install 'heedful[EXTRA]'`` in the message, for extras
+    that a plain pip install cannot set up (``bash scripts/install-extras.sh yolo``).
+    """
     import importlib
 
     try:
         importlib.import_module(module)
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise MissingDependencyError(
-            f"this backend needs the '{module}' package: pip install 'heedful[{extra}]'"
-        ) from exc
+        fix = command or f"pip install 'heedful[{extra}]'"
+        raise MissingDependencyError(f"this backend needs the '{module}' package: {fix}") from exc
 
 
 @dataclass

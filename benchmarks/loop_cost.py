@@ -1,0 +1,194 @@
+"""The scheduling loop's own cost per frame, without model inference (docs/loop_cost.md).
+
+    python benchmarks/loop_cost.py [--frames 300] [--warmup 20] [--repeats 3] [--out docs]
+
+Each case runs :class:`heedful.pipeline.Pipeline` on a 640x480 synthetic scene with 1, 5 or 20
+moving actors (half of them people) and the truth modules (:class:`TruthDetector`,
+:class:`TruthPose`), whose inference is trivial and is excluded anyway: the figure reported is
+``FrameRecord.scheduler_ms``, the step's time less the time spent inside module calls (scene
+analysis, tracker predict and update, relevance, rewards, selector, pose carrying, budgets).
+``step_ms`` is the same measured from outside ``step`` (it also holds building the record's
+track list). Frames are rendered before they are timed. The loop is single-threaded Python and
+numpy; OpenCV's own threads are left at their default.
+
+Writes ``<out>/loop_cost.json`` (per case: mean, p50, p99 ms per frame, plus machine info) and
+``<out>/loop_cost.md`` (a table). Target: mean < 2 ms, p99 < 5 ms per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from heedful.config import Config
+from heedful.pipeline import Pipeline
+from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
+from heedful.types import Frame
+
+TARGET_MEAN_MS = 2.0
+TARGET_P99_MS = 5.0
+TRACK_COUNTS = (1, 5, 20)
+VARIANTS = ("heedful", "paper")
+
+
+def scene_with(n: int, seed: int = 0) -> SyntheticScene:
+    """``n`` actors on a 5 x 4 grid of 128 x 120 px cells, each drifting slowly inside its cell
+    (so the track count stays ``n``); even-numbered actors are people."""
+    rng = np.random.default_rng(seed)
+    actors = []
+    for i in range(n):
+        col, row = i % 5, i // 5
+        person = i % 2 == 0
+        size = (44.0, 100.0) if person else (60.0, 60.0)
+        x0 = col * 128 + 8 + rng.uniform(0, 8)
+        y0 = row * 120 + 6 + rng.uniform(0, 6)
+        speed = rng.uniform(6.0, 9.0)  # px/s: about 70 px over the 11 s run, inside the cell
+        angle = rng.uniform(0.0, 0.5 * np.pi)
+        velocity = (speed * np.cos(angle), speed * np.sin(angle) * 0.1)
+        color = tuple(int(c) for c in rng.integers(40, 230, size=3))
+        actors.append(
+            Actor(
+                "person" if person else "box",
+                (x0, y0),
+                size,
+                velocity=velocity,
+                color=color,  # type: ignore[arg-type]
+                class_id=0 if person else 1,
+            )
+        )
+    return SyntheticScene(640, 480, 30.0, actors)
+
+
+def run_case(n: int, variant: str, frames: int, warmup: int) -> dict:
+    scene = scene_with(n)
+    pipeline = Pipeline(TruthDetector(scene), TruthPose(scene), Config(variant=variant))
+    total = warmup + frames
+    images = [scene.render(i / scene.fps) for i in range(total)]
+    sched, step, tracks, det_runs, pose_crops = [], [], [], 0, 0
+    for i, image in enumerate(images):
+        frame = Frame(i, i / scene.fps, image, "synthetic")
+        start = time.perf_counter()
+        record = pipeline.step(frame)
+        outer = (time.perf_counter() - start) * 1000.0 - sum(record.module_ms.values())
+        if i < warmup:
+            continue
+        sched.append(record.scheduler_ms)
+        step.append(outer)
+        tracks.append(len(record.tracks))
+        det_runs += "detector" in record.ran
+        pose_crops += len(record.pose_targets)
+    s, o = np.array(sched), np.array(step)
+    return {
+        "tracks": n,
+        "variant": variant,
+        "frames": frames,
+        "mean_tracks": float(np.mean(tracks)),
+        "detector_runs": det_runs,
+        "pose_crops": pose_crops,
+        "scheduler_ms": {
+            "mean": float(s.mean()),
+            "p50": float(np.percentile(s, 50)),
+            "p99": float(np.percentile(s, 99)),
+            "max": float(s.max()),
+        },
+        "step_ms": {"mean": float(o.mean()), "p50": float(np.percentile(o, 50)), "p99": float(np.percentile(o, 99))},
+    }
+
+
+def machine_info() -> dict:
+    try:
+        load = list(os.getloadavg())
+    except OSError:  # pragma: no cover - not on every platform
+        load = None
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "python": sys.version.split()[0],
+        "cpu_count": os.cpu_count(),
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "opencv_threads": cv2.getNumThreads(),
+        "load_average_at_start": load,
+    }
+
+
+def best_of(results: list[dict]) -> dict:
+    """Of repeated runs of one case, the one with the lowest mean (least disturbed by other load)."""
+    return min(results, key=lambda r: r["scheduler_ms"]["mean"])
+
+
+def markdown(report: dict) -> str:
+    m = report["machine"]
+    lines = [
+        "# Loop cost per frame (no model inference)",
+        "",
+        "`python benchmarks/loop_cost.py` — `FrameRecord.scheduler_ms` (the step less the time inside",
+        f"module calls) on a 640x480 synthetic scene, {report['frames']} frames after {report['warmup']} warm-up",
+        f"frames, best of {report['repeats']} runs per case; half the actors are people, all drift slowly.",
+        f"Target: mean < {TARGET_MEAN_MS:g} ms, p99 < {TARGET_P99_MS:g} ms.",
+        "",
+        "| variant | tracks | mean ms | p50 ms | p99 ms | step mean ms | step p99 ms | detector runs | pose crops | target met |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for c in report["cases"]:
+        s, o = c["scheduler_ms"], c["step_ms"]
+        ok = s["mean"] < TARGET_MEAN_MS and s["p99"] < TARGET_P99_MS
+        lines.append(
+            f"| {c['variant']} | {c['tracks']} | {s['mean']:.3f} | {s['p50']:.3f} | {s['p99']:.3f} | "
+            f"{o['mean']:.3f} | {o['p99']:.3f} | {c['detector_runs']} | {c['pose_crops']} | {'yes' if ok else 'no'} |"
+        )
+    load = m["load_average_at_start"]
+    lines += [
+        "",
+        "`step` is measured around `Pipeline.step` from outside, less module time (it also holds",
+        "building the record's track list).",
+        "",
+        f"Machine: {m['platform']}, {m['processor']}, {m['cpu_count']} CPUs, Python {m['python']}, "
+        f"numpy {m['numpy']}, OpenCV {m['opencv']} ({m['opencv_threads']} threads)"
+        + (f", load average {load[0]:.1f} at start." if load else "."),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--warmup", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3, help="runs per case; the least disturbed is kept")
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs")
+    args = ap.parse_args(argv)
+    report = {
+        "frames": args.frames,
+        "warmup": args.warmup,
+        "repeats": args.repeats,
+        "machine": machine_info(),
+        "cases": [],
+    }
+    for variant in VARIANTS:
+        for n in TRACK_COUNTS:
+            case = best_of([run_case(n, variant, args.frames, args.warmup) for _ in range(args.repeats)])
+            report["cases"].append(case)
+            s = case["scheduler_ms"]
+            print(
+                f"{variant:8s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}  p99 {s['p99']:.3f}"
+                f"  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']}, pose crops {case['pose_crops']})"
+            )
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "loop_cost.json").write_text(json.dumps(report, indent=2) + "\n")
+    (args.out / "loop_cost.md").write_text(markdown(report))
+    met = all(c["scheduler_ms"]["mean"] < TARGET_MEAN_MS and c["scheduler_ms"]["p99"] < TARGET_P99_MS for c in report["cases"])
+    print(f"target {'met' if met else 'missed'}; wrote {args.out / 'loop_cost.json'} and {args.out / 'loop_cost.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
