@@ -5,7 +5,7 @@ detector), ``yolox`` / ``picodet`` / ``fastestdet`` (the ONNX files in the model
 ``onnx:PATH`` (any YOLOX/PicoDet/FastestDet-layout ONNX file), ``mediapipe`` (BlazePose person
 detector, pip only), ``yolo:MODEL`` (ultralytics, ``heedful[yolo]``).
 Pose names: ``wholebody`` (MediaPipe Holistic mapped to COCO-WholeBody-133), ``body`` (MediaPipe
-Pose mapped to COCO-17), ``rtm:DET_ONNX,POSE_ONNX`` or ``rtm:POSE_ONNX`` (rtmlib, ``heedful[rtm]``),
+Pose mapped to COCO-17), ``rtm:POSE_ONNX`` (an rtmlib RTMW/DWPose/RTMPose ONNX file, ``heedful[rtm]``),
 ``none``.
 """
 
