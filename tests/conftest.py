@@ -12,5 +12,7 @@ def shared_data() -> Path:
     """The shared data folder; tests that need it are skipped with the reason when it is absent."""
     root = data_root()
     if root is None:
-        pytest.skip("shared data folder not found: set HEEDFUL_DATA to the folder holding clips/, gt/, models/")
+        pytest.skip(
+            "shared data folder not found: set HEEDFUL_DATA to the folder holding clips/, gt/, models/"
+        )
     return root

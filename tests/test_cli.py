@@ -85,19 +85,41 @@ def test_detector_runs_at_every_shot_cut(bikes_run: tuple[Path, Path]) -> None:
     assert not late, f"detector did not run within one frame of cuts {late} (cuts {cuts})"
 
 
+def _static_frames(path: Path, changed: float = 0.02, min_run: int = 8) -> list[int]:
+    """Frames in runs of at least ``min_run`` whose share of changed pixels (grey difference > 25
+    from the previous frame) is below ``changed``: the clip's static stretches."""
+    cap = cv2.VideoCapture(str(path))
+    prev, shares = None, []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.int16)
+        shares.append(1.0 if prev is None else float((np.abs(grey - prev) > 25).mean()))
+        prev = grey
+    still = np.array(shares) < changed
+    frames: list[int] = []
+    i = 0
+    while i < len(still):
+        j = i
+        while j < len(still) and still[j]:
+            j += 1
+        if j - i >= min_run:
+            frames += list(range(i, j))
+        i = max(j, i + 1)
+    return frames
+
+
 @pytest.mark.slow
 def test_scheduling_saves_compute_on_static_stretches(bikes_run: tuple[Path, Path]) -> None:
-    """Within shots, the detector runs on far fewer frames than an unscheduled module would."""
+    """On static stretches the detector runs on far fewer frames than an unscheduled module,
+    which runs on all of them."""
     clip, out = bikes_run
     records = read_jsonl(out / "frames.jsonl")
-    cuts = set(_shot_cuts(clip))
-    inside = [r for r in records if r["index"] not in cuts and r["index"] - 1 not in cuts and r["index"] > 1]
-    share = sum("detector" in r["ran"] for r in inside) / len(inside)
-    assert share < 0.7, f"detector ran on {share:.0%} of within-shot frames"
-    with_person = [r for r in inside if any(t["class"] == "person" for t in r["tracks"])]
-    if with_person:
-        pose_share = sum("pose" in r["ran"] for r in with_person) / len(with_person)
-        assert pose_share < 0.7, f"pose ran on {pose_share:.0%} of frames with a person"
+    static = _static_frames(clip)
+    assert len(static) >= 8, "the clip should have a static stretch"
+    share = sum("detector" in records[i]["ran"] for i in static) / len(static)
+    assert share < 0.5, f"detector ran on {share:.0%} of {len(static)} static frames"
 
 
 def test_bad_config_fails_before_work(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

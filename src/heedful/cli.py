@@ -37,7 +37,9 @@ def _budget(text: str, flag: str) -> dict[str, float]:
             return {"share": float(text[:-1]) / 100.0}
         return {"ms_per_s": float(text)}
     except ValueError:
-        raise SystemExit(f"{flag} must be ms per second (e.g. 25) or a share (e.g. 30%), got {text!r}") from None
+        raise SystemExit(
+            f"{flag} must be ms per second (e.g. 25) or a share (e.g. 30%), got {text!r}"
+        ) from None
 
 
 def _build_config(data: dict[str, Any]) -> Any:
@@ -56,9 +58,17 @@ def _build_config(data: dict[str, Any]) -> Any:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--detector", default="auto", help="auto | yolox | picodet | fastestdet | onnx:PATH | mediapipe | yolo:MODEL")
+    p.add_argument(
+        "--detector",
+        default="auto",
+        help="auto | yolox | picodet | fastestdet | onnx:PATH | mediapipe | yolo:MODEL",
+    )
     p.add_argument("--pose", default="wholebody", help="wholebody | body | rtm:PATH | none")
-    p.add_argument("--models-dir", default=None, help="folder with the COCO ONNX models (default: $HEEDFUL_MODELS or ../shared/data/models)")
+    p.add_argument(
+        "--models-dir",
+        default=None,
+        help="folder with the COCO ONNX models (default: $HEEDFUL_MODELS or ../shared/data/models)",
+    )
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -92,7 +102,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     pipeline = Pipeline(detector, pose, config)
     with source:
         summary = run_source(
-            pipeline, source, out, video_out=args.video_out, max_frames=args.max_frames, progress=not args.quiet
+            pipeline,
+            source,
+            out,
+            video_out=args.video_out,
+            max_frames=args.max_frames,
+            progress=not args.quiet,
         )
     mods = ", ".join(f"{k} {v['runs']}/{summary['frames']} frames" for k, v in summary["modules"].items())
     print(f"heedful: {summary['frames']} frames ({summary['stopped_by']}); ran {mods}; outputs in {out}")

@@ -43,7 +43,7 @@ class MotionNoise:
     """Process-noise scale of a track whose patch is moving / stationary (docs/motion-noise.md)."""
 
     moving_scale: float = 2.0
-    still_scale: float = 0.1
+    still_scale: float = 0.02
 
     def __post_init__(self) -> None:
         _positive(self, "moving_scale", "still_scale")

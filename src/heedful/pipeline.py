@@ -106,6 +106,7 @@ class Pipeline:
         }
         self._last_det_t: float | None = None
         self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
+        self._new_object_info: dict[tuple[int, int], float] = {}  # frame size -> nats of a new object
         self._last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._persons_at_last_pose: set[int] = set()
 
@@ -177,25 +178,32 @@ class Pipeline:
         )
         rel = np.array([self.relevance.get(int(i), 1.0) for i in tr.ids])
         _, hph, r = kalman.project(tr.mean, tr.prior_cov, cfg.tracker.kalman)
+        terms: dict[str, float] = {}
         if cfg.variant == "paper":
-            gain = float(det_rewards.gain_paper(hph, r, rel).sum())
-        else:
-            gain = float(det_rewards.gain_mutual_information(hph, r, rel).sum())
-            gain += self._discovery_gain(frame, analysis, dt)
+            terms["tracks"] = float(det_rewards.gain_paper(hph, r, rel).sum())
+        else:  # weighted by the chance the track is real: its last detection score (docs/rewards.md)
+            terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
+            terms["discovery"] = self._discovery_gain(frame, analysis, dt)
+        gain = sum(terms.values())
         cost = self.detector.cost_ms
         lam = self.lams["detector"]
         rho = reward(gain, lam, cost)
-        return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1))
+        return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
 
     def _discovery_gain(self, frame: Frame, analysis, dt: float | None) -> float:  # type: ignore[no-untyped-def]
         p = self.config.detection
         if dt is not None:
-            rate = det_rewards.arrival_rate(analysis.bg_cr, p.discovery_rate_hz, p.change_rate_hz, p.reference_cr)
+            rate = det_rewards.arrival_rate(
+                analysis.bg_cr, p.discovery_rate_hz, p.change_rate_hz, p.reference_cr
+            )
             self._expected_arrivals += rate * dt
-        frac = p.typical_box_fraction
-        box = np.array([[0.0, 0.0, frac * frame.width, frac * frame.height, 0, 0, 0, 0]])
-        r_typ = kalman.measurement_noise(box, self.config.tracker.kalman)[0]
-        info = det_rewards.new_object_information(frame.width, frame.height, r_typ)
+        info = self._new_object_info.get((frame.width, frame.height))
+        if info is None:  # depends on the frame size only: computed once per size
+            frac = p.typical_box_fraction
+            box = np.array([[0.0, 0.0, frac * frame.width, frac * frame.height, 0, 0, 0, 0]])
+            r_typ = kalman.measurement_noise(box, self.config.tracker.kalman)[0]
+            info = det_rewards.new_object_information(frame.width, frame.height, r_typ)
+            self._new_object_info[(frame.width, frame.height)] = info
         return det_rewards.discovery_gain(self._expected_arrivals, info, p.new_object_relevance)
 
     # -- pose -------------------------------------------------------------------------------
@@ -265,23 +273,27 @@ class Pipeline:
         produced = np.ones((n, k), bool) if default_produced is None else np.tile(default_produced, (n, 1))
         s_hat = np.full((n, k), pp.prior_confidence)
         held_var = np.full((n, k), np.inf)
-        for row, tid in enumerate(tr.ids[idx].tolist()):
-            memo = self.memory.get(tid)
-            if memo is None:
-                continue
-            produced[row] = memo.produced
-            s_hat[row] = pose_rewards.extrapolate_confidence(
-                memo.conf_last, memo.conf_prev, memo.t_last, memo.t_prev, t, pp.confidence_eps
+        # the people posed before: their memos, batched (one array op per term, not per person)
+        person_ids = tr.ids[idx].tolist()
+        memos = [self.memory.get(tid) for tid in person_ids]
+        have = [row for row, memo in enumerate(memos) if memo is not None]
+        if have:
+            rows = np.array(have)
+            held = [memos[row] for row in have]
+            produced[rows] = np.stack([memo.produced for memo in held])  # type: ignore[union-attr]
+            s_hat[rows] = self.memory.extrapolated_confidence(held, t, pp.confidence_eps)  # type: ignore[arg-type]
+            t_last = np.array([memo.t_last for memo in held])  # type: ignore[union-attr]
+            tau = np.maximum(t - t_last, 0.0)
+            drift = np.array(
+                [pp.drift_moving if moving.get(person_ids[row], True) else pp.drift_still for row in have]
             )
-            tau = max(t - memo.t_last, 0.0)
-            drift = pp.drift_moving if moving.get(tid, True) else pp.drift_still
-            scale = float(np.sqrt(w[row] * h[row]))
-            box_var = 0.5 * (tr.cov[idx[row], 0, 0] + tr.cov[idx[row], 1, 1])
-            held_var[row] = pose_rewards.held_variance(
-                memo.sigma_last[None],
-                np.array([box_var - memo.box_var_at_run]),
-                np.array([(drift * scale) ** 2 * tau]),
-            )[0]
+            scale = np.sqrt(w[rows] * h[rows])
+            box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
+            held_var[rows] = pose_rewards.held_variance(
+                np.stack([memo.sigma_last for memo in held]),  # type: ignore[union-attr]
+                box_var - np.array([memo.box_var_at_run for memo in held]),  # type: ignore[union-attr]
+                (drift * scale) ** 2 * tau,
+            )
         base = pose_rewards.sigma_base(layout.sigma_array, w, h)
         box_ent = pose_rewards.box_entropy(w, h, sw, sh)
         if cfg.variant == "paper":
@@ -295,47 +307,48 @@ class Pipeline:
         tr, pp = self.tracker, self.config.pose
         ms = 0.0
         fresh: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        xyxy = tr.xyxy  # computed once: the property converts every track's state
+        row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
         if targets:
-            rows = np.array([tr.index_of(tid) for tid in targets])
-            boxes = tr.xyxy[rows]
+            rows = np.array([row_of[tid] for tid in targets])
+            boxes = xyxy[rows]
             t_run = self.clock()
             out = self.pose(frame, boxes, np.array(targets))
             ms = (self.clock() - t_run) * 1000.0
+            w, h = np.maximum(tr.mean[rows, 2], 1.0), np.maximum(tr.mean[rows, 3], 1.0)
+            base = pose_rewards.sigma_base(self.pose.layout.sigma_array, w, h)
+            s = np.clip(out.confidence, pp.confidence_eps, 1 - pp.confidence_eps)
+            floor = pp.sigma_floor_px if self.config.variant == "heedful" else 0.0
+            sigmas = pose_rewards.keypoint_sigma(s, base, floor)
+            box_vars = (0.5 * (tr.cov[rows, 0, 0] + tr.cov[rows, 1, 1])).tolist()
             for i, tid in enumerate(targets):
-                row = rows[i]
-                w, h = max(tr.mean[row, 2], 1.0), max(tr.mean[row, 3], 1.0)
-                base = pose_rewards.sigma_base(self.pose.layout.sigma_array, np.array([w]), np.array([h]))[0]
                 conf = out.confidence[i]
-                s = np.clip(conf, pp.confidence_eps, 1 - pp.confidence_eps)
-                floor = pp.sigma_floor_px if self.config.variant == "heedful" else 0.0
-                sigma = pose_rewards.keypoint_sigma(s, base, floor)
-                box_var = 0.5 * (tr.cov[row, 0, 0] + tr.cov[row, 1, 1])
-                self.memory.record(tid, out.xy[i], conf, boxes[i], t, sigma, box_var)
+                self.memory.record(tid, out.xy[i], conf, boxes[i], t, sigmas[i], box_vars[i])
                 fresh[tid] = (out.xy[i], conf)
             produced = int((out.confidence > 0).sum(axis=1).max(initial=0))
             if self._pose_lambda_pending and produced and "pose" not in self.budgets:
                 self.lams["pose"] = self.config.lam("pose", self.pose.cost.prior_ms, produced)
                 self._pose_lambda_pending = False
         idx = self._person_index()
-        xy, conf, boxes, ids, est = [], [], [], [], []
-        for row in idx:
-            tid = int(tr.ids[row])
-            if tid in fresh:
-                p_xy, p_conf, e = fresh[tid][0], fresh[tid][1], False
-            elif tid in self.memory:
-                p_xy, p_conf = self.memory.estimate(tid, tr.xyxy[row], t, pp.confidence_eps)
-                e = True
-            else:
-                continue
-            xy.append(p_xy)
-            conf.append(p_conf)
-            boxes.append(tr.xyxy[row])
-            ids.append(tid)
-            est.append(e)
+        person_ids = tr.ids[idx].tolist()
+        carried = [tid for tid in person_ids if tid not in fresh and tid in self.memory]
+        if carried:  # poses of the people not run on, carried with their boxes in one batch
+            c_xy, c_conf = self.memory.estimate_many(
+                carried, xyxy[[row_of[tid] for tid in carried]], t, pp.confidence_eps
+            )
+            carried_poses = {tid: (c_xy[i], c_conf[i]) for i, tid in enumerate(carried)}
+        else:
+            carried_poses = {}
+        ids = [tid for tid in person_ids if tid in fresh or tid in carried_poses]
         layout = self.pose.layout
         if not ids:
             return Poses.empty(layout), ms
-        poses = Poses(np.stack(xy), np.stack(conf), layout, np.stack(boxes), np.array(ids), np.array(est))
+        pairs = [fresh[tid] if tid in fresh else carried_poses[tid] for tid in ids]
+        xy = np.stack([p[0] for p in pairs])
+        conf = np.stack([p[1] for p in pairs])
+        est = np.array([tid not in fresh for tid in ids])
+        boxes = xyxy[[row_of[tid] for tid in ids]]
+        poses = Poses(xy, conf, layout, boxes, np.array(ids), est)
         self._last_poses = {tid: (poses.xy[i], poses.confidence[i]) for i, tid in enumerate(ids)}
         return poses, ms
 
@@ -378,17 +391,28 @@ class Pipeline:
 
     def _track_dicts(self) -> list[dict]:
         tr = self.tracker
-        ent = kalman.entropy(tr.cov) if len(tr) else np.zeros(0)
+        if not len(tr):
+            return []
+        ent = kalman.entropy(tr.cov).tolist()
+        boxes = np.round(tr.xyxy, 2).tolist()
         return [
             {
-                "id": int(tr.ids[i]),
-                "xyxy": np.round(tr.xyxy[i], 2).tolist(),
-                "class": str(tr.class_name[i]),
-                "class_id": int(tr.class_id[i]),
-                "score": round(float(tr.score[i]), 4),
-                "relevance": round(float(self.relevance.get(int(tr.ids[i]), 1.0)), 4),
-                "observed": bool(tr.observed[i]),
-                "entropy": round(float(ent[i]), 3),
+                "id": tid,
+                "xyxy": box,
+                "class": str(name),
+                "class_id": cid,
+                "score": round(score, 4),
+                "relevance": round(float(self.relevance.get(tid, 1.0)), 4),
+                "observed": observed,
+                "entropy": round(e, 3),
             }
-            for i in range(len(tr))
+            for tid, box, name, cid, score, observed, e in zip(
+                tr.ids.tolist(),
+                boxes,
+                tr.class_name,
+                tr.class_id.tolist(),
+                tr.score.tolist(),
+                tr.observed.tolist(),
+                ent,
+            )  # fmt: skip
         ]

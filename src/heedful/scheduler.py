@@ -29,6 +29,7 @@ class Decision:
     reward: float
     run: bool
     per_target: dict[int, dict] = field(default_factory=dict)
+    terms: dict[str, float] = field(default_factory=dict)  # the gain's parts, e.g. tracks / discovery
 
     def to_dict(self) -> dict:
         out = {
@@ -40,6 +41,8 @@ class Decision:
             "reward": self.reward,
             "run": self.run,
         }
+        if self.terms:
+            out["terms"] = self.terms
         if self.per_target:
             out["targets"] = {str(k): v for k, v in self.per_target.items()}
         return out

@@ -69,7 +69,9 @@ class SyntheticScene:
             names.append(a.class_name)
         if not boxes:
             return Detections.empty()
-        return Detections(np.array(boxes), np.full(len(boxes), 0.9), np.array(ids), np.array(names, dtype=object))
+        return Detections(
+            np.array(boxes), np.full(len(boxes), 0.9), np.array(ids), np.array(names, dtype=object)
+        )
 
     def render(self, t: float) -> np.ndarray:
         image = self.background.copy()
@@ -138,7 +140,9 @@ class TruthPose(PoseModule):
 
     backend = "synthetic:truth"
 
-    def __init__(self, scene: SyntheticScene, layout: KeypointLayout = COCO17, prior_ms: float = 40.0) -> None:
+    def __init__(
+        self, scene: SyntheticScene, layout: KeypointLayout = COCO17, prior_ms: float = 40.0
+    ) -> None:
         super().__init__(prior_ms=prior_ms, warmup=0)
         self.cost.fixed = True
         self.scene = scene

@@ -3,7 +3,7 @@
 Detector names: ``auto`` (the COCO detector when a model is found, else the embedded person
 detector), ``yolox`` / ``picodet`` / ``fastestdet`` (the ONNX files in the models directory),
 ``onnx:PATH`` (any YOLOX/PicoDet/FastestDet-layout ONNX file), ``mediapipe`` (BlazePose person
-detector, pip only), ``yolo:MODEL`` (ultralytics, ``heedful[yolo]``).
+detector, pip only), ``yolo:MODEL`` (ultralytics, ``bash scripts/install-extras.sh yolo``).
 Pose names: ``wholebody`` (MediaPipe Holistic mapped to COCO-WholeBody-133), ``body`` (MediaPipe
 Pose mapped to COCO-17), ``rtm:POSE_ONNX`` (an rtmlib RTMW/DWPose/RTMPose ONNX file, ``heedful[rtm]``),
 ``none``.

@@ -18,8 +18,9 @@ Before ultralytics is first imported the adapter sets (unless already set):
 * ``YOLO_AUTOINSTALL=false``: its ``check_requirements`` only warns about a missing package
   instead of running ``pip install`` at run time (which could bring in ``opencv-python``).
 
-Set them differently in the environment to override. They have no effect if ultralytics was
-imported before this module. ultralytics also sets ``OMP_NUM_THREADS=1`` on import when unset;
+Set them differently in the environment to override. Both are read when ultralytics is imported;
+if it was imported before this module, only auto-install is still turned off (in
+``ultralytics.utils.checks``). ultralytics also sets ``OMP_NUM_THREADS=1`` on import when unset;
 the adapter removes it again so that it does not leak into child processes (torch's CPU thread
 count is set by ultralytics on the first prediction anyway: ``min(8, cpu_count - 1)``).
 """
@@ -39,6 +40,7 @@ from heedful.types import Detections
 INSTALL_COMMAND = "bash scripts/install-extras.sh yolo"
 _REMOTE_PREFIXES = ("http://", "https://", "ul://", "gs://", "s3://")
 _YAML_SUFFIXES = (".yaml", ".yml")
+_TRUE = {"1", "true", "yes", "on", "y", "t"}  # ultralytics.utils.env_bool
 
 
 def _import_yolo() -> Any:
@@ -49,10 +51,13 @@ def _import_yolo() -> Any:
     omp_unset = "OMP_NUM_THREADS" not in os.environ
     try:
         require("ultralytics", "yolo", command=INSTALL_COMMAND)
+        import ultralytics.utils.checks as checks
         from ultralytics import YOLO
     finally:
         if omp_unset:
             os.environ.pop("OMP_NUM_THREADS", None)
+    if os.environ["YOLO_AUTOINSTALL"].strip().lower() not in _TRUE:
+        checks.AUTOINSTALL = False  # read at import: force it if ultralytics was imported before us
     return YOLO
 
 

@@ -35,11 +35,16 @@ def change_ratio(delta_l: np.ndarray, zeta: float, mask: np.ndarray | None = Non
 
 def box_change_ratios(delta_l: np.ndarray, boxes: np.ndarray, zeta: float) -> np.ndarray:
     """CR of each ``xyxy`` box (in ``delta_l`` pixels) via an integral image: O(1) per box."""
+    return changed_box_ratios(delta_l > zeta, boxes)
+
+
+def changed_box_ratios(above: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """:func:`box_change_ratios` from the thresholded (H, W) bool map ``above`` = Delta L > zeta."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if not len(boxes):
         return np.zeros(0)
-    h, w = delta_l.shape
-    integral = cv2.integral((delta_l > zeta).astype(np.uint8))
+    h, w = above.shape
+    integral = cv2.integral(above.view(np.uint8))
     x1 = np.clip(np.floor(boxes[:, 0]), 0, w).astype(int)
     y1 = np.clip(np.floor(boxes[:, 1]), 0, h).astype(int)
     x2 = np.clip(np.ceil(boxes[:, 2]), 0, w).astype(int)
@@ -51,11 +56,28 @@ def box_change_ratios(delta_l: np.ndarray, boxes: np.ndarray, zeta: float) -> np
 
 def histograms(image: np.ndarray, bins: int = 32, mask: np.ndarray | None = None) -> np.ndarray:
     """(3, bins) per-channel histograms of a uint8 RGB image, each normalised to sum 1."""
-    m = None if mask is None else mask.astype(np.uint8)
+    return histograms_u8(image, bins, None if mask is None else mask.astype(np.uint8))
+
+
+def histograms_u8(image: np.ndarray, bins: int = 32, mask: np.ndarray | None = None) -> np.ndarray:
+    """:func:`histograms` with ``mask`` already uint8 (or None), as OpenCV takes it."""
+    return normalize_counts(histogram_counts(image, bins, mask))
+
+
+def histogram_counts(image: np.ndarray, bins: int = 32, mask: np.ndarray | None = None) -> np.ndarray:
+    """(3, bins) per-channel pixel counts (float64, exact integers) of a uint8 RGB image, under an
+    optional uint8 ``mask``; counts of disjoint regions add and subtract exactly."""
     image = np.ascontiguousarray(image)
-    out = np.stack([cv2.calcHist([image], [c], m, [bins], [0, 256])[:, 0] for c in range(3)]).astype(np.float64)
-    total = out.sum(axis=1, keepdims=True)
-    return np.divide(out, total, out=np.zeros_like(out), where=total > 0)
+    mask = None if mask is None else np.ascontiguousarray(mask)
+    return np.stack([cv2.calcHist([image], [c], mask, [bins], [0, 256])[:, 0] for c in range(3)]).astype(
+        np.float64
+    )
+
+
+def normalize_counts(counts: np.ndarray) -> np.ndarray:
+    """Each row of ``counts`` divided by its sum (a row summing to 0 stays 0)."""
+    total = counts.sum(axis=1, keepdims=True)
+    return np.divide(counts, total, out=np.zeros_like(counts), where=total > 0)
 
 
 def chi_square(p: np.ndarray, q: np.ndarray) -> float:

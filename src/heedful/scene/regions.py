@@ -11,12 +11,23 @@ are scaled alike), which keeps it near a millisecond per frame; see docs/scene-a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from heedful.scene.change import box_change_ratios, change_ratio, chi_square, histograms, luminance_diff
+from heedful.scene.change import (
+    changed_box_ratios,
+    chi_square,
+    histogram_counts,
+    luminance_diff,
+    normalize_counts,
+)
+
+# Above this share of the frame, the foreground's bounding rectangle is not worth subtracting:
+# the background histograms are counted under the mask directly.
+FOREGROUND_SUBTRACT_MAX = 0.6
 
 
 @dataclass(frozen=True)
@@ -60,6 +71,7 @@ class SceneAnalyzer:
     def __init__(self, params: SceneParams | None = None) -> None:
         self.params = params or SceneParams()
         self._prev: np.ndarray | None = None
+        self._prev_counts: np.ndarray | None = None  # unmasked histogram counts of ``_prev``, if known
 
     def _small(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         width = self.params.analysis_width
@@ -75,23 +87,44 @@ class SceneAnalyzer:
         small, scale = self._small(image)
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) * scale
         prev, self._prev = self._prev, small
+        prev_counts, self._prev_counts = self._prev_counts, None
         n = len(boxes)
         if prev is None or prev.shape != small.shape:
             return SceneAnalysis(True, np.zeros(n), np.zeros(n, bool), 1.0, 1.0, True, scale)
         delta = luminance_diff(prev, small)
-        cr = box_change_ratios(delta, boxes, p.zeta)
+        above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
+        cr = changed_box_ratios(above, boxes)
         background = np.ones(delta.shape, dtype=bool)
         h, w = delta.shape
-        for x1, y1, x2, y2 in boxes:
+        top, bottom, left, right = h, 0, w, 0  # bounding rectangle of the boxes (the foreground)
+        for x1, y1, x2, y2 in boxes.tolist():
             # clamp both ends into the frame: a negative end would index from the far side
-            r1, r2 = min(h, max(0, int(np.floor(y1)))), min(h, max(0, int(np.ceil(y2))))
-            c1, c2 = min(w, max(0, int(np.floor(x1)))), min(w, max(0, int(np.ceil(x2))))
-            background[r1:r2, c1:c2] = False
-        if not background.any():  # boxes cover the frame: judge the whole frame instead
+            r1, r2 = min(h, max(0, math.floor(y1))), min(h, max(0, math.ceil(y2)))
+            c1, c2 = min(w, max(0, math.floor(x1))), min(w, max(0, math.ceil(x2)))
+            if r2 > r1 and c2 > c1:
+                background[r1:r2, c1:c2] = False
+                top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)
+        if bottom <= top or not background.any():  # no box, or boxes cover the frame: whole frame
             background[:] = True
-        bg_cr = change_ratio(delta, p.zeta, background)
-        bg_hist = chi_square(
-            histograms(prev, p.hist_bins, background), histograms(small, p.hist_bins, background)
-        )
+            prev_counts = histogram_counts(prev, p.hist_bins) if prev_counts is None else prev_counts
+            cur_counts = histogram_counts(small, p.hist_bins)
+            self._prev_counts = cur_counts
+            prev_bg, cur_bg = prev_counts, cur_counts
+        elif (bottom - top) * (right - left) <= FOREGROUND_SUBTRACT_MAX * h * w:
+            # background counts = whole-frame counts - counts of the (small) foreground rectangle,
+            # exactly (integer counts); the whole-frame counts of this frame serve the next one
+            prev_counts = histogram_counts(prev, p.hist_bins) if prev_counts is None else prev_counts
+            cur_counts = histogram_counts(small, p.hist_bins)
+            self._prev_counts = cur_counts
+            fg = np.logical_not(background[top:bottom, left:right]).view(np.uint8)
+            prev_bg = prev_counts - histogram_counts(prev[top:bottom, left:right], p.hist_bins, fg)
+            cur_bg = cur_counts - histogram_counts(small[top:bottom, left:right], p.hist_bins, fg)
+        else:
+            mask = background.view(np.uint8)
+            prev_bg = histogram_counts(prev, p.hist_bins, mask)
+            cur_bg = histogram_counts(small, p.hist_bins, mask)
+        count = np.count_nonzero(background)
+        bg_cr = float(np.count_nonzero(above & background) / count)
+        bg_hist = chi_square(normalize_counts(prev_bg), normalize_counts(cur_bg))
         changed = bg_cr > p.bg_change_ratio and bg_hist > p.bg_hist_distance
         return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale)

@@ -70,6 +70,27 @@ class PoseMemory:
         conf = extrapolate_confidence(memo.conf_last, memo.conf_prev, memo.t_last, memo.t_prev, t, eps)
         return xy, np.where(memo.produced, conf, 0.0)
 
+    def extrapolated_confidence(self, memos: list[PoseMemo], t: float, eps: float) -> np.ndarray:
+        """(m, k) confidences of ``memos`` extrapolated to time ``t`` in one batched call; the same
+        numbers as :func:`extrapolate_confidence` memo by memo (no previous run: slope 0)."""
+        conf_last = np.stack([m.conf_last for m in memos])
+        conf_prev = np.stack([m.conf_last if m.conf_prev is None else m.conf_prev for m in memos])
+        t_last = np.array([m.t_last for m in memos])
+        t_prev = np.array([np.nan if m.t_prev is None else m.t_prev for m in memos])
+        return extrapolate_confidence(conf_last, conf_prev, t_last, t_prev, t, eps)
+
+    def estimate_many(
+        self, track_ids: list[int], boxes: np.ndarray, t: float, eps: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`estimate` for several tracks at once: (m, k, 2) keypoints and (m, k) confidences."""
+        memos = [self._memos[tid] for tid in track_ids]
+        boxes = np.asarray(boxes, float).reshape(-1, 4)
+        rel = np.stack([m.rel_xy for m in memos])
+        xy = rel * (boxes[:, 2:] - boxes[:, :2])[:, None, :] + boxes[:, None, :2]
+        conf = self.extrapolated_confidence(memos, t, eps)
+        produced = np.stack([m.produced for m in memos])
+        return xy, np.where(produced, conf, 0.0)
+
     def prune(self, live_ids: np.ndarray) -> None:
         live = set(int(i) for i in live_ids)
         for tid in [k for k in self._memos if k not in live]:

@@ -24,7 +24,7 @@ from heedful.types import Detections, box_iou, xywh_center_to_xyxy, xyxy_to_xywh
 @dataclass(frozen=True)
 class TrackerParams:
     match_iou: float = 0.3
-    new_track_score: float = 0.3
+    new_track_score: float = 0.45
     max_misses: int = 3
     kalman: kalman.KalmanParams = field(default_factory=kalman.KalmanParams)
 
@@ -112,15 +112,18 @@ class Tracker:
             matched = [(int(self.ids[r]), int(c)) for r, c in zip(rows, cols)]
         else:
             rows = cols = np.zeros(0, dtype=np.int64)
-        unmatched_tracks = np.setdiff1d(np.arange(n), rows)
+        unmatched_tracks = np.ones(n, dtype=bool)
+        unmatched_tracks[rows] = False
         self.misses[unmatched_tracks] += 1
         dead = self.misses >= p.max_misses
         if image_size is not None and n:
             dead |= self._outside(image_size)
         died = [int(i) for i in self.ids[dead]]
-        self._keep(~dead)
-        unmatched_dets = np.setdiff1d(np.arange(m), cols)
-        fresh = unmatched_dets[detections.score[unmatched_dets] >= p.new_track_score]
+        if died:
+            self._keep(~dead)
+        unmatched_dets = np.ones(m, dtype=bool)
+        unmatched_dets[cols] = False
+        fresh = np.flatnonzero(unmatched_dets & (detections.score >= p.new_track_score))
         born = self._birth(detections[fresh], t) if len(fresh) else []
         return UpdateResult(matched, born, died)
 
