@@ -268,4 +268,4 @@ class ArraySource(FrameSource):
             raise ValueError(
                 "ArraySource got bare images without source_fps: pass source_fps or (t, image) pairs"
             )
-        return (self._n - 1) / self._fps, item
+        return (self._n - 1) / self._fps, np.asarray(item)

@@ -236,9 +236,8 @@ class VideoWriter:
         for fourcc, final in tries:
             tmp = final.with_name(f".{final.stem}.partial{final.suffix}")
             pad = (w % 2, h % 2) if fourcc == "mp4v" else (0, 0)
-            writer = cv2.VideoWriter(
-                str(tmp), cv2.VideoWriter_fourcc(*fourcc), self.fps, (w + pad[0], h + pad[1])
-            )
+            code = cv2.VideoWriter_fourcc(*fourcc)  # type: ignore[attr-defined]
+            writer = cv2.VideoWriter(str(tmp), code, self.fps, (w + pad[0], h + pad[1]))
             if writer.isOpened():
                 self._writer, self._tmp, self.path, self.size, self._pad = writer, tmp, final, size, pad
                 if final != self.requested:
@@ -268,7 +267,9 @@ class VideoWriter:
             )
         bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
         if self._pad != (0, 0):
-            bgr = cv2.copyMakeBorder(bgr, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_CONSTANT, value=0)
+            bgr = cv2.copyMakeBorder(
+                bgr, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_CONSTANT, value=(0, 0, 0)
+            )
         self._writer.write(bgr)
         self.frames += 1
 

@@ -141,8 +141,8 @@ class VideoFileSource(FrameSource):
 
     def _read(self) -> tuple[float | None, np.ndarray] | None:
         if self._pending is not None:
-            item, self._pending = self._pending, None
-            return item
+            pending, self._pending = self._pending, None
+            return pending
         item = self._grab()
         short = self._frame_count is not None and self.last_index + 1 < self._frame_count
         if item is None and (short or self.error):
