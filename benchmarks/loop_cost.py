@@ -67,6 +67,22 @@ def scene_with(n: int, seed: int = 0) -> SyntheticScene:
     return SyntheticScene(640, 480, 30.0, actors)
 
 
+def cpu_pass(n: int, variant: str, frames: int, warmup: int) -> np.ndarray:
+    """``scheduler_ms`` again with the pipeline clocked by this thread's CPU time
+    (:func:`time.thread_time`): the work the loop does, insensitive to other processes taking the
+    CPU (OpenCV's worker threads are not counted)."""
+    scene = scene_with(n)
+    pipeline = Pipeline(
+        TruthDetector(scene), TruthPose(scene), Config(variant=variant), clock=time.thread_time
+    )
+    out = []
+    for i in range(warmup + frames):
+        record = pipeline.step(Frame(i, i / scene.fps, scene.render(i / scene.fps), "synthetic"))
+        if i >= warmup:
+            out.append(record.scheduler_ms)
+    return np.array(out)
+
+
 def run_case(n: int, variant: str, frames: int, warmup: int) -> dict:
     scene = scene_with(n)
     pipeline = Pipeline(TruthDetector(scene), TruthPose(scene), Config(variant=variant))
@@ -86,6 +102,7 @@ def run_case(n: int, variant: str, frames: int, warmup: int) -> dict:
         det_runs += "detector" in record.ran
         pose_crops += len(record.pose_targets)
     s, o = np.array(sched), np.array(step)
+    c = cpu_pass(n, variant, frames, warmup)
     return {
         "tracks": n,
         "variant": variant,
@@ -99,7 +116,16 @@ def run_case(n: int, variant: str, frames: int, warmup: int) -> dict:
             "p99": float(np.percentile(s, 99)),
             "max": float(s.max()),
         },
-        "step_ms": {"mean": float(o.mean()), "p50": float(np.percentile(o, 50)), "p99": float(np.percentile(o, 99))},
+        "step_ms": {
+            "mean": float(o.mean()),
+            "p50": float(np.percentile(o, 50)),
+            "p99": float(np.percentile(o, 99)),
+        },
+        "scheduler_cpu_ms": {
+            "mean": float(c.mean()),
+            "p50": float(np.percentile(c, 50)),
+            "p99": float(np.percentile(c, 99)),
+        },
     }
 
 
@@ -135,21 +161,24 @@ def markdown(report: dict) -> str:
         f"frames, best of {report['repeats']} runs per case; half the actors are people, all drift slowly.",
         f"Target: mean < {TARGET_MEAN_MS:g} ms, p99 < {TARGET_P99_MS:g} ms.",
         "",
-        "| variant | tracks | mean ms | p50 ms | p99 ms | step mean ms | step p99 ms | detector runs | pose crops | target met |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| variant | tracks | mean ms | p50 ms | p99 ms | CPU mean ms | CPU p99 ms | step mean ms | detector runs | pose crops | target met |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for c in report["cases"]:
-        s, o = c["scheduler_ms"], c["step_ms"]
+        s, o, u = c["scheduler_ms"], c["step_ms"], c["scheduler_cpu_ms"]
         ok = s["mean"] < TARGET_MEAN_MS and s["p99"] < TARGET_P99_MS
         lines.append(
             f"| {c['variant']} | {c['tracks']} | {s['mean']:.3f} | {s['p50']:.3f} | {s['p99']:.3f} | "
-            f"{o['mean']:.3f} | {o['p99']:.3f} | {c['detector_runs']} | {c['pose_crops']} | {'yes' if ok else 'no'} |"
+            f"{u['mean']:.3f} | {u['p99']:.3f} | {o['mean']:.3f} | {c['detector_runs']} | {c['pose_crops']} | "
+            f"{'yes' if ok else 'no'} |"
         )
     load = m["load_average_at_start"]
     lines += [
         "",
-        "`step` is measured around `Pipeline.step` from outside, less module time (it also holds",
-        "building the record's track list).",
+        "mean / p50 / p99: wall-clock `scheduler_ms`, which the target is about. CPU: the same with the",
+        "pipeline clocked by the main thread's CPU time (`time.thread_time`), which other processes on",
+        "the machine do not inflate. `step`: wall clock around `Pipeline.step` from outside, less module",
+        "time (it also holds building the record's track list).",
         "",
         f"Machine: {m['platform']}, {m['processor']}, {m['cpu_count']} CPUs, Python {m['python']}, "
         f"numpy {m['numpy']}, OpenCV {m['opencv']} ({m['opencv_threads']} threads)"
@@ -185,8 +214,13 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "loop_cost.json").write_text(json.dumps(report, indent=2) + "\n")
     (args.out / "loop_cost.md").write_text(markdown(report))
-    met = all(c["scheduler_ms"]["mean"] < TARGET_MEAN_MS and c["scheduler_ms"]["p99"] < TARGET_P99_MS for c in report["cases"])
-    print(f"target {'met' if met else 'missed'}; wrote {args.out / 'loop_cost.json'} and {args.out / 'loop_cost.md'}")
+    met = all(
+        c["scheduler_ms"]["mean"] < TARGET_MEAN_MS and c["scheduler_ms"]["p99"] < TARGET_P99_MS
+        for c in report["cases"]
+    )
+    print(
+        f"target {'met' if met else 'missed'}; wrote {args.out / 'loop_cost.json'} and {args.out / 'loop_cost.md'}"
+    )
     return 0
 
 

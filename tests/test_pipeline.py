@@ -59,27 +59,17 @@ def track_ids(record: FrameRecord, class_name: str | None = None) -> set[int]:
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_static_scene_detector_runs_rarely(variant: str) -> None:
-    scene = SyntheticScene(actors=still_objects(2))
-    pipeline, records = run(scene, Config(variant=variant), seconds=20.0)
+@pytest.mark.parametrize("objects", [2, 3])
+def test_static_scene_detector_runs_rarely(variant: str, objects: int) -> None:
+    scene = SyntheticScene(actors=still_objects(objects))
+    _, records = run(scene, Config(variant=variant), seconds=20.0)
     assert len(records) == 600
     assert records[0].decisions["detector"].g1 and records[0].decisions["detector"].g1_reason == "first frame"
     # the scene never changes: no hard trigger after the first frame
     assert not any(r.decisions["detector"].g1 for r in records[1:])
     assert runs(records) < len(records) / 3
     # ... and the objects stay tracked, with the ids of the first frame
-    assert all(track_ids(r) == {1, 2} for r in records)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="default parameters: with three still objects the heedful detector runs on ~51% of frames "
-    "(304/600; paper variant 125/600); see the report on still_scale and worth.detector",
-)
-def test_static_scene_three_objects_detector_runs_rarely() -> None:
-    scene = SyntheticScene(actors=still_objects(3))
-    _, records = run(scene, Config(), seconds=20.0)
-    assert runs(records) < len(records) / 3
+    assert all(track_ids(r) == set(range(1, objects + 1)) for r in records)
 
 
 @pytest.mark.parametrize("variant", VARIANTS)

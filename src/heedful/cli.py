@@ -1,4 +1,5 @@
-"""The ``heedful`` command line: ``run`` (the main job) and ``profile`` (module costs)."""
+"""The ``heedful`` command line: ``run`` (the main job), ``profile`` (module costs) and ``trace``
+(every module on every frame, the benchmark's reference)."""
 
 from __future__ import annotations
 
@@ -127,6 +128,44 @@ def cmd_profile(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_trace(args: argparse.Namespace) -> int:
+    import time
+
+    from heedful.bench.trace import record_trace
+    from heedful.bench.trace_io import save_trace
+    from heedful.io.sources import SourceError
+    from heedful.modules.registry import build_detector, build_pose
+
+    try:
+        detector = build_detector(args.detector, args.models_dir)
+        pose = build_pose(args.pose)
+    except (FileNotFoundError, ValueError, ImportError) as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    settings = {"detector": args.detector, "pose": args.pose, "models_dir": args.models_dir}
+    start = time.perf_counter()
+    try:
+        trace = record_trace(
+            args.source,
+            detector,
+            pose,
+            fps=args.fps,
+            progress=not args.quiet,
+            max_frames=args.max_frames,
+            settings=settings,
+        )
+    except (SourceError, ValueError) as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    out = save_trace(trace, args.out)
+    size = sum(f.stat().st_size for f in out.iterdir()) / 1e6
+    print(
+        f"heedful: traced {len(trace)} frames, {len(trace.det_xyxy)} detections, {len(trace.crop_xyxy)} "
+        f"pose crops in {time.perf_counter() - start:.1f} s; {size:.2f} MB in {out}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="heedful", description=__doc__)
     parser.add_argument("--version", action="version", version=f"heedful {__version__}")
@@ -156,6 +195,15 @@ def build_parser() -> argparse.ArgumentParser:
     prof.add_argument("--frames", type=int, default=30)
     prof.add_argument("--out", default=None, help="write the profile JSON here")
     prof.set_defaults(func=cmd_profile)
+
+    trace = sub.add_parser("trace", help="run every module on every frame and store outputs and times")
+    trace.add_argument("--source", required=True, help="video file (or camera index / stream URL)")
+    trace.add_argument("--out", required=True, help="trace folder (meta.json + arrays.npz)")
+    trace.add_argument("--fps", type=float, default=None, help="re-time the clip to F frames per second")
+    _add_common(trace)
+    trace.add_argument("--max-frames", type=int, default=None)
+    trace.add_argument("--quiet", action="store_true", help="no progress bar")
+    trace.set_defaults(func=cmd_trace)
     return parser
 
 
