@@ -47,7 +47,12 @@ def _shot_cuts(path: Path) -> list[int]:
 def bikes_run(tmp_path_factory: pytest.TempPathFactory, shared_data: Path) -> tuple[Path, Path]:
     clip = _bikes(shared_data)
     out = tmp_path_factory.mktemp("bikes")
-    assert main(["run", "--source", str(clip), "--out", str(out), "--video-out", "--quiet"]) == 0
+    # fixed costs (YOLOX-Nano and Holistic per crop, as measured here) make the schedule repeatable
+    costs = "detector=18,pose=70"
+    assert (
+        main(["run", "--source", str(clip), "--out", str(out), "--video-out", "--quiet", "--costs", costs])
+        == 0
+    )
     return clip, out
 
 
@@ -174,3 +179,14 @@ def test_stop_mid_file_keeps_a_valid_log(tmp_path: Path, shared_data: Path, sig:
         summary = json.loads((out / "summary.json").read_text())
         assert summary["frames"] == len(whole)
         assert summary["stopped_by"].startswith(("interrupted", "terminated"))
+
+
+@pytest.mark.parametrize("costs, words", [("detector=abc", ["detector", "abc"]), ("lidar=3", ["lidar"])])
+def test_bad_costs_are_named(
+    tmp_path: Path, shared_data: Path, capsys: pytest.CaptureFixture[str], costs: str, words: list[str]
+) -> None:
+    clip = shared_data / "clips" / "carphone-seated.mp4"
+    args = ["run", "--source", str(clip), "--out", str(tmp_path / "o"), "--costs", costs, "--pose", "none"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert all(w in err for w in words), err

@@ -72,6 +72,30 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _fix_costs(text: str | None, modules: dict[str, Any]) -> None:
+    """``--costs detector=17,pose=70`` or a JSON file {module: ms}: fixed costs instead of measured
+    ones (a GPU's profile, or a deterministic schedule); pose costs are per crop."""
+    if not text:
+        return
+    if text.endswith(".json"):
+        data = json.loads(Path(text).read_text())
+        pairs = {str(k): v for k, v in (data.get("costs_ms", data)).items()}
+    else:
+        pairs = dict(item.split("=", 1) for item in text.split(",") if item)
+    for name, value in pairs.items():
+        if name not in modules:
+            raise ValueError(f"--costs: unknown module {name!r}; modules: {', '.join(modules)}")
+        try:
+            ms = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"--costs: {name} must be a number of ms, got {value!r}") from None
+        if not ms > 0:
+            raise ValueError(f"--costs: {name} must be > 0 ms, got {ms}")
+        module = modules[name]
+        if module is not None:
+            module.cost.prior_ms, module.cost.fixed = ms, True
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from heedful.config import ConfigError
     from heedful.io.sources import SourceError, open_source
@@ -100,6 +124,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "frames.jsonl").unlink(missing_ok=True)  # a new run starts a new log
+    try:
+        _fix_costs(args.costs, {"detector": detector, "pose": pose})
+    except ValueError as exc:
+        source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
     pipeline = Pipeline(detector, pose, config)
     with source:
         summary = run_source(
@@ -185,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--fps", type=float, default=None, help="re-time the source to F frames per second")
     run.add_argument("--realtime", action="store_true", help="play a file at its own rate")
     run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
+    run.add_argument("--costs", default=None, help="fixed module costs: detector=17,pose=70 or a JSON file")
     run.add_argument("--max-frames", type=int, default=None)
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
