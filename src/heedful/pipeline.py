@@ -1,10 +1,17 @@
 """The scheduling loop: one :meth:`Pipeline.step` per frame.
 
 Per frame (paper Fig. 1): scene analysis on the previous frame's tracks -> tracker predict
-(process noise scaled by motion) -> relevance -> detector reward and decision -> detector run and
-track update -> pose reward and decision (after the detector, so a person found on this frame
-is posed on it) -> pose run on the selected people -> carried poses for the rest -> budget
-update -> a :class:`FrameRecord` saying what ran and why.
+(process noise scaled by motion) -> relevance -> detector decision -> detector run and track
+update -> pose decision (after the detector, so a person found on this frame is posed on it) ->
+pose run on the selected people -> carried poses for the rest -> budget update -> a
+:class:`FrameRecord` saying what ran and why.
+
+The phases are public so that a streaming driver (the simulated clock of the benchmark, the live
+runtime) can run modules asynchronously: :meth:`begin`, then for each module a decision, a job
+(:meth:`detector_job`, :meth:`pose_job`) and, when its result arrives, possibly frames later,
+:meth:`apply_detections` / :meth:`apply_poses`, which fuse it at the time of the frame it was
+computed on; :meth:`finish` closes the frame. :meth:`step` is all of it, synchronously. Who
+decides is a :class:`~heedful.policy.Policy` (heedful's by default).
 """
 
 from __future__ import annotations
@@ -17,17 +24,16 @@ import numpy as np
 
 from heedful.config import Config
 from heedful.modules.base import DetectorModule, PoseModule
-from heedful.rewards import detection as det_rewards
+from heedful.policy import HeedfulPolicy, Policy
 from heedful.rewards import pose as pose_rewards
-from heedful.rewards.common import reward
-from heedful.scene.regions import SceneAnalyzer
+from heedful.scene.regions import SceneAnalysis, SceneAnalyzer
 from heedful.scene.relevance import RelevanceModel, SceneState, UniformRelevance
-from heedful.scheduler import BudgetController, Decision, decide, decide_targets
+from heedful.scheduler import Decision
 from heedful.timebase import TimeBase
 from heedful.tracking import kalman
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
-from heedful.types import Frame, Poses
+from heedful.types import Detections, Frame, Poses
 
 
 @dataclass
@@ -72,6 +78,46 @@ class FrameRecord:
         }
 
 
+@dataclass
+class FrameContext:
+    """What the loop knows about the frame being processed."""
+
+    frame: Frame
+    t: float
+    dt: float | None
+    analysis: SceneAnalysis
+    moving: dict[int, bool]  # previous frame's tracks: patch moving?
+    start: float  # clock() when the frame began
+    born: list[int] = field(default_factory=list)
+    died: list[int] = field(default_factory=list)
+    decisions: dict[str, Decision] = field(default_factory=dict)
+    module_ms: dict[str, float] = field(default_factory=dict)  # measured inference on this frame
+    charged_ms: dict[str, float] = field(default_factory=dict)  # compute charged to budgets
+    targets: list[int] = field(default_factory=list)  # people the pose module started on
+    fresh: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # poses of this frame
+
+
+@dataclass
+class DetectorJob:
+    """A detector run started on frame ``index`` (time ``t``), with the tracks as they were."""
+
+    index: int
+    t: float
+    snapshot: dict[str, np.ndarray]
+
+
+@dataclass
+class PoseJob:
+    """A pose run started on frame ``index`` on ``targets`` with their boxes then."""
+
+    index: int
+    t: float
+    targets: list[int]
+    boxes: np.ndarray  # (m, 4) xyxy
+    sizes: np.ndarray  # (m, 2) w, h of the tracks' state
+    box_var: np.ndarray  # (m,) positional variance of the boxes
+
+
 class Pipeline:
     """Schedules a detector and (optionally) a pose module over a stream of frames."""
 
@@ -82,6 +128,7 @@ class Pipeline:
         config: Config | None = None,
         relevance: RelevanceModel | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        policy: Policy | None = None,
     ) -> None:
         self.config = config or Config()
         self.detector = detector
@@ -93,27 +140,50 @@ class Pipeline:
         self.memory = PoseMemory()
         self.timebase = TimeBase()
         self.relevance: dict[int, float] = {}
-        self.lams = {"detector": self.config.lam("detector", detector.cost.prior_ms)}
-        if pose is not None:
-            produced = getattr(pose, "produced_mask", None)
-            count = pose.layout.num_keypoints if produced is None else int(np.sum(produced))
-            self.lams["pose"] = self.config.lam("pose", pose.cost.prior_ms, count)
-        # worth-derived pose lambda: re-derived from the keypoints the backend really produces
-        self._pose_lambda_pending = pose is not None and "pose" not in self.config.lambdas
-        self.budgets = {
-            name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self.lams[name])
-            for name, spec in self.config.budget.items()
-        }
-        self._last_det_t: float | None = None
-        self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
-        self._new_object_info: dict[tuple[int, int], float] = {}  # frame size -> nats of a new object
+        self.pose_pending: set[int] = set()  # people whose pose run is in flight
         self._last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._persons_at_last_pose: set[int] = set()
+        self.policy = policy or HeedfulPolicy()
+        self.policy.bind(self)
 
-    # -- the loop ---------------------------------------------------------------------------
+    @property
+    def lams(self) -> dict[str, float]:
+        """The policy's current lambda per module (nats per ms)."""
+        return self.policy.lams
+
+    def relevance_of(self, ids: np.ndarray) -> np.ndarray:
+        return np.array([self.relevance.get(int(i), 1.0) for i in ids], dtype=float)
+
+    def person_index(self) -> np.ndarray:
+        """Tracker rows of the people."""
+        return np.flatnonzero(self.tracker.class_name == self.config.pose.person_class)
+
+    # -- synchronous loop ---------------------------------------------------------------------
     def step(self, frame: Frame) -> FrameRecord:
+        """Decide, run and integrate every module on ``frame``, one after another."""
+        ctx = self.begin(frame)
+        det = self.policy.detector(ctx)
+        ctx.decisions["detector"] = det
+        if det.run:
+            job = self.detector_job(ctx)
+            t_run = self.clock()
+            detections = self.detector(frame)
+            ctx.module_ms["detector"] = (self.clock() - t_run) * 1000.0
+            self.apply_detections(ctx, job, detections)
+        if self.pose is not None:
+            dec, targets = self.policy.pose(ctx)
+            ctx.decisions["pose"] = dec
+            if targets:
+                job = self.pose_job(ctx, targets)
+                t_run = self.clock()
+                out = self.pose(frame, job.boxes, np.array(job.targets))
+                ctx.module_ms["pose"] = (self.clock() - t_run) * 1000.0
+                self.apply_poses(ctx, job, out)
+        return self.finish(ctx)
+
+    # -- phases ----------------------------------------------------------------------------------
+    def begin(self, frame: Frame) -> FrameContext:
+        """Time, scene analysis, relevance and the tracker's prediction for ``frame``."""
         start = self.clock()
-        module_ms: dict[str, float] = {}
         t, dt = self.timebase.advance(frame.t, frame.index)
         prev_ids = self.tracker.ids.copy()
         analysis = self.scene.analyze(frame.image, self.tracker.xyxy)
@@ -126,223 +196,117 @@ class Pipeline:
             self.tracker.observed[:] = False
         rel = np.clip(np.asarray(self.relevance_model.relevance(state), float).reshape(-1), 0.0, 1.0)
         self.relevance = dict(zip(prev_ids.tolist(), rel.tolist())) if len(rel) == len(prev_ids) else {}
+        ctx = FrameContext(frame, t, dt, analysis, moving, start)
+        ctx.died = self.tracker.drop_outside((frame.height, frame.width))
+        return ctx
 
-        decisions: dict[str, Decision] = {}
-        det = self._detector_decision(frame, analysis, dt)
-        decisions["detector"] = det
-        died: list[int] = []
-        born: list[int] = []
-        if det.run:
-            t_run = self.clock()
-            detections = self.detector(frame)
-            module_ms["detector"] = (self.clock() - t_run) * 1000.0
-            result = self.tracker.update(detections, t, (frame.height, frame.width))
-            died, born = result.died, result.born
-            self._last_det_t = t
-            self._expected_arrivals = 0.0
-        else:
-            died = self.tracker.drop_outside((frame.height, frame.width))
-        for tid in born:
+    def detector_job(self, ctx: FrameContext) -> DetectorJob:
+        """Start the detector on this frame (the tracks are kept to fuse a late result)."""
+        hook = getattr(self.policy, "detector_submitted", None)
+        if hook is not None:
+            hook()
+        ctx.charged_ms["detector"] = ctx.charged_ms.get("detector", 0.0) + self.detector.cost_ms
+        return DetectorJob(ctx.frame.index, ctx.t, self.tracker.snapshot())
+
+    def apply_detections(self, ctx: FrameContext, job: DetectorJob, detections: Detections) -> None:
+        """Fuse a detector result computed on ``job``'s frame: at that frame's time, then
+        predicted forward to now when it arrives late (docs/streaming.md)."""
+        tr, size = self.tracker, (ctx.frame.height, ctx.frame.width)
+        late = ctx.t - job.t
+        if late > 0:
+            tr.restore(job.snapshot)
+        result = tr.update(detections, job.t, size)
+        if late > 0:
+            m = self.config.motion
+            scale = np.array(
+                [m.moving_scale if ctx.moving.get(int(i), True) else m.still_scale for i in tr.ids]
+            )
+            if len(tr):
+                observed = tr.observed.copy()
+                tr.predict(late, scale)
+                tr.observed[:] = observed  # observed, on the frame it was computed on
+            result.died += tr.drop_outside(size)
+        ctx.born += result.born
+        ctx.died += result.died
+        for tid in result.born:
             self.relevance[tid] = self.config.detection.new_object_relevance
 
-        poses = None
-        targets: list[int] = []
-        if self.pose is not None:
-            pose_dec, targets = self._pose_decision(t, moving, born, died)
-            decisions["pose"] = pose_dec
-            poses, ms = self._run_pose(frame, t, targets)
-            if targets:
-                module_ms["pose"] = ms
+    def pose_job(self, ctx: FrameContext, targets: list[int]) -> PoseJob:
+        """Start the pose module on ``targets`` (track ids) of this frame."""
+        assert self.pose is not None
+        tr = self.tracker
+        row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
+        rows = np.array([row_of[tid] for tid in targets], dtype=int)
+        sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
+        box_var = 0.5 * (tr.cov[rows, 0, 0] + tr.cov[rows, 1, 1])
+        self.pose_pending.update(targets)
+        ctx.targets = list(targets)
+        ctx.charged_ms["pose"] = ctx.charged_ms.get("pose", 0.0) + self.pose.cost_ms * len(targets)
+        return PoseJob(ctx.frame.index, ctx.t, list(targets), tr.xyxy[rows], sizes, box_var)
+
+    def apply_poses(self, ctx: FrameContext, job: PoseJob, out: Poses) -> None:
+        """Store a pose result computed on ``job``'s frame; it is carried with each box from then."""
+        assert self.pose is not None
+        pp = self.config.pose
+        self.pose_pending.difference_update(job.targets)
+        live = set(self.tracker.ids.tolist())
+        base = pose_rewards.sigma_base(self.pose.layout.sigma_array, job.sizes[:, 0], job.sizes[:, 1])
+        s = np.clip(out.confidence, pp.confidence_eps, 1 - pp.confidence_eps)
+        floor = pp.sigma_floor_px if self.config.variant == "heedful" else 0.0
+        sigmas = pose_rewards.keypoint_sigma(s, base, floor)
+        for i, tid in enumerate(job.targets):
+            if tid not in live:
+                continue
+            conf = out.confidence[i]
+            self.memory.record(tid, out.xy[i], conf, job.boxes[i], job.t, sigmas[i], float(job.box_var[i]))
+            if job.t == ctx.t:
+                ctx.fresh[tid] = (out.xy[i], conf)
+        hook = getattr(self.policy, "pose_completed", None)
+        if hook is not None:
+            hook(int((out.confidence > 0).sum(axis=1).max(initial=0)))
+
+    def finish(self, ctx: FrameContext) -> FrameRecord:
+        """Carry the poses not refreshed, account compute, and record the frame."""
+        poses = self._carried_poses(ctx) if self.pose is not None else None
         self.memory.prune(self.tracker.ids)
-        self._update_budgets(dt, self._charged_ms(module_ms, len(targets)), frame)
-        ran: list[str] = [name for name in ("detector", "pose") if name in module_ms]
-        sched_ms = (self.clock() - start) * 1000.0 - sum(module_ms.values())
+        self.pose_pending.intersection_update(self.tracker.ids.tolist())
+        charged = self._charged_ms(ctx)
+        self.policy.account(ctx, charged)
+        ran: list[str] = [name for name in ("detector", "pose") if name in ctx.module_ms]
+        sched_ms = (self.clock() - ctx.start) * 1000.0 - sum(ctx.module_ms.values())
+        a = ctx.analysis
         return FrameRecord(
-            index=frame.index,
-            t=t,
+            index=ctx.frame.index,
+            t=ctx.t,
             ran=ran,
-            decisions=decisions,
+            decisions=ctx.decisions,
             tracks=self._track_dicts(),
             poses=poses,
             scheduler_ms=sched_ms,
-            module_ms=module_ms,
-            pose_targets=targets,
-            scene={"bg_cr": analysis.bg_cr, "bg_hist": analysis.bg_hist, "bg_changed": analysis.bg_changed},
+            module_ms=ctx.module_ms,
+            pose_targets=ctx.targets,
+            scene={"bg_cr": a.bg_cr, "bg_hist": a.bg_hist, "bg_changed": a.bg_changed},
         )
 
-    # -- detector ---------------------------------------------------------------------------
-    def _detector_decision(self, frame: Frame, analysis, dt: float | None) -> Decision:  # type: ignore[no-untyped-def]
-        cfg, tr = self.config, self.tracker
-        g1, why = (
-            (True, "first frame") if analysis.first else (bool(analysis.bg_changed), "background change")
-        )
-        rel = np.array([self.relevance.get(int(i), 1.0) for i in tr.ids])
-        _, hph, r = kalman.project(tr.mean, tr.prior_cov, cfg.tracker.kalman)
-        terms: dict[str, float] = {}
-        if cfg.variant == "paper":
-            terms["tracks"] = float(det_rewards.gain_paper(hph, r, rel).sum())
-        else:  # weighted by the chance the track is real: its last detection score (docs/rewards.md)
-            terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
-            terms["discovery"] = self._discovery_gain(frame, analysis, dt)
-        gain = sum(terms.values())
-        cost = self.detector.cost_ms
-        lam = self.lams["detector"]
-        rho = reward(gain, lam, cost)
-        return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
-
-    def _discovery_gain(self, frame: Frame, analysis, dt: float | None) -> float:  # type: ignore[no-untyped-def]
-        p = self.config.detection
-        if dt is not None:
-            rate = det_rewards.arrival_rate(
-                analysis.bg_cr, p.discovery_rate_hz, p.change_rate_hz, p.reference_cr
-            )
-            self._expected_arrivals += rate * dt
-        info = self._new_object_info.get((frame.width, frame.height))
-        if info is None:  # depends on the frame size only: computed once per size
-            frac = p.typical_box_fraction
-            box = np.array([[0.0, 0.0, frac * frame.width, frac * frame.height, 0, 0, 0, 0]])
-            r_typ = kalman.measurement_noise(box, self.config.tracker.kalman)[0]
-            info = det_rewards.new_object_information(frame.width, frame.height, r_typ)
-            self._new_object_info[(frame.width, frame.height)] = info
-        return det_rewards.discovery_gain(self._expected_arrivals, info, p.new_object_relevance)
-
-    # -- pose -------------------------------------------------------------------------------
-    def _person_index(self) -> np.ndarray:
-        return np.flatnonzero(self.tracker.class_name == self.config.pose.person_class)
-
-    def _pose_decision(
-        self, t: float, moving: dict[int, bool], born: list[int], died: list[int]
-    ) -> tuple[Decision, list[int]]:
+    # -- helpers ---------------------------------------------------------------------------------
+    def _carried_poses(self, ctx: FrameContext) -> Poses:
         assert self.pose is not None
-        cfg, tr = self.config, self.tracker
-        idx = self._person_index()
-        ids = tr.ids[idx]
-        persons = set(ids.tolist())
-        gains = self._pose_gains(t, idx, moving)
-        new = np.array([int(i) not in self.memory for i in ids], dtype=bool)
-        left = bool(self._persons_at_last_pose - persons) and any(
-            tid in self._persons_at_last_pose for tid in died
-        )
-        cost = self.pose.cost_ms
-        lam = self.lams["pose"]
-        if cfg.pose_mode == "frame":
-            g1 = bool(new.any() or left)
-            why = "person entered" if new.any() else ("person left" if left else "")
-            gain = float(gains.sum())
-            total_cost = cost * len(ids)
-            rho = reward(gain, lam, total_cost)
-            run = decide(rho, g1) and len(ids) > 0
-            chosen = ids.tolist() if run else []
-        else:
-            sel = decide_targets(gains, np.full(len(ids), cost), lam, new)
-            chosen = ids[sel].tolist()
-            g1 = bool(new.any())
-            why = "person entered" if g1 else ""
-            gain = float(gains.sum())
-            total_cost = cost * max(len(chosen), 1)
-            # the frame's reward: the summed reward of the people chosen, else the best one's
-            per_reward = gains - lam * cost
-            rho = float(per_reward[sel].sum()) if chosen else float(per_reward.max(initial=-lam * cost))
-            run = bool(chosen)
-        per = {
-            int(tid): {
-                "gain": float(g),
-                "reward": float(g - lam * cost),
-                "g1": bool(n),
-                "run": int(tid) in chosen,
-            }
-            for tid, g, n in zip(ids, gains, new)
-        }
-        if chosen:
-            self._persons_at_last_pose = persons
-        return Decision("pose", g1, why, gain, total_cost, lam, rho, run, per), chosen
-
-    def _pose_gains(self, t: float, idx: np.ndarray, moving: dict[int, bool]) -> np.ndarray:
-        assert self.pose is not None
-        cfg, tr, pp = self.config, self.tracker, self.config.pose
-        n = len(idx)
-        if not n:
-            return np.zeros(0)
-        layout = self.pose.layout
-        k = layout.num_keypoints
-        mean, prior = tr.mean[idx], tr.prior_cov[idx]
-        w, h = np.maximum(mean[:, 2], 1.0), np.maximum(mean[:, 3], 1.0)
-        sw, sh = np.sqrt(prior[:, 2, 2]), np.sqrt(prior[:, 3, 3])
-        rel = np.array([self.relevance.get(int(i), 1.0) for i in tr.ids[idx]])
-        default_produced = getattr(self.pose, "produced_mask", None)
-        produced = np.ones((n, k), bool) if default_produced is None else np.tile(default_produced, (n, 1))
-        s_hat = np.full((n, k), pp.prior_confidence)
-        held_var = np.full((n, k), np.inf)
-        # the people posed before: their memos, batched (one array op per term, not per person)
-        person_ids = tr.ids[idx].tolist()
-        memos = [self.memory.get(tid) for tid in person_ids]
-        have = [row for row, memo in enumerate(memos) if memo is not None]
-        if have:
-            rows = np.array(have)
-            held = [memos[row] for row in have]
-            produced[rows] = np.stack([memo.produced for memo in held])  # type: ignore[union-attr]
-            s_hat[rows] = self.memory.extrapolated_confidence(held, t, pp.confidence_eps)  # type: ignore[arg-type]
-            t_last = np.array([memo.t_last for memo in held])  # type: ignore[union-attr]
-            tau = np.maximum(t - t_last, 0.0)
-            drift = np.array(
-                [pp.drift_moving if moving.get(person_ids[row], True) else pp.drift_still for row in have]
-            )
-            scale = np.sqrt(w[rows] * h[rows])
-            box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
-            held_var[rows] = pose_rewards.held_variance(
-                np.stack([memo.sigma_last for memo in held]),  # type: ignore[union-attr]
-                box_var - np.array([memo.box_var_at_run for memo in held]),  # type: ignore[union-attr]
-                (drift * scale) ** 2 * tau,
-            )
-        base = pose_rewards.sigma_base(layout.sigma_array, w, h)
-        box_ent = pose_rewards.box_entropy(w, h, sw, sh)
-        if cfg.variant == "paper":
-            sigma = pose_rewards.keypoint_sigma(s_hat, base)
-            return pose_rewards.gain_paper(box_ent, sigma, produced, rel)
-        sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px)
-        return pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
-
-    def _run_pose(self, frame: Frame, t: float, targets: list[int]) -> tuple[Poses, float]:
-        assert self.pose is not None
-        tr, pp = self.tracker, self.config.pose
-        ms = 0.0
-        fresh: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        tr, pp, layout = self.tracker, self.config.pose, self.pose.layout
         xyxy = tr.xyxy  # computed once: the property converts every track's state
         row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
-        if targets:
-            rows = np.array([row_of[tid] for tid in targets])
-            boxes = xyxy[rows]
-            t_run = self.clock()
-            out = self.pose(frame, boxes, np.array(targets))
-            ms = (self.clock() - t_run) * 1000.0
-            w, h = np.maximum(tr.mean[rows, 2], 1.0), np.maximum(tr.mean[rows, 3], 1.0)
-            base = pose_rewards.sigma_base(self.pose.layout.sigma_array, w, h)
-            s = np.clip(out.confidence, pp.confidence_eps, 1 - pp.confidence_eps)
-            floor = pp.sigma_floor_px if self.config.variant == "heedful" else 0.0
-            sigmas = pose_rewards.keypoint_sigma(s, base, floor)
-            box_vars = (0.5 * (tr.cov[rows, 0, 0] + tr.cov[rows, 1, 1])).tolist()
-            for i, tid in enumerate(targets):
-                conf = out.confidence[i]
-                self.memory.record(tid, out.xy[i], conf, boxes[i], t, sigmas[i], box_vars[i])
-                fresh[tid] = (out.xy[i], conf)
-            produced = int((out.confidence > 0).sum(axis=1).max(initial=0))
-            if self._pose_lambda_pending and produced and "pose" not in self.budgets:
-                self.lams["pose"] = self.config.lam("pose", self.pose.cost.prior_ms, produced)
-                self._pose_lambda_pending = False
-        idx = self._person_index()
-        person_ids = tr.ids[idx].tolist()
+        person_ids = tr.ids[self.person_index()].tolist()
+        fresh = ctx.fresh
         carried = [tid for tid in person_ids if tid not in fresh and tid in self.memory]
+        carried_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if carried:  # poses of the people not run on, carried with their boxes in one batch
             c_xy, c_conf = self.memory.estimate_many(
-                carried, xyxy[[row_of[tid] for tid in carried]], t, pp.confidence_eps
+                carried, xyxy[[row_of[tid] for tid in carried]], ctx.t, pp.confidence_eps
             )
             carried_poses = {tid: (c_xy[i], c_conf[i]) for i, tid in enumerate(carried)}
-        else:
-            carried_poses = {}
         ids = [tid for tid in person_ids if tid in fresh or tid in carried_poses]
-        layout = self.pose.layout
         if not ids:
-            return Poses.empty(layout), ms
+            self._last_poses = {}
+            return Poses.empty(layout)
         pairs = [fresh[tid] if tid in fresh else carried_poses[tid] for tid in ids]
         xy = np.stack([p[0] for p in pairs])
         conf = np.stack([p[1] for p in pairs])
@@ -350,32 +314,18 @@ class Pipeline:
         boxes = xyxy[[row_of[tid] for tid in ids]]
         poses = Poses(xy, conf, layout, boxes, np.array(ids), est)
         self._last_poses = {tid: (poses.xy[i], poses.confidence[i]) for i, tid in enumerate(ids)}
-        return poses, ms
+        return poses
 
-    # -- budget, state, records ----------------------------------------------------------------
-    def _charged_ms(self, module_ms: dict[str, float], pose_crops: int) -> dict[str, float]:
-        """Compute charged to the budgets: a module whose cost is fixed (simulated or profiled,
-        ``cost.fixed``) is charged that cost per run (per crop for pose), as its reward prices it;
-        any other module its measured time."""
-        charged = dict(module_ms)
-        for name, module, count in (("detector", self.detector, 1), ("pose", self.pose, pose_crops)):
+    def _charged_ms(self, ctx: FrameContext) -> dict[str, float]:
+        """Compute charged to the budgets on this frame: a module whose cost is fixed (simulated
+        or profiled, ``cost.fixed``) is charged that cost per run (per crop for pose), as its
+        reward prices it; any other module its measured time when it ran here, else its estimate."""
+        charged = dict(ctx.charged_ms)
+        for name, module in (("detector", self.detector), ("pose", self.pose)):
             cost = getattr(module, "cost", None)
-            if name in charged and cost is not None and cost.fixed:
-                charged[name] = float(module.cost_ms) * count  # type: ignore[union-attr]
+            if name in ctx.module_ms and cost is not None and not cost.fixed:
+                charged[name] = ctx.module_ms[name]
         return charged
-
-    def _update_budgets(self, dt: float | None, module_ms: dict[str, float], frame: Frame) -> None:
-        if dt is None:
-            return
-        for name, ctrl in self.budgets.items():
-            spec = self.config.budget[name]
-            if spec.share is not None:
-                module = self.detector if name == "detector" else self.pose
-                if module is None:
-                    continue
-                count = 1 if name == "detector" else max(len(self._person_index()), 1)
-                ctrl.target_ms_per_s = spec.share * module.cost_ms * count / max(self.timebase.mean_dt, 1e-6)
-            self.lams[name] = ctrl.update(dt, module_ms.get(name, 0.0))
 
     def _scene_state(self, t: float, moving: np.ndarray) -> SceneState:
         tr = self.tracker

@@ -160,9 +160,22 @@ class Tracker:
         self.observed = np.concatenate([self.observed, np.ones(k, dtype=bool)])
         return [int(i) for i in ids]
 
+    _FIELDS = (
+        "ids", "mean", "cov", "prior_cov", "class_id", "class_name", "score", "misses", "hits",
+        "born_t", "last_update_t", "observed",
+    )  # fmt: skip
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """A copy of every track's state (for fusing a detector result that arrives late)."""
+        return {name: getattr(self, name).copy() for name in self._FIELDS}
+
+    def restore(self, snap: dict[str, np.ndarray]) -> None:
+        """Go back to a :meth:`snapshot`; the id counter keeps counting (ids are never reused)."""
+        for name in self._FIELDS:
+            setattr(self, name, snap[name].copy())
+
     def _keep(self, mask: np.ndarray) -> None:
-        for name in (
-            "ids", "mean", "cov", "prior_cov", "class_id", "class_name", "score", "misses", "hits",
-            "born_t", "last_update_t", "observed",
-        ):  # fmt: skip
+        if mask.all():
+            return
+        for name in self._FIELDS:
             setattr(self, name, getattr(self, name)[mask])

@@ -1,0 +1,234 @@
+"""Policies: who decides, per frame, which modules run. heedful's own is :class:`HeedfulPolicy`.
+
+A policy sees the pipeline's state (tracks, poses carried, scene analysis of this frame) through
+a :class:`~heedful.pipeline.FrameContext` and returns a :class:`~heedful.scheduler.Decision` per
+module (for the pose module also the people to run on). The loop, the tracker and the estimation
+while skipped are the pipeline's and shared by every policy, so baselines differ from heedful only
+in their decisions (``heedful.bench.policies``).
+
+:class:`HeedfulPolicy` prices information: rewards from ``rewards/`` (both variants), the
+selector of ``scheduler.py`` (per person or per frame), lambdas from the config, ``worth`` or a
+budget controller.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from heedful.rewards import detection as det_rewards
+from heedful.rewards import pose as pose_rewards
+from heedful.rewards.common import reward
+from heedful.scheduler import BudgetController, Decision, decide, decide_targets
+from heedful.tracking import kalman
+
+if TYPE_CHECKING:
+    from heedful.pipeline import FrameContext, Pipeline
+
+
+class Policy:
+    """Base class: override :meth:`detector` and :meth:`pose`; :meth:`bind` is called once."""
+
+    name = "policy"
+
+    def bind(self, pipe: Pipeline) -> None:
+        self.pipe = pipe
+
+    def detector(self, ctx: FrameContext) -> Decision:
+        raise NotImplementedError
+
+    def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        raise NotImplementedError
+
+    def account(self, ctx: FrameContext, charged_ms: dict[str, float]) -> None:
+        """Called once per frame with the compute charged to each module on it."""
+
+    @property
+    def lams(self) -> dict[str, float]:
+        return {}
+
+
+class HeedfulPolicy(Policy):
+    """The method: run a module iff its information gain exceeds its priced cost, or G1."""
+
+    name = "heedful"
+
+    def bind(self, pipe: Pipeline) -> None:
+        super().bind(pipe)
+        cfg = pipe.config
+        self._lams = {"detector": cfg.lam("detector", pipe.detector.cost.prior_ms)}
+        if pipe.pose is not None:
+            produced = getattr(pipe.pose, "produced_mask", None)
+            count = pipe.pose.layout.num_keypoints if produced is None else int(np.sum(produced))
+            self._lams["pose"] = cfg.lam("pose", pipe.pose.cost.prior_ms, count)
+        # worth-derived pose lambda: re-derived from the keypoints the backend really produces
+        self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas
+        self.budgets = {
+            name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self._lams[name])
+            for name, spec in cfg.budget.items()
+            if name in self._lams
+        }
+        self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
+        self._new_object_info: dict[tuple[int, int], float] = {}  # frame size -> nats of a new box
+        self._persons_at_last_pose: set[int] = set()
+
+    @property
+    def lams(self) -> dict[str, float]:
+        return self._lams
+
+    # -- detector ---------------------------------------------------------------------------
+    def detector(self, ctx: FrameContext) -> Decision:
+        pipe = self.pipe
+        cfg, tr, analysis = pipe.config, pipe.tracker, ctx.analysis
+        g1, why = (
+            (True, "first frame") if analysis.first else (bool(analysis.bg_changed), "background change")
+        )
+        rel = pipe.relevance_of(tr.ids)
+        _, hph, r = kalman.project(tr.mean, tr.prior_cov, cfg.tracker.kalman)
+        terms: dict[str, float] = {}
+        if cfg.variant == "paper":
+            terms["tracks"] = float(det_rewards.gain_paper(hph, r, rel).sum())
+        else:  # weighted by the chance the track is real: its last detection score (docs/rewards.md)
+            terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
+            terms["discovery"] = self._discovery_gain(ctx)
+        gain = sum(terms.values())
+        cost = pipe.detector.cost_ms
+        lam = self._lams["detector"]
+        rho = reward(gain, lam, cost)
+        return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
+
+    def _discovery_gain(self, ctx: FrameContext) -> float:
+        p = self.pipe.config.detection
+        frame = ctx.frame
+        if ctx.dt is not None:
+            rate = det_rewards.arrival_rate(
+                ctx.analysis.bg_cr, p.discovery_rate_hz, p.change_rate_hz, p.reference_cr
+            )
+            self._expected_arrivals += rate * ctx.dt
+        info = self._new_object_info.get((frame.width, frame.height))
+        if info is None:  # depends on the frame size only: computed once per size
+            frac = p.typical_box_fraction
+            box = np.array([[0.0, 0.0, frac * frame.width, frac * frame.height, 0, 0, 0, 0]])
+            r_typ = kalman.measurement_noise(box, self.pipe.config.tracker.kalman)[0]
+            info = det_rewards.new_object_information(frame.width, frame.height, r_typ)
+            self._new_object_info[(frame.width, frame.height)] = info
+        return det_rewards.discovery_gain(self._expected_arrivals, info, p.new_object_relevance)
+
+    def detector_submitted(self) -> None:
+        """The detector was started: what entered unseen is about to be seen."""
+        self._expected_arrivals = 0.0
+
+    # -- pose -------------------------------------------------------------------------------
+    def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        pipe = self.pipe
+        assert pipe.pose is not None
+        cfg, tr = pipe.config, pipe.tracker
+        idx = pipe.person_index()
+        ids = tr.ids[idx]
+        persons = set(ids.tolist())
+        gains = self.pose_gains(ctx, idx)
+        new = np.array([int(i) not in pipe.memory and int(i) not in pipe.pose_pending for i in ids], bool)
+        left = bool(self._persons_at_last_pose - persons) and any(
+            tid in self._persons_at_last_pose for tid in ctx.died
+        )
+        cost = pipe.pose.cost_ms
+        lam = self._lams["pose"]
+        if cfg.pose_mode == "frame":
+            g1 = bool(new.any() or left)
+            why = "person entered" if new.any() else ("person left" if left else "")
+            total_cost = cost * len(ids)
+            rho = reward(float(gains.sum()), lam, total_cost)
+            chosen = ids.tolist() if decide(rho, g1) and len(ids) > 0 else []
+        else:
+            sel = decide_targets(gains, np.full(len(ids), cost), lam, new)
+            chosen = ids[sel].tolist()
+            g1 = bool(new.any())
+            why = "person entered" if g1 else ""
+            total_cost = cost * max(len(chosen), 1)
+            # the frame's reward: the summed reward of the people chosen, else the best one's
+            per_reward = gains - lam * cost
+            rho = float(per_reward[sel].sum()) if chosen else float(per_reward.max(initial=-lam * cost))
+        per = {
+            int(tid): {
+                "gain": float(g),
+                "reward": float(g - lam * cost),
+                "g1": bool(n),
+                "run": int(tid) in chosen,
+            }
+            for tid, g, n in zip(ids, gains, new)
+        }
+        if chosen:
+            self._persons_at_last_pose = persons
+        gain = float(gains.sum())
+        return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+
+    def pose_gains(self, ctx: FrameContext, idx: np.ndarray) -> np.ndarray:
+        """Per-person pose gain (nats) of the people at tracker rows ``idx``, this policy's variant."""
+        pipe = self.pipe
+        assert pipe.pose is not None
+        cfg, tr, pp, t = pipe.config, pipe.tracker, pipe.config.pose, ctx.t
+        n = len(idx)
+        if not n:
+            return np.zeros(0)
+        layout = pipe.pose.layout
+        k = layout.num_keypoints
+        mean, prior = tr.mean[idx], tr.prior_cov[idx]
+        w, h = np.maximum(mean[:, 2], 1.0), np.maximum(mean[:, 3], 1.0)
+        sw, sh = np.sqrt(prior[:, 2, 2]), np.sqrt(prior[:, 3, 3])
+        person_ids = tr.ids[idx].tolist()
+        rel = pipe.relevance_of(tr.ids[idx])
+        default_produced = getattr(pipe.pose, "produced_mask", None)
+        produced = np.ones((n, k), bool) if default_produced is None else np.tile(default_produced, (n, 1))
+        s_hat = np.full((n, k), pp.prior_confidence)
+        held_var = np.full((n, k), np.inf)
+        # the people posed before: their memos, batched (one array op per term, not per person)
+        memos = [pipe.memory.get(tid) for tid in person_ids]
+        have = [row for row, memo in enumerate(memos) if memo is not None]
+        if have:
+            rows = np.array(have)
+            held = [memos[row] for row in have]
+            produced[rows] = np.stack([memo.produced for memo in held])  # type: ignore[union-attr]
+            s_hat[rows] = pipe.memory.extrapolated_confidence(held, t, pp.confidence_eps)  # type: ignore[arg-type]
+            t_last = np.array([memo.t_last for memo in held])  # type: ignore[union-attr]
+            tau = np.maximum(t - t_last, 0.0)
+            drift = np.array(
+                [pp.drift_moving if ctx.moving.get(person_ids[row], True) else pp.drift_still for row in have]
+            )
+            scale = np.sqrt(w[rows] * h[rows])
+            box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
+            held_var[rows] = pose_rewards.held_variance(
+                np.stack([memo.sigma_last for memo in held]),  # type: ignore[union-attr]
+                box_var - np.array([memo.box_var_at_run for memo in held]),  # type: ignore[union-attr]
+                (drift * scale) ** 2 * tau,
+            )
+        base = pose_rewards.sigma_base(layout.sigma_array, w, h)
+        box_ent = pose_rewards.box_entropy(w, h, sw, sh)
+        if cfg.variant == "paper":
+            sigma = pose_rewards.keypoint_sigma(s_hat, base)
+            return pose_rewards.gain_paper(box_ent, sigma, produced, rel)
+        sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px)
+        return pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
+
+    def pose_completed(self, produced: int) -> None:
+        """A pose run came back with ``produced`` keypoints for its best person."""
+        if self._pose_lambda_pending and produced and "pose" not in self.budgets:
+            pipe = self.pipe
+            assert pipe.pose is not None
+            self._lams["pose"] = pipe.config.lam("pose", pipe.pose.cost.prior_ms, produced)
+            self._pose_lambda_pending = False
+
+    # -- budget -----------------------------------------------------------------------------
+    def account(self, ctx: FrameContext, charged_ms: dict[str, float]) -> None:
+        if ctx.dt is None:
+            return
+        pipe = self.pipe
+        for name, ctrl in self.budgets.items():
+            spec = pipe.config.budget[name]
+            if spec.share is not None:
+                module = pipe.detector if name == "detector" else pipe.pose
+                if module is None:
+                    continue
+                count = 1 if name == "detector" else max(len(pipe.person_index()), 1)
+                ctrl.target_ms_per_s = spec.share * module.cost_ms * count / max(pipe.timebase.mean_dt, 1e-6)
+            self._lams[name] = ctrl.update(ctx.dt, charged_ms.get(name, 0.0))
