@@ -173,11 +173,11 @@ class Pipeline:
             dec, targets = self.policy.pose(ctx)
             ctx.decisions["pose"] = dec
             if targets:
-                job = self.pose_job(ctx, targets)
+                pjob = self.pose_job(ctx, targets)
                 t_run = self.clock()
-                out = self.pose(frame, job.boxes, np.array(job.targets))
+                out = self.pose(frame, pjob.boxes, np.array(pjob.targets))
                 ctx.module_ms["pose"] = (self.clock() - t_run) * 1000.0
-                self.apply_poses(ctx, job, out)
+                self.apply_poses(ctx, pjob, out)
         return self.finish(ctx)
 
     # -- phases ----------------------------------------------------------------------------------
