@@ -115,23 +115,29 @@ class Trace:
         return slice(int(offsets[k]), int(offsets[k + 1]))
 
     def detections(self, k: int) -> Detections:
-        """The detector's output on frame ``k`` (no track ids)."""
+        """The detector's output on frame ``k`` (no track ids). Accessors return copies, never views."""
         s = self._rows(self.det_offsets, k)
         names = self.class_names[self.det_class[s]] if s.stop > s.start else np.zeros(0, dtype=object)
-        return Detections(self.det_xyxy[s], self.det_score[s], self.det_class_id[s], names)
+        return Detections(
+            self.det_xyxy[s].copy(), self.det_score[s].copy(), self.det_class_id[s].copy(), names
+        )
 
     def tracks(self, k: int) -> Detections:
         """The always-run tracker's boxes after frame ``k``'s update, with their track ids."""
         s = self._rows(self.track_offsets, k)
         names = self.class_names[self.track_class[s]] if s.stop > s.start else np.zeros(0, dtype=object)
         return Detections(
-            self.track_xyxy[s], self.track_score[s], self.track_class_id[s], names, self.track_id[s]
+            self.track_xyxy[s].copy(),
+            self.track_score[s].copy(),
+            self.track_class_id[s].copy(),
+            names,
+            self.track_id[s].copy(),
         )
 
     def crops(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The boxes (xyxy) the pose model ran on in frame ``k`` and their track ids."""
         s = self._rows(self.crop_offsets, k)
-        return self.crop_xyxy[s], self.crop_track_id[s]
+        return self.crop_xyxy[s].copy(), self.crop_track_id[s].copy()
 
     def poses(self, k: int) -> Poses:
         """The pose model's output on frame ``k`` (one pose per crop)."""
@@ -163,7 +169,7 @@ class Trace:
         if iou[best] < min_iou:
             return None
         row = int(self.crop_offsets[k % len(self)]) + best
-        return self.pose_xy[row], self.pose_conf[row]
+        return self.pose_xy[row].copy(), self.pose_conf[row].copy()
 
 
 class _Vocab:

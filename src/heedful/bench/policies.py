@@ -1,0 +1,168 @@
+"""Baseline policies, all run through the same loop, tracker and estimation as heedful.
+
+- ``always``: every module on every frame (offline: the reference);
+- ``parallel``: every module re-runs as soon as it is free, on the newest frame (the paper's
+  baseline; the simulator only starts a module that is free);
+- ``oracle``: runs exactly on the frames that need it (from the ``always`` trace);
+- ``interval-N``: DeepStream's inference interval: the detector on every N-th frame, the tracker in
+  between; the pose module on the same frames, on every tracked person;
+- ``diff-threshold``: Reducto-style: a module runs when the low-level difference between this frame
+  and the last frame it ran on (share of changed pixels) exceeds a threshold;
+- ``detect-when-lost``: MediaPipe-style: the detector runs only when there is nothing tracked, a
+  track was lost, or the background changed (the hard trigger); the pose module runs whenever it
+  is free, on the tracked people.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from heedful.policy import HeedfulPolicy, Policy
+from heedful.scene.change import change_ratio, luminance_diff
+from heedful.scheduler import Decision
+
+if TYPE_CHECKING:
+    from heedful.pipeline import FrameContext
+
+
+def _decision(module: str, run: bool, why: str, cost: float) -> Decision:
+    return Decision(module, bool(run), why if run else "", 0.0, cost, 0.0, 0.0, bool(run))
+
+
+class _AllPeople(Policy):
+    """Pose on every tracked person whenever :meth:`pose_now` says so."""
+
+    def pose_now(self, ctx: FrameContext) -> bool:
+        return True
+
+    def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        pipe = self.pipe
+        assert pipe.pose is not None
+        ids = pipe.tracker.ids[pipe.person_index()].tolist()
+        run = bool(ids) and self.pose_now(ctx)
+        return _decision("pose", run, self.name, pipe.pose.cost_ms * len(ids)), ids if run else []
+
+
+class AlwaysPolicy(_AllPeople):
+    name = "always"
+
+    def detector(self, ctx: FrameContext) -> Decision:
+        return _decision("detector", True, self.name, self.pipe.detector.cost_ms)
+
+
+class ParallelPolicy(AlwaysPolicy):
+    """Wants every module on every frame; the streaming clock starts it whenever it is free."""
+
+    name = "parallel"
+
+
+class IntervalPolicy(_AllPeople):
+    def __init__(self, every: int) -> None:
+        if every < 1:
+            raise ValueError(f"interval must be >= 1 frame, got {every}")
+        self.every = every
+        self.name = f"interval-{every}"
+
+    def _due(self, ctx: FrameContext) -> bool:
+        return ctx.frame.index % self.every == 0
+
+    def detector(self, ctx: FrameContext) -> Decision:
+        return _decision("detector", self._due(ctx), self.name, self.pipe.detector.cost_ms)
+
+    def pose_now(self, ctx: FrameContext) -> bool:
+        return self._due(ctx)
+
+
+class DiffThresholdPolicy(_AllPeople):
+    """Run when the share of pixels whose luminance changed by more than ``zeta`` since the last
+    frame the module ran on exceeds ``threshold`` (Reducto's pixel feature, on a 160-px copy)."""
+
+    def __init__(self, threshold: float, zeta: float = 25.0, width: int = 160) -> None:
+        if not 0 <= threshold <= 1:
+            raise ValueError(f"diff threshold must be in [0, 1], got {threshold}")
+        self.threshold, self.zeta, self.width = threshold, zeta, width
+        self.name = f"diff-{threshold:g}"
+        self._ref: dict[str, np.ndarray] = {}
+        self._small: np.ndarray | None = None
+
+    def _changed(self, ctx: FrameContext, module: str) -> bool:
+        image = ctx.frame.image
+        scale = self.width / image.shape[1]
+        small = cv2.resize(image, (self.width, max(1, round(image.shape[0] * scale))), interpolation=cv2.INTER_AREA)
+        ref = self._ref.get(module)
+        if ref is None or ref.shape != small.shape:
+            self._ref[module] = small
+            return True
+        if change_ratio(luminance_diff(ref, small), self.zeta) > self.threshold:
+            self._ref[module] = small
+            return True
+        return False
+
+    def detector(self, ctx: FrameContext) -> Decision:
+        return _decision("detector", self._changed(ctx, "detector"), self.name, self.pipe.detector.cost_ms)
+
+    def pose_now(self, ctx: FrameContext) -> bool:
+        return self._changed(ctx, "pose")
+
+
+class DetectWhenLostPolicy(_AllPeople):
+    name = "detect-when-lost"
+
+    def detector(self, ctx: FrameContext) -> Decision:
+        pipe = self.pipe
+        a = ctx.analysis
+        if a.first:
+            why = "first frame"
+        elif not len(pipe.tracker):
+            why = "nothing tracked"
+        elif ctx.died:
+            why = "track lost"
+        elif a.bg_changed:
+            why = "background change"
+        else:
+            why = ""
+        return _decision("detector", bool(why), why, pipe.detector.cost_ms)
+
+
+class OraclePolicy(_AllPeople):
+    """Runs on exactly the frames the ``always`` reference says need each module."""
+
+    name = "oracle"
+
+    def __init__(self, needs_detector: set[int], needs_pose: set[int]) -> None:
+        self.needs_detector, self.needs_pose = needs_detector, needs_pose
+
+    def detector(self, ctx: FrameContext) -> Decision:
+        run = ctx.frame.index in self.needs_detector
+        return _decision("detector", run, "needed", self.pipe.detector.cost_ms)
+
+    def pose_now(self, ctx: FrameContext) -> bool:
+        return ctx.frame.index in self.needs_pose
+
+
+def make_policy(name: str, needs: tuple[set[int], set[int]] | None = None) -> Policy:
+    """A policy from its benchmark name (``heedful`` and its variants are configured by the
+    caller's :class:`~heedful.config.Config`)."""
+    if name.startswith("heedful"):
+        return HeedfulPolicy()
+    if name == "always":
+        return AlwaysPolicy()
+    if name == "parallel":
+        return ParallelPolicy()
+    if name == "detect-when-lost":
+        return DetectWhenLostPolicy()
+    if name == "oracle":
+        if needs is None:
+            raise ValueError("the oracle needs the frames that need each module")
+        return OraclePolicy(*needs)
+    if name.startswith("interval-"):
+        return IntervalPolicy(int(name.split("-", 1)[1]))
+    if name.startswith("diff-"):
+        return DiffThresholdPolicy(float(name.split("-", 1)[1]))
+    raise ValueError(
+        f"unknown policy {name!r}: heedful, heedful-paper, heedful-frame, always, parallel, oracle, "
+        "interval-N, diff-T, detect-when-lost"
+    )

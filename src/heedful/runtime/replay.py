@@ -1,0 +1,165 @@
+"""A simulated streaming clock over a trace (the sAP rule of streaming perception).
+
+Frames arrive at their timestamps. A module started on frame k is busy for its cost (the trace's
+measured time of that run, or a cost profile) and its output becomes available only when it
+finishes; at each frame the system's state is whatever has arrived by then plus the tracker's
+prediction, and a result that arrives late is fused at the time of the frame it was computed on
+(``Pipeline.apply_detections``). At most one run per module is in flight; a policy is asked every
+frame (what it *wants* is recorded, for keyframe accuracy) but a busy module is not started.
+
+Two device models:
+
+- ``separate``: each module on its own worker, runs of different modules overlap;
+- ``shared``: one device, runs queue behind each other (the honest model for CPU inference on two
+  cores, where the models compete for the same cores).
+
+The scheduler's own measured time on each frame is charged too: a run starts no earlier than the
+frame's arrival plus the time the loop took to decide it. ``offline=True`` applies every result at
+once and charges nothing (the ``always`` reference, run offline).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from heedful.pipeline import DetectorJob, FrameRecord, Pipeline, PoseJob
+from heedful.types import Frame
+
+DEVICES = ("shared", "separate")
+
+
+@dataclass
+class SimFrame:
+    """One frame of a simulated stream."""
+
+    index: int
+    t: float
+    started: list[str]  # modules started on this frame
+    wanted: list[str]  # modules the policy chose on this frame, free or not
+    arrived: list[str]  # modules whose result was fused on this frame
+    pose_started: list[int]  # people the pose module started on
+    pose_wanted: list[int]  # people the policy chose
+    sched_ms: float
+    run_ms: dict[str, float]  # simulated time of the runs started on this frame
+    age_ms: dict[str, float]  # age of the output in use (now - time of the frame it came from)
+    record: FrameRecord
+    pose_age_ms: dict[int, float] = field(default_factory=dict)  # per person
+
+
+@dataclass
+class _InFlight:
+    job: Any
+    result: Any
+    finish: float
+    module: str
+
+
+class StreamSimulator:
+    """Drives a :class:`Pipeline` whose modules answer from a trace, against a simulated clock."""
+
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        detector_ms: Callable[[int], float],
+        pose_ms: Callable[[int, np.ndarray], float] | None = None,
+        device: str = "shared",
+        charge_scheduler: bool = True,
+        offline: bool = False,
+    ) -> None:
+        if device not in DEVICES:
+            raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
+        self.pipe = pipeline
+        self.detector_ms = detector_ms
+        self.pose_ms = pose_ms
+        self.device = device
+        self.charge_scheduler = charge_scheduler and not offline
+        self.offline = offline
+        self._flight: dict[str, _InFlight] = {}
+        self._free_at: dict[str, float] = {"device": -np.inf, "detector": -np.inf, "pose": -np.inf}
+        self._last_t: dict[str, float] = {}
+        self._t0: float | None = None
+
+    def run(self, frames: Iterable[Frame]) -> list[SimFrame]:
+        return [self.step(frame) for frame in frames]
+
+    def step(self, frame: Frame) -> SimFrame:
+        pipe = self.pipe
+        wall0 = time.perf_counter()
+        ctx = pipe.begin(frame)
+        now = ctx.t
+        arrived = self._deliver(ctx, now)
+        started: list[str] = []
+        wanted: list[str] = []
+        run_ms: dict[str, float] = {}
+
+        det = pipe.policy.detector(ctx)
+        ctx.decisions["detector"] = det
+        if det.run:
+            wanted.append("detector")
+            if "detector" not in self._flight:
+                job = pipe.detector_job(ctx)
+                result = pipe.detector(frame)
+                ms = self.detector_ms(frame.index)
+                self._start("detector", job, result, ms, now, wall0, ctx)
+                started.append("detector")
+                run_ms["detector"] = ms
+        pose_started: list[int] = []
+        pose_wanted: list[int] = []
+        if pipe.pose is not None:
+            dec, targets = pipe.policy.pose(ctx)
+            ctx.decisions["pose"] = dec
+            pose_wanted = list(targets)
+            if targets:
+                wanted.append("pose")
+                if "pose" not in self._flight:
+                    pjob = pipe.pose_job(ctx, targets)
+                    out = pipe.pose(frame, pjob.boxes, np.array(pjob.targets))
+                    ms = self.pose_ms(frame.index, pjob.boxes) if self.pose_ms else pipe.pose.cost_ms * len(targets)
+                    self._start("pose", pjob, out, ms, now, wall0, ctx)
+                    started.append("pose")
+                    pose_started = list(targets)
+                    run_ms["pose"] = ms
+        arrived += self._deliver(ctx, now)  # offline runs, or runs shorter than nothing
+        record = pipe.finish(ctx)
+        sched_ms = record.scheduler_ms
+        age = {m: (now - t) * 1000.0 for m, t in self._last_t.items()}
+        pose_age = {}
+        if pipe.pose is not None:
+            for tid in pipe.tracker.ids[pipe.person_index()].tolist():
+                memo = pipe.memory.get(tid)
+                if memo is not None:
+                    pose_age[tid] = (now - memo.t_last) * 1000.0
+        return SimFrame(
+            frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
+            pose_age,
+        )  # fmt: skip
+
+    # -- the clock ---------------------------------------------------------------------------
+    def _start(self, module: str, job: Any, result: Any, ms: float, now: float, wall0: float, ctx: Any) -> None:
+        if self.offline:
+            finish = now
+        else:
+            ready = now + ((time.perf_counter() - wall0) if self.charge_scheduler else 0.0)
+            lane = "device" if self.device == "shared" else module
+            start = max(ready, self._free_at[lane])
+            finish = start + ms / 1000.0
+            self._free_at[lane] = finish
+        ctx.module_ms[module] = ms  # simulated inference time, for the record
+        self._flight[module] = _InFlight(job, result, finish, module)
+
+    def _deliver(self, ctx: Any, now: float) -> list[str]:
+        """Fuse every result finished by ``now``, in the order they finished."""
+        done = sorted((f for f in self._flight.values() if f.finish <= now), key=lambda f: f.finish)
+        for flight in done:
+            del self._flight[flight.module]
+            if isinstance(flight.job, DetectorJob):
+                self.pipe.apply_detections(ctx, flight.job, flight.result)
+            elif isinstance(flight.job, PoseJob):
+                self.pipe.apply_poses(ctx, flight.job, flight.result)
+            self._last_t[flight.module] = flight.job.t
+        return [f.module for f in done]
