@@ -196,6 +196,35 @@ def cmd_trace(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from heedful.bench.command import run_bench
+    from heedful.io.sources import SourceError
+
+    try:
+        results = run_bench(
+            args.source,
+            args.out,
+            fps=args.fps,
+            device=args.device,
+            costs_file=args.costs,
+            policies=args.policies.split(",") if args.policies else None,
+            sweeps=not args.no_sweeps,
+            cache=args.cache,
+            detector=args.detector,
+            pose=args.pose,
+            models_dir=args.models_dir,
+            max_frames=args.max_frames,
+            progress=not args.quiet,
+        )
+    except (SourceError, FileNotFoundError, ValueError) as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"heedful: {len(results['clips'])} clips benchmarked; results in {args.out}/results.json and results.md"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="heedful", description=__doc__)
     parser.add_argument("--version", action="version", version=f"heedful {__version__}")
@@ -219,6 +248,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--max-frames", type=int, default=None)
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
+
+    bench = sub.add_parser("bench", help="streaming benchmark of every policy on real clips")
+    bench.add_argument("--source", action="append", required=True, help="a clip (repeatable)")
+    bench.add_argument("--out", required=True, help="output folder (results.json, results.md, plots)")
+    _add_common(bench)
+    bench.add_argument("--fps", type=float, default=None, help="re-time clips to F frames per second")
+    bench.add_argument("--device", choices=("shared", "separate"), default="shared")
+    bench.add_argument("--costs", default=None, help="cost profile JSON {detector: ms, pose: ms per crop}")
+    bench.add_argument("--policies", default=None, help="comma-separated policies (default: all)")
+    bench.add_argument("--no-sweeps", action="store_true", help="skip the knob sweeps (curves)")
+    bench.add_argument("--cache", default=None, help="trace cache folder (default OUT/traces)")
+    bench.add_argument("--max-frames", type=int, default=None)
+    bench.add_argument("--quiet", action="store_true")
+    bench.set_defaults(func=cmd_bench)
 
     prof = sub.add_parser("profile", help="measure each module's cost on this machine")
     _add_common(prof)

@@ -91,7 +91,9 @@ class DiffThresholdPolicy(_AllPeople):
     def _changed(self, ctx: FrameContext, module: str) -> bool:
         image = ctx.frame.image
         scale = self.width / image.shape[1]
-        small = cv2.resize(image, (self.width, max(1, round(image.shape[0] * scale))), interpolation=cv2.INTER_AREA)
+        small = cv2.resize(
+            image, (self.width, max(1, round(image.shape[0] * scale))), interpolation=cv2.INTER_AREA
+        )
         ref = self._ref.get(module)
         if ref is None or ref.shape != small.shape:
             self._ref[module] = small

@@ -119,7 +119,11 @@ class StreamSimulator:
                 if "pose" not in self._flight:
                     pjob = pipe.pose_job(ctx, targets)
                     out = pipe.pose(frame, pjob.boxes, np.array(pjob.targets))
-                    ms = self.pose_ms(frame.index, pjob.boxes) if self.pose_ms else pipe.pose.cost_ms * len(targets)
+                    ms = (
+                        self.pose_ms(frame.index, pjob.boxes)
+                        if self.pose_ms
+                        else pipe.pose.cost_ms * len(targets)
+                    )
                     self._start("pose", pjob, out, ms, now, wall0, ctx)
                     started.append("pose")
                     pose_started = list(targets)
@@ -140,7 +144,9 @@ class StreamSimulator:
         )  # fmt: skip
 
     # -- the clock ---------------------------------------------------------------------------
-    def _start(self, module: str, job: Any, result: Any, ms: float, now: float, wall0: float, ctx: Any) -> None:
+    def _start(
+        self, module: str, job: Any, result: Any, ms: float, now: float, wall0: float, ctx: Any
+    ) -> None:
         if self.offline:
             finish = now
         else:

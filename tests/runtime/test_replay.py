@@ -1,0 +1,115 @@
+"""The simulated streaming clock, on hand-made traces whose timings are computed by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heedful.bench.policies import ParallelPolicy
+from heedful.bench.trace import Trace, record_trace
+from heedful.bench.trace_modules import TraceDetector, TracePose
+from heedful.config import Config
+from heedful.pipeline import Pipeline
+from heedful.runtime.replay import StreamSimulator
+from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
+from heedful.types import Frame, xyxy_to_xywh_center
+
+FPS = 30.0
+
+
+def _scene(velocity: float = 0.0) -> SyntheticScene:
+    return SyntheticScene(
+        fps=FPS,
+        actors=[
+            Actor("person", (200, 100), (80, 200), (velocity, 0.0)),
+            Actor("cup", (500, 380), (40, 50), class_id=41),
+        ],
+    )
+
+
+@pytest.fixture(scope="module")
+def still() -> tuple[SyntheticScene, list[Frame], Trace]:
+    scene = _scene()
+    frames = list(scene.frames(2.0))
+    return scene, frames, record_trace(frames, TruthDetector(scene), TruthPose(scene), progress=False)
+
+
+def _simulate(
+    trace: Trace, frames: list[Frame], det_ms: float, pose_ms: float | None, device: str = "shared"
+):
+    det = TraceDetector(trace, cost_ms=det_ms)
+    pose = TracePose(trace, cost_ms=pose_ms) if pose_ms is not None else None
+    pipe = Pipeline(det, pose, Config(), policy=ParallelPolicy())
+    sim = StreamSimulator(pipe, det.run_ms, pose.run_ms if pose else None, device=device)
+    return sim.run(frames)
+
+
+def test_50ms_module_started_at_frame_0_is_available_from_frame_2(still) -> None:
+    _, frames, trace = still
+    out = _simulate(trace, frames, det_ms=50.0, pose_ms=None)
+    assert out[0].started == ["detector"]
+    assert out[1].arrived == [] and "detector" not in out[1].started  # busy until 50 ms > 33.3 ms
+    assert out[2].arrived == ["detector"] and out[2].started == ["detector"]
+    assert not out[0].record.tracks and len(out[2].record.tracks) == 2
+
+
+def test_parallel_staleness_on_a_constant_trace_is_the_arithmetic(still) -> None:
+    """50 ms runs at 30 FPS start every 2 frames; the output in use is 2 then 3 frame periods old."""
+    _, frames, trace = still
+    out = _simulate(trace, frames, det_ms=50.0, pose_ms=None)
+    starts = [f.index for f in out if "detector" in f.started]
+    assert starts == list(range(0, len(frames), 2))
+    ages = np.array([f.age_ms["detector"] for f in out[2:]])
+    period = 1000.0 / FPS
+    assert np.allclose(ages[0::2], 2 * period, atol=1e-6) and np.allclose(ages[1::2], 3 * period, atol=1e-6)
+    assert ages.mean() == pytest.approx(2.5 * period, abs=1e-6)
+
+
+def test_shared_device_queues_pose_behind_the_detector(still) -> None:
+    _, frames, trace = still
+    shared = _simulate(trace, frames, det_ms=50.0, pose_ms=40.0, device="shared")
+    separate = _simulate(trace, frames, det_ms=50.0, pose_ms=40.0, device="separate")
+    # separate workers: the pose (first possible on frame 2, when the first person is tracked) runs
+    # every 2 frames (40 ms < 66.7 ms); shared: it must wait for the detector too, so it runs less
+    runs = {
+        name: sum("pose" in f.started for f in out)
+        for name, out in (("shared", shared), ("separate", separate))
+    }
+    assert runs["shared"] < runs["separate"]
+    det_runs = {
+        name: sum("detector" in f.started for f in out)
+        for name, out in (("shared", shared), ("separate", separate))
+    }
+    assert det_runs["shared"] < det_runs["separate"]
+
+
+def test_one_run_in_flight_and_wanted_recorded_when_busy(still) -> None:
+    _, frames, trace = still
+    out = _simulate(trace, frames, det_ms=120.0, pose_ms=None)
+    for f in out:
+        assert "detector" in f.wanted  # parallel wants it on every frame
+    starts = [f.index for f in out if "detector" in f.started]
+    assert np.all(np.diff(starts) == 4)  # 120 ms = 3.6 periods: available (and free) on the 4th frame
+
+
+def test_late_detection_is_fused_at_its_own_time() -> None:
+    """A box moving at 300 px/s, detected with 100 ms of latency: once the first few detections
+    have given the tracker its velocity, the fused state at arrival is near the truth *now*."""
+    scene = _scene(velocity=300.0)
+    frames = list(scene.frames(1.5))
+    trace = record_trace(frames, TruthDetector(scene), None, progress=False)
+    det = TraceDetector(trace, cost_ms=100.0)
+    pipe = Pipeline(det, None, Config(), policy=ParallelPolicy())
+    sim = StreamSimulator(pipe, det.run_ms, None, device="separate", charge_scheduler=False)
+    errors_now, errors_then = [], []
+    for f in frames:
+        out = sim.step(f)
+        if "detector" in out.arrived and f.t > 0.5:
+            person = [t for t in out.record.tracks if t["class"] == "person"][0]
+            cx = xyxy_to_xywh_center(np.array(person["xyxy"]))[0, 0]
+            truth_now = xyxy_to_xywh_center(scene.truth(f.t).xyxy[:1])[0, 0]
+            truth_then = truth_now - 300.0 * (out.age_ms["detector"] / 1000.0)
+            errors_now.append(abs(cx - truth_now))
+            errors_then.append(abs(cx - truth_then))
+    assert errors_now and np.mean(errors_now) < 5.0  # px: predicted forward to the present
+    assert np.mean(errors_then) > 20.0  # and not left where the object was when it was detected
