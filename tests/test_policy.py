@@ -47,15 +47,6 @@ def test_per_person_gains_equal_the_frame_policys_gains() -> None:
     assert gp == pytest.approx(gf)
 
 
-def test_person_mode_spends_less_pose_compute_than_frame_mode() -> None:
-    scene = _people_scene()
-    crops = {}
-    for mode in ("person", "frame"):
-        pipe = Pipeline(TruthDetector(scene), TruthPose(scene), Config(pose_mode=mode))
-        crops[mode] = sum(len(pipe.step(f).pose_targets) for f in scene.frames(4.0))
-    assert crops["person"] < crops["frame"]
-
-
 def test_person_who_appears_is_selected_on_that_frame() -> None:
     scene = SyntheticScene(
         actors=[

@@ -44,9 +44,17 @@ class MotionNoise:
 
     moving_scale: float = 2.0
     still_scale: float = 0.02
+    still_velocity_tau_s: float = 0.3  # a stationary patch's velocity decays with this time constant
 
     def __post_init__(self) -> None:
-        _positive(self, "moving_scale", "still_scale")
+        _positive(self, "moving_scale", "still_scale", "still_velocity_tau_s")
+
+    def scales(self, moving: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Process-noise scale and velocity damping of tracks with these motion statuses."""
+        moving = np.asarray(moving, dtype=bool)
+        noise = np.where(moving, self.moving_scale, self.still_scale)
+        damping = np.where(moving, 1.0, np.exp(-dt / self.still_velocity_tau_s))
+        return noise, damping
 
 
 @dataclass(frozen=True)

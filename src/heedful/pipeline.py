@@ -190,8 +190,7 @@ class Pipeline:
         moving = dict(zip(prev_ids.tolist(), analysis.moving.tolist()))
         state = self._scene_state(t, analysis.moving)
         if dt is not None and len(self.tracker):
-            m = self.config.motion
-            self.tracker.predict(dt, np.where(analysis.moving, m.moving_scale, m.still_scale))
+            self.tracker.predict(dt, *self.config.motion.scales(analysis.moving, dt))
         else:
             self.tracker.observed[:] = False
         rel = np.clip(np.asarray(self.relevance_model.relevance(state), float).reshape(-1), 0.0, 1.0)
@@ -217,13 +216,10 @@ class Pipeline:
             tr.restore(job.snapshot)
         result = tr.update(detections, job.t, size)
         if late > 0:
-            m = self.config.motion
-            scale = np.array(
-                [m.moving_scale if ctx.moving.get(int(i), True) else m.still_scale for i in tr.ids]
-            )
+            moving = np.array([ctx.moving.get(int(i), True) for i in tr.ids], dtype=bool)
             if len(tr):
                 observed = tr.observed.copy()
-                tr.predict(late, scale)
+                tr.predict(late, *self.config.motion.scales(moving, late))
                 tr.observed[:] = observed  # observed, on the frame it was computed on
             result.died += tr.drop_outside(size)
         ctx.born += result.born

@@ -300,3 +300,15 @@ def test_tracker_keeps_prior_and_posterior(start: tuple, dts: list) -> None:
         np.testing.assert_array_equal(tr.prior_cov, prior)  # update leaves the prior alone
         diff = prior[0] - tr.cov[0]
         assert np.linalg.eigvalsh(diff).min() >= -1e-9 * np.abs(prior).max()
+
+
+def test_velocity_damping_moves_the_mean_not_the_covariance() -> None:
+    p = kalman.KalmanParams()
+    mean = np.array([[100.0, 100.0, 20.0, 40.0, 300.0, 0.0, 0.0, 0.0]])
+    _, cov = kalman.initiate(mean[:, :4], p)
+    free_mean, free_cov = kalman.predict(mean, cov, 0.1, p)
+    damp_mean, damp_cov = kalman.predict(mean, cov, 0.1, p, velocity_damping=np.array([0.5]))
+    np.testing.assert_allclose(damp_cov, free_cov)
+    assert damp_mean[0, 4] == pytest.approx(150.0)  # velocity halved
+    assert damp_mean[0, 0] == pytest.approx(100.0 + 0.1 * (300.0 + 150.0) / 2)  # moved by the mean velocity
+    assert free_mean[0, 0] == pytest.approx(130.0)

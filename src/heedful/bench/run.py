@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from heedful.bench.metrics import Needs, evaluate
-from heedful.bench.needs import NeedParams, detector_needs, person_pose_needs, pose_needs
+from heedful.bench.metrics import evaluate
+from heedful.bench.needs import NeedParams, Needs, compute_needs
 from heedful.bench.policies import make_policy
 from heedful.bench.trace import Trace
 from heedful.bench.trace_modules import TraceDetector, TracePose
@@ -88,22 +88,11 @@ def replay(
     pose = TracePose(trace, cost_ms=costs.get("pose")) if trace.layout is not None else None
     cfg = config_for(policy, base or Config())
     name = policy.partition("@")[0]
-    needs_sets = (set(np.flatnonzero(needs.detector).tolist()), set(np.flatnonzero(needs.pose).tolist()))
-    pipe = Pipeline(det, pose, cfg, policy=make_policy(name, needs_sets))
+    pipe = Pipeline(det, pose, cfg, policy=make_policy(name, needs.oracle_sets()))
     sim = StreamSimulator(
         pipe, det.run_ms, pose.run_ms if pose else None, device=device, offline=(name == "always")
     )
     return sim.run(frames_of(trace))
-
-
-def compute_needs(trace: Trace, params: NeedParams | None = None) -> Needs:
-    p = params or NeedParams()
-    has_pose = trace.layout is not None
-    return Needs(
-        detector=detector_needs(trace, p),
-        pose=pose_needs(trace, p) if has_pose else np.zeros(len(trace), bool),
-        person=person_pose_needs(trace, p) if has_pose else {},
-    )
 
 
 def bench_trace(

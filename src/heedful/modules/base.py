@@ -5,6 +5,11 @@ module (frame + person boxes -> :class:`Poses`, one run per crop). Every module 
 runs (the first ``warmup`` runs are excluded) and keeps a running cost estimate in ms that the
 rewards use. The paper's two modules are named exactly ``detector`` and ``pose`` whatever
 backend serves them; the backend is recorded beside.
+
+The live runtime (:mod:`heedful.runtime.live`) calls each module from its own worker thread. A
+backend whose inference holds the GIL (pure Python) sets ``releases_gil = False`` and returns from
+:meth:`spawn_factory` a picklable callable that builds a twin of it; it then runs in a child
+process instead (:class:`heedful.runtime.workers.RemoteModule`).
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import time
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,7 +74,7 @@ class CostEstimate:
     def ms(self) -> float:
         if self.fixed or not self._recent:
             return self.prior_ms
-        return float(np.median(self._recent))
+        return float(np.median(tuple(self._recent)))  # a snapshot: a worker thread may append
 
     def observe(self, ms: float) -> None:
         self.seen += 1
@@ -90,6 +96,11 @@ class DetectorModule(ABC):
     kind = "detector"
     name = "detector"
     backend = "abstract"
+    releases_gil = True  # onnxruntime, MediaPipe, torch: inference runs without the GIL
+
+    def spawn_factory(self) -> Callable[[], DetectorModule] | None:
+        """A picklable callable building a twin of this module in a child process (or None)."""
+        return None
 
     def __init__(self, prior_ms: float = 20.0, warmup: int = 2) -> None:
         self.cost = CostEstimate(prior_ms=prior_ms, warmup=warmup)
@@ -121,6 +132,11 @@ class PoseModule(ABC):
     name = "pose"
     backend = "abstract"
     layout: KeypointLayout
+    releases_gil = True
+
+    def spawn_factory(self) -> Callable[[], PoseModule] | None:
+        """A picklable callable building a twin of this module in a child process (or None)."""
+        return None
 
     def __init__(self, prior_ms: float = 40.0, warmup: int = 2) -> None:
         self.cost = CostEstimate(prior_ms=prior_ms, warmup=warmup)

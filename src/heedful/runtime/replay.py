@@ -103,11 +103,16 @@ class StreamSimulator:
             wanted.append("detector")
             if "detector" not in self._flight:
                 job = pipe.detector_job(ctx)
+                call0 = time.perf_counter()
                 result = pipe.detector(frame)
+                ctx.module_ms["detector"] = (
+                    time.perf_counter() - call0
+                ) * 1000.0  # the lookup, not the model
                 ms = self.detector_ms(frame.index)
-                self._start("detector", job, result, ms, now, wall0, ctx)
+                self._start("detector", job, result, ms, now, wall0)
                 started.append("detector")
                 run_ms["detector"] = ms
+                arrived += self._deliver(ctx, now)  # offline: fused before the pose decision
         pose_started: list[int] = []
         pose_wanted: list[int] = []
         if pipe.pose is not None:
@@ -118,17 +123,19 @@ class StreamSimulator:
                 wanted.append("pose")
                 if "pose" not in self._flight:
                     pjob = pipe.pose_job(ctx, targets)
+                    call0 = time.perf_counter()
                     out = pipe.pose(frame, pjob.boxes, np.array(pjob.targets))
+                    ctx.module_ms["pose"] = (time.perf_counter() - call0) * 1000.0
                     ms = (
                         self.pose_ms(frame.index, pjob.boxes)
                         if self.pose_ms
                         else pipe.pose.cost_ms * len(targets)
                     )
-                    self._start("pose", pjob, out, ms, now, wall0, ctx)
+                    self._start("pose", pjob, out, ms, now, wall0)
                     started.append("pose")
                     pose_started = list(targets)
                     run_ms["pose"] = ms
-        arrived += self._deliver(ctx, now)  # offline runs, or runs shorter than nothing
+        arrived += self._deliver(ctx, now)  # offline pose runs
         record = pipe.finish(ctx)
         sched_ms = record.scheduler_ms
         age = {m: (now - t) * 1000.0 for m, t in self._last_t.items()}
@@ -144,9 +151,7 @@ class StreamSimulator:
         )  # fmt: skip
 
     # -- the clock ---------------------------------------------------------------------------
-    def _start(
-        self, module: str, job: Any, result: Any, ms: float, now: float, wall0: float, ctx: Any
-    ) -> None:
+    def _start(self, module: str, job: Any, result: Any, ms: float, now: float, wall0: float) -> None:
         if self.offline:
             finish = now
         else:
@@ -155,7 +160,6 @@ class StreamSimulator:
             start = max(ready, self._free_at[lane])
             finish = start + ms / 1000.0
             self._free_at[lane] = finish
-        ctx.module_ms[module] = ms  # simulated inference time, for the record
         self._flight[module] = _InFlight(job, result, finish, module)
 
     def _deliver(self, ctx: Any, now: float) -> list[str]:

@@ -91,16 +91,34 @@ def measurement_noise(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
 
 
 def predict(
-    mean: np.ndarray, cov: np.ndarray, dt: float, p: KalmanParams, noise_scale: np.ndarray | None = None
+    mean: np.ndarray,
+    cov: np.ndarray,
+    dt: float,
+    p: KalmanParams,
+    noise_scale: np.ndarray | None = None,
+    velocity_damping: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Prior (mean, cov) after ``dt`` seconds; ``dt`` must be positive."""
+    """Prior (mean, cov) after ``dt`` seconds; ``dt`` must be positive.
+
+    ``velocity_damping`` (n,) in [0, 1] multiplies each track's *mean* velocity over the step
+    (1: the constant-velocity model); heedful damps the velocity of tracks whose patch is
+    stationary, so a person who stopped is not extrapolated out of their box (docs/motion-noise.md).
+    The covariance is propagated with the undamped transition: the stillness evidence already
+    lowers the process noise, and damping the covariance too would claim a certainty about the
+    velocity that no detection gave, shrinking uncertainty while nothing is observed."""
     if not dt > 0:
         raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
-    f = transition(dt)
     q = process_noise(mean, dt, p, noise_scale)
-    new_mean = mean @ f.T
-    new_cov = f @ cov @ f.T + q
-    return new_mean, _symmetrize(new_cov)
+    f = transition(dt)
+    new_cov = _symmetrize(f @ cov @ f.T + q)
+    if velocity_damping is None:
+        return mean @ f.T, new_cov
+    damp = np.clip(np.asarray(velocity_damping, dtype=np.float64), 0.0, 1.0)
+    # positions move by the average velocity over the step, then the velocity is damped
+    v = mean[:, 4:]
+    v_end = v * damp[:, None]
+    new_mean = np.concatenate([mean[:, :4] + 0.5 * (v + v_end) * dt, v_end], axis=1)
+    return new_mean, new_cov
 
 
 def project(mean: np.ndarray, cov: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

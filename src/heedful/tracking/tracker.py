@@ -78,12 +78,16 @@ class Tracker:
             raise KeyError(f"no track with id {track_id}")
         return int(hit[0])
 
-    def predict(self, dt: float, noise_scale: np.ndarray | None = None) -> None:
+    def predict(
+        self, dt: float, noise_scale: np.ndarray | None = None, velocity_damping: np.ndarray | None = None
+    ) -> None:
         """Advance every track by ``dt`` seconds (a frame without a detector run ends here)."""
         self.observed[:] = False
         if not len(self):
             return
-        self.mean, self.cov = kalman.predict(self.mean, self.cov, dt, self.params.kalman, noise_scale)
+        self.mean, self.cov = kalman.predict(
+            self.mean, self.cov, dt, self.params.kalman, noise_scale, velocity_damping
+        )
         self.prior_cov = self.cov.copy()
 
     def update(

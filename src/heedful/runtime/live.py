@@ -1,0 +1,317 @@
+"""The live runtime: the pipeline's phases driven against the real clock, modules in their own workers.
+
+A reader thread pulls frames from the source into a :class:`~heedful.runtime.workers.Mailbox`.
+Live (a camera, a URL, or a file played with ``realtime``) the mailbox holds the newest frame only:
+the loop always decides on the newest frame and a frame it had no time for is dropped, counted.
+Read as fast as possible (a file without ``realtime``) nothing is dropped: every decoded frame is
+processed, and a module the policy wants while it is busy is waited for (a file has no deadline,
+so no decision is lost), while the modules still run concurrently with each other and the loop.
+
+Per frame, as :class:`~heedful.runtime.replay.StreamSimulator` does against simulated time:
+``begin`` -> fuse every finished result (``apply_detections`` / ``apply_poses`` at the time of the
+frame it was computed on) -> ask the policy per module; a module that is free and chosen is given
+its job (``detector_job`` / ``pose_job``) -> ``finish``. At most one run per module is in flight
+(``device="shared"``: one run in all, the modules queue behind each other). The ``always`` policy
+is the naive synchronous loop instead (``synchronous``): ``Pipeline.step`` per frame, every module
+one after another, so live it falls behind and drops frames.
+
+Times: ``arrival`` is when the reader got the frame, ``ready`` when its state was finished;
+latency = ready - arrival. The age of a module output in use is ``ready`` minus the arrival of the
+frame it was computed on (wall clock: a synchronous run's outputs are as old as its latency).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from heedful.io.frame_source import FrameSource
+from heedful.pipeline import DetectorJob, FrameContext, Pipeline
+from heedful.runtime.live_stats import LiveStats
+from heedful.runtime.replay import SimFrame
+from heedful.runtime.workers import ModuleWorker, RemoteModule, RunResult
+from heedful.runtime.workers import Mailbox as Mailbox
+from heedful.types import Frame
+
+DEVICES = ("separate", "shared")
+
+
+@dataclass
+class LiveFrame(SimFrame):
+    """A processed frame (the simulator's fields, so ``bench.metrics`` scores it) plus its wall times."""
+
+    arrival: float = 0.0  # runner clock
+    ready: float = 0.0
+    latency_ms: float = 0.0
+    dropped_before: int = 0  # frames dropped since the previous processed frame
+    wall0: float = 0.0  # epoch seconds at runner clock 0
+    module_ms: dict[str, float] = field(default_factory=dict)  # measured, of the results fused here
+
+    def to_dict(self) -> dict[str, Any]:
+        """The frames.jsonl line: the pipeline's record plus the live fields."""
+        data = self.record.to_dict()
+        data.update(
+            ran=list(self.started),
+            arrived=list(self.arrived),
+            module_ms={k: round(v, 3) for k, v in self.module_ms.items()},
+            arrival_wall=round(self.wall0 + self.arrival, 6),
+            ready_wall=round(self.wall0 + self.ready, 6),
+            latency_ms=round(self.latency_ms, 3),
+            age_ms={k: round(v, 3) for k, v in self.age_ms.items()},
+            dropped_before=self.dropped_before,
+        )
+        return data
+
+
+def is_synchronous(policy: Any) -> bool:
+    """The ``always`` policy runs as the naive synchronous loop (``parallel`` is its async twin)."""
+    from heedful.bench.policies import AlwaysPolicy, ParallelPolicy
+
+    return isinstance(policy, AlwaysPolicy) and not isinstance(policy, ParallelPolicy)
+
+
+class LiveRunner:
+    """Drives ``pipeline`` over a source against the real clock; see the module docstring.
+
+    ``drop``: None decides from the source (live or realtime: drop; else never). ``synchronous``:
+    None decides from the policy (:func:`is_synchronous`). :meth:`frames` yields a
+    :class:`LiveFrame` per processed frame; :attr:`stats` holds the run's live figures.
+    """
+
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        *,
+        device: str = "separate",
+        drop: bool | None = None,
+        synchronous: bool | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        if device not in DEVICES:
+            raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
+        self.pipe, self.device, self.drop, self.clock = pipeline, device, drop, clock
+        self.synchronous = is_synchronous(pipeline.policy) if synchronous is None else synchronous
+        self.wall0 = time.time() - clock()
+        self.stats = LiveStats(clock)
+        self.workers: dict[str, ModuleWorker] = {}
+        self._remote: list[RemoteModule] = []
+        self._stop = threading.Event()
+        self._reader: threading.Thread | None = None
+        self._reader_error: BaseException | None = None
+        self.mailbox: Mailbox | None = None
+        self.stopped_by = "end of source"
+        self._out_arrival: dict[str, float] = {}  # module -> arrival of the frame of its output in use
+        self._arrival_at: dict[float, float] = {}  # frame time -> its arrival, for frames run on
+        self._dropped_seen = 0
+
+    # -- workers --------------------------------------------------------------------------------
+    def _worker(self, name: str, module: Any) -> ModuleWorker:
+        call: Callable[..., Any] = module
+        if not getattr(module, "releases_gil", True) and module.spawn_factory() is not None:
+            remote = RemoteModule(module)
+            self._remote.append(remote)
+            call = remote
+        if name == "detector":
+            measure: Callable[[], float] = lambda: float(module.last_ms)  # noqa: E731
+        else:
+            measure = lambda: float(sum(module.last_crop_ms))  # noqa: E731
+        return ModuleWorker(name, call, measure, self.clock)
+
+    def _free(self, name: str) -> bool:
+        if self.workers[name].busy:
+            return False
+        return self.device == "separate" or not any(w.busy for w in self.workers.values())
+
+    # -- the stream -----------------------------------------------------------------------------
+    def frames(self, source: FrameSource, max_frames: int | None = None) -> Iterator[LiveFrame]:
+        """Process ``source`` (at most ``max_frames`` frames read from it); one LiveFrame per frame."""
+        drop = (source.realtime or source.live) if self.drop is None else self.drop
+        self.mailbox = box = Mailbox(drop)
+        self.stats.mode = "realtime" if drop else "fast"
+        if not self.synchronous:
+            self.workers["detector"] = self._worker("detector", self.pipe.detector)
+            if self.pipe.pose is not None:
+                self.workers["pose"] = self._worker("pose", self.pipe.pose)
+        self.stats.start()
+        self._reader = threading.Thread(target=self._read, args=(source, box, max_frames), daemon=True)
+        self._reader.start()
+        try:
+            while True:
+                try:
+                    item = box.get(0.1)
+                except TimeoutError:
+                    continue
+                if item is None:
+                    break
+                frame, arrival = item
+                yield self._sync(frame, arrival) if self.synchronous else self._async(frame, arrival)
+            if self._reader_error is not None:
+                raise self._reader_error
+        finally:
+            self.close()
+
+    def _read(self, source: FrameSource, box: Mailbox, max_frames: int | None) -> None:
+        try:
+            for frame in source:
+                arrival = self.clock()
+                self.stats.received += 1
+                if not box.put((frame, arrival), frame.index, self._stop) or self._stop.is_set():
+                    break
+                if max_frames is not None and self.stats.received >= max_frames:
+                    self.stopped_by = "max frames"
+                    break
+        except Exception as exc:  # raised in the loop's thread
+            self._reader_error = exc
+        finally:
+            box.close()
+
+    def close(self) -> None:
+        """Stop reading, let runs in flight finish (their results are not fused), stop the workers."""
+        self._stop.set()
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(5.0)
+        for worker in self.workers.values():
+            worker.close()
+            while (res := worker.poll()) is not None:
+                self.stats.ran(res.module, res.inference_ms, res.end - res.start)
+        for remote in self._remote:
+            remote.close()
+        self._remote = []
+        if self.mailbox is not None:
+            self.stats.dropped = self.mailbox.dropped
+        self.stats.stop()
+
+    # -- one frame ------------------------------------------------------------------------------
+    def _sync(self, frame: Frame, arrival: float) -> LiveFrame:
+        pipe = self.pipe
+        record = pipe.step(frame)
+        ready = self.clock()
+        for name in record.ran:
+            ms = record.module_ms.get(name, 0.0)
+            self.stats.started(name)
+            self.stats.ran(name, ms, ms / 1000.0)
+            self._out_arrival[name] = arrival
+        if pipe.pose is not None and "pose" in record.ran:
+            self._arrival_at[record.t] = arrival
+        wanted = [m for m, d in record.decisions.items() if d.run]
+        return self._frame(frame, record, arrival, ready, list(record.ran), wanted, list(record.ran),
+                           record.pose_targets, record.pose_targets, dict(record.module_ms),
+                           dict(record.module_ms), record.scheduler_ms)  # fmt: skip
+
+    def _async(self, frame: Frame, arrival: float) -> LiveFrame:
+        pipe = self.pipe
+        ctx = pipe.begin(frame)
+        arrived: dict[str, float] = {}
+        run_ms: dict[str, float] = {}  # filled in by the runs started here when they finish
+        waited = self._collect(ctx, arrived)
+        started: list[str] = []
+        wanted: list[str] = []
+        det = pipe.policy.detector(ctx)
+        ctx.decisions["detector"] = det
+        if det.run:
+            wanted.append("detector")
+            waited += self._make_free("detector", ctx, arrived)
+            if self._free("detector"):
+                job = pipe.detector_job(ctx)
+                self._submit("detector", job, (frame,), arrival, run_ms, ctx)
+                started.append("detector")
+        pose_started: list[int] = []
+        pose_wanted: list[int] = []
+        if pipe.pose is not None:
+            dec, targets = pipe.policy.pose(ctx)
+            ctx.decisions["pose"] = dec
+            pose_wanted = list(targets)
+            if targets:
+                wanted.append("pose")
+                waited += self._make_free("pose", ctx, arrived)
+                if self._free("pose"):
+                    pjob = pipe.pose_job(ctx, targets)
+                    self._submit(
+                        "pose", pjob, (frame, pjob.boxes, np.array(pjob.targets)), arrival, run_ms, ctx
+                    )
+                    started.append("pose")
+                    pose_started = list(targets)
+        waited += self._collect(ctx, arrived)
+        record = pipe.finish(ctx)
+        ready = self.clock()
+        sched_ms = record.scheduler_ms - waited * 1000.0
+        return self._frame(frame, record, arrival, ready, started, wanted, list(arrived), pose_started,
+                           pose_wanted, run_ms, arrived, sched_ms)  # fmt: skip
+
+    def _submit(
+        self, name: str, job: Any, args: tuple, arrival: float, run_ms: dict[str, float], ctx: FrameContext
+    ) -> None:
+        self._arrival_at[ctx.t] = arrival
+        self.workers[name].submit(job, *args, tag=(arrival, run_ms))
+        self.stats.started(name)
+
+    def _make_free(self, name: str, ctx: FrameContext, arrived: dict[str, float]) -> float:
+        """Read as fast as possible: wait for the run(s) keeping ``name`` from starting; seconds waited."""
+        if self.mailbox is None or self.mailbox.drop:
+            return 0.0
+        start = self.clock()
+        blocking = [self.workers[name]] if self.device == "separate" else list(self.workers.values())
+        for worker in blocking:
+            result = worker.wait()
+            if result is not None:
+                self._fuse(ctx, result, arrived)
+        return self.clock() - start
+
+    def _collect(self, ctx: FrameContext, arrived: dict[str, float]) -> float:
+        """Fuse every finished result, in the order they finished."""
+        start = self.clock()
+        done = [r for w in self.workers.values() if (r := w.poll()) is not None]
+        for result in sorted(done, key=lambda r: r.end):
+            self._fuse(ctx, result, arrived)
+        return self.clock() - start if done else 0.0
+
+    def _fuse(self, ctx: FrameContext, result: RunResult, arrived: dict[str, float]) -> None:
+        if result.error is not None:
+            raise RuntimeError(f"{result.module} failed in its worker") from result.error
+        arrival, run_ms = result.tag
+        run_ms[result.module] = result.inference_ms
+        self.stats.ran(result.module, result.inference_ms, result.end - result.start)
+        if isinstance(result.job, DetectorJob):
+            self.pipe.apply_detections(ctx, result.job, result.output)
+        else:
+            self.pipe.apply_poses(ctx, result.job, result.output)
+        self._out_arrival[result.module] = arrival
+        arrived[result.module] = result.inference_ms
+
+    def _frame(
+        self, frame: Frame, record: Any, arrival: float, ready: float, started: list[str], wanted: list[str],
+        arrived: list[str], pose_started: list[int], pose_wanted: list[int], run_ms: dict[str, float],
+        module_ms: dict[str, float], sched_ms: float,
+    ) -> LiveFrame:  # fmt: skip
+        pipe = self.pipe
+        age = {m: (ready - a) * 1000.0 for m, a in self._out_arrival.items()}
+        pose_age: dict[int, float] = {}
+        if pipe.pose is not None:
+            for tid in pipe.tracker.ids[pipe.person_index()].tolist():
+                memo = pipe.memory.get(tid)
+                if memo is not None:
+                    seen = self._arrival_at.get(memo.t_last, arrival - (record.t - memo.t_last))
+                    pose_age[tid] = (ready - seen) * 1000.0
+        if frame.index % 256 == 0:
+            self._prune()
+        dropped = (self.mailbox.dropped if self.mailbox else 0) - self._dropped_seen
+        self._dropped_seen += dropped
+        latency = (ready - arrival) * 1000.0
+        self.stats.processed(latency)
+        return LiveFrame(
+            frame.index, record.t, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age,
+            record, pose_age, arrival=arrival, ready=ready, latency_ms=latency, dropped_before=dropped,
+            wall0=self.wall0, module_ms=module_ms,
+        )  # fmt: skip
+
+    def _prune(self) -> None:
+        """Forget the arrival of frames no output in use comes from."""
+        pipe = self.pipe
+        keep = {memo.t_last for tid in pipe.memory.ids() if (memo := pipe.memory.get(tid)) is not None}
+        keep |= set(list(self._arrival_at)[-8:])  # runs possibly in flight
+        self._arrival_at = {t: a for t, a in self._arrival_at.items() if t in keep}
