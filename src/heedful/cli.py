@@ -11,6 +11,8 @@ from typing import Any
 
 from heedful import __version__
 
+OBJECTIVE_HELP = "the human's task: generic | reading | eating | walking | assembly | FILE | 'free text'"
+
 
 def _config_data(args: argparse.Namespace) -> dict[str, Any]:
     """Config file first, then the flags that were given (flags win)."""
@@ -102,6 +104,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from heedful.modules.registry import build_detector, build_pose
     from heedful.pipeline import Pipeline
     from heedful.runtime.offline import run_source
+    from heedful.scene.relevance import build_task_relevance
 
     try:
         config = _build_config(_config_data(args))
@@ -130,19 +133,48 @@ def cmd_run(args: argparse.Namespace) -> int:
         source.close()
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
-    pipeline = Pipeline(detector, pose, config)
-    with source:
-        summary = run_source(
-            pipeline,
-            source,
-            out,
-            video_out=args.video_out,
-            max_frames=args.max_frames,
-            progress=not args.quiet,
-        )
+    try:
+        policy = _live_policy(args.policy)
+        relevance, relevance_in = build_task_relevance(args.objective, args.relevance_in)
+    except (ValueError, ImportError) as exc:
+        source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    pipeline = Pipeline(detector, pose, config, policy=policy, relevance=relevance)
+    extra = {"relevance": {"objective": relevance.objective.to_dict(), "events": relevance.events}}
+    try:
+        with source:
+            summary = run_source(
+                pipeline,
+                source,
+                out,
+                video_out=args.video_out,
+                max_frames=args.max_frames,
+                progress=not args.quiet,
+                extra_summary=extra,
+                device=args.device,
+                warmup=True,
+            )
+    finally:
+        if relevance_in is not None:
+            relevance_in.stop()
     mods = ", ".join(f"{k} {v['runs']}/{summary['frames']} frames" for k, v in summary["modules"].items())
-    print(f"heedful: {summary['frames']} frames ({summary['stopped_by']}); ran {mods}; outputs in {out}")
+    lat = summary["latency_ms_p95"]
+    live = f"{summary['frames_dropped']} dropped, latency p95 {lat:.0f} ms" if lat is not None else ""
+    print(
+        f"heedful: {summary['frames']} frames ({summary['stopped_by']}; {live}); ran {mods}; outputs in {out}"
+    )
     return 0
+
+
+def _live_policy(name: str) -> Any:
+    """``heedful`` (and its variants, set by --variant / --pose-mode), ``parallel``, ``always``,
+    ``interval-N``, ``diff-T``, ``detect-when-lost``: the oracle needs a trace, not a live stream."""
+    from heedful.bench.policies import make_policy
+
+    if name == "oracle":
+        raise ValueError("--policy oracle needs the frames that need each module: use `heedful bench`")
+    return make_policy(name)
 
 
 def cmd_profile(args: argparse.Namespace) -> int:
@@ -215,8 +247,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
             models_dir=args.models_dir,
             max_frames=args.max_frames,
             progress=not args.quiet,
+            objective=args.objective,
+            live=args.live,
         )
-    except (SourceError, FileNotFoundError, ValueError) as exc:
+    except (SourceError, FileNotFoundError, ValueError, ImportError) as exc:
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
     print(
@@ -242,11 +276,30 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--budget-detector", default=None, help="ms per s of video, or a share like 30%%")
     run.add_argument("--budget-pose", default=None, help="ms per s of video, or a share like 30%%")
     run.add_argument("--fps", type=float, default=None, help="re-time the source to F frames per second")
-    run.add_argument("--realtime", action="store_true", help="play a file at its own rate")
+    run.add_argument(
+        "--realtime",
+        action="store_true",
+        help="play a file at its own rate, dropping frames it falls behind on",
+    )
+    run.add_argument(
+        "--policy",
+        default="heedful",
+        help="heedful | parallel (each module whenever free) | always (synchronous loop) | interval-N",
+    )
+    run.add_argument(
+        "--device",
+        choices=("separate", "shared"),
+        default="separate",
+        help="separate: one run in flight per module; shared: one run in flight in all",
+    )
     run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
     run.add_argument("--costs", default=None, help="fixed module costs: detector=17,pose=70 or a JSON file")
     run.add_argument("--max-frames", type=int, default=None)
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)
+    run.add_argument(
+        "--relevance-in", default=None, help="JSON-lines file of external relevance, tailed while running"
+    )
     run.set_defaults(func=cmd_run)
 
     bench = sub.add_parser("bench", help="streaming benchmark of every policy on real clips")
@@ -261,6 +314,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--cache", default=None, help="trace cache folder (default OUT/traces)")
     bench.add_argument("--max-frames", type=int, default=None)
     bench.add_argument("--quiet", action="store_true")
+    bench.add_argument(
+        "--live",
+        action="store_true",
+        help="also run each policy live in real time and report its gap to the simulation (live.md)",
+    )
+    bench.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)
     bench.set_defaults(func=cmd_bench)
 
     prof = sub.add_parser("profile", help="measure each module's cost on this machine")

@@ -45,14 +45,22 @@ class MotionNoise:
     moving_scale: float = 2.0
     still_scale: float = 0.02
     still_velocity_tau_s: float = 0.3  # a stationary patch's velocity decays with this time constant
+    max_change_gain: float = 10.0  # cap on CR / epsilon in a moving patch's noise scale
 
     def __post_init__(self) -> None:
-        _positive(self, "moving_scale", "still_scale", "still_velocity_tau_s")
+        _positive(self, "moving_scale", "still_scale", "still_velocity_tau_s", "max_change_gain")
 
-    def scales(self, moving: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Process-noise scale and velocity damping of tracks with these motion statuses."""
+    def scales(
+        self, moving: np.ndarray, dt: float, change_ratio: np.ndarray | None = None, epsilon: float = 0.05
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Process-noise scale and velocity damping of tracks with these motion statuses: a moving
+        patch's noise is ``moving_scale`` times how far its change ratio exceeds epsilon (at most
+        ``max_change_gain`` times), so a patch that changes a lot grows uncertain faster."""
         moving = np.asarray(moving, dtype=bool)
-        noise = np.where(moving, self.moving_scale, self.still_scale)
+        gain = np.ones(len(moving))
+        if change_ratio is not None and epsilon > 0:
+            gain = np.clip(np.asarray(change_ratio, float) / epsilon, 1.0, self.max_change_gain)
+        noise = np.where(moving, self.moving_scale * gain, self.still_scale)
         damping = np.where(moving, 1.0, np.exp(-dt / self.still_velocity_tau_s))
         return noise, damping
 
@@ -83,6 +91,7 @@ class PoseRewardParams:
     confidence_eps: float = 1e-3  # clamp of the extrapolated confidence to [eps, 1 - eps]
     prior_confidence: float = 0.5  # assumed confidence of a person never posed
     sigma_floor_px: float = 1.0  # heedful: no keypoint is located better than this (px)
+    extrapolation_horizon_s: float = 0.5  # heedful: confidences extrapolated at most this far
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
     person_class: str = "person"
@@ -97,6 +106,7 @@ class PoseRewardParams:
                 f"PoseRewardParams.prior_confidence must be in (0, 1), got {self.prior_confidence!r}"
             )
         _positive(self, "sigma_floor_px", "drift_moving", "drift_still", allow_zero=True)
+        _positive(self, "extrapolation_horizon_s")
 
 
 @dataclass(frozen=True)
@@ -152,7 +162,12 @@ class Config:
             if not isinstance(spec, BudgetSpec):
                 raise ConfigError(f"Config.budget.{name} must be a BudgetSpec, got {spec!r}")
 
-    def lam(self, module: str, nominal_cost_ms: float, keypoints: int = 1) -> float:
+    @property
+    def horizon_s(self) -> float | None:
+        """How far confidences are extrapolated: bounded in heedful's variant, not in the paper's."""
+        return self.pose.extrapolation_horizon_s if self.variant == "heedful" else None
+
+    def lam(self, module: str, nominal_cost_ms: float, keypoints: float = 1) -> float:
         """lambda_j: the configured one, else worth_j (per keypoint for pose) over the nominal cost."""
         if module in self.lambdas:
             return float(self.lambdas[module])

@@ -27,7 +27,7 @@ from heedful.modules.base import DetectorModule, PoseModule
 from heedful.policy import HeedfulPolicy, Policy
 from heedful.rewards import pose as pose_rewards
 from heedful.scene.regions import SceneAnalysis, SceneAnalyzer
-from heedful.scene.relevance import RelevanceModel, SceneState, UniformRelevance
+from heedful.scene.relevance import DEFAULT_THRESHOLD, RelevanceModel, SceneState, UniformRelevance
 from heedful.scheduler import Decision
 from heedful.timebase import TimeBase
 from heedful.tracking import kalman
@@ -190,7 +190,10 @@ class Pipeline:
         moving = dict(zip(prev_ids.tolist(), analysis.moving.tolist()))
         state = self._scene_state(t, analysis.moving)
         if dt is not None and len(self.tracker):
-            self.tracker.predict(dt, *self.config.motion.scales(analysis.moving, dt))
+            motion = self.config.motion.scales(
+                analysis.moving, dt, analysis.patch_cr, self.config.scene.epsilon
+            )
+            self.tracker.predict(dt, *motion)
         else:
             self.tracker.observed[:] = False
         rel = np.clip(np.asarray(self.relevance_model.relevance(state), float).reshape(-1), 0.0, 1.0)
@@ -259,7 +262,7 @@ class Pipeline:
                 ctx.fresh[tid] = (out.xy[i], conf)
         hook = getattr(self.policy, "pose_completed", None)
         if hook is not None:
-            hook(int((out.confidence > 0).sum(axis=1).max(initial=0)))
+            hook(float(out.confidence.sum(axis=1).max(initial=0.0)))
 
     def finish(self, ctx: FrameContext) -> FrameRecord:
         """Carry the poses not refreshed, account compute, and record the frame."""
@@ -296,7 +299,11 @@ class Pipeline:
         carried_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if carried:  # poses of the people not run on, carried with their boxes in one batch
             c_xy, c_conf = self.memory.estimate_many(
-                carried, xyxy[[row_of[tid] for tid in carried]], ctx.t, pp.confidence_eps
+                carried,
+                xyxy[[row_of[tid] for tid in carried]],
+                ctx.t,
+                pp.confidence_eps,
+                self.config.horizon_s,
             )
             carried_poses = {tid: (c_xy[i], c_conf[i]) for i, tid in enumerate(carried)}
         ids = [tid for tid in person_ids if tid in fresh or tid in carried_poses]
@@ -341,6 +348,7 @@ class Pipeline:
             return []
         ent = kalman.entropy(tr.cov).tolist()
         boxes = np.round(tr.xyxy, 2).tolist()
+        threshold = float(getattr(self.relevance_model, "threshold", DEFAULT_THRESHOLD))
         return [
             {
                 "id": tid,
@@ -349,6 +357,7 @@ class Pipeline:
                 "class_id": cid,
                 "score": round(score, 4),
                 "relevance": round(float(self.relevance.get(tid, 1.0)), 4),
+                "relevant": bool(self.relevance.get(tid, 1.0) > threshold),
                 "observed": observed,
                 "entropy": round(e, 3),
             }

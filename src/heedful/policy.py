@@ -184,12 +184,15 @@ class HeedfulPolicy(Policy):
         held_var = np.full((n, k), np.inf)
         # the people posed before: their memos, batched (one array op per term, not per person)
         memos = [pipe.memory.get(tid) for tid in person_ids]
-        have = [row for row, memo in enumerate(memos) if memo is not None]
+        # expected gain = P(the run finds the person) x information (docs/rewards.md)
+        success = np.array([1.0 if m is None else m.success_rate for m in memos])
+        # a person whose last run found nobody is as unknown as one never posed
+        have = [row for row, memo in enumerate(memos) if memo is not None and not memo.empty]
         if have:
             rows = np.array(have)
             held = [memos[row] for row in have]
             produced[rows] = np.stack([memo.produced for memo in held])  # type: ignore[union-attr]
-            s_hat[rows] = pipe.memory.extrapolated_confidence(held, t, pp.confidence_eps)  # type: ignore[arg-type]
+            s_hat[rows] = pipe.memory.extrapolated_confidence(held, t, pp.confidence_eps, cfg.horizon_s)  # type: ignore[arg-type]
             t_last = np.array([memo.t_last for memo in held])  # type: ignore[union-attr]
             tau = np.maximum(t - t_last, 0.0)
             drift = np.array(
@@ -208,11 +211,12 @@ class HeedfulPolicy(Policy):
             sigma = pose_rewards.keypoint_sigma(s_hat, base)
             return pose_rewards.gain_paper(box_ent, sigma, produced, rel)
         sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px)
-        return pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
+        return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
 
-    def pose_completed(self, produced: int) -> None:
-        """A pose run came back with ``produced`` keypoints for its best person."""
-        if self._pose_lambda_pending and produced and "pose" not in self.budgets:
+    def pose_completed(self, produced: float) -> None:
+        """A pose run came back; ``produced`` is the summed keypoint confidence of its best person
+        (the number of keypoints the model expects to have located)."""
+        if self._pose_lambda_pending and produced > 0 and "pose" not in self.budgets:
             pipe = self.pipe
             assert pipe.pose is not None
             self._lams["pose"] = pipe.config.lam("pose", pipe.pose.cost.prior_ms, produced)

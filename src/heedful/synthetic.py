@@ -4,14 +4,16 @@ A :class:`SyntheticScene` draws checkerboard-textured rectangles (objects and pe
 constant velocity over a fixed textured background; :class:`TruthDetector` returns the true boxes of the
 frame it is given and :class:`TruthPose` keypoints at fixed places in each person's true box.
 They drive the tests of the scheduling loop without any model, and let users check their own
-configuration on scenes where the right answer is known.
+configuration on scenes where the right answer is known. :class:`SlowTruthDetector` and
+:class:`SlowTruthPose` take a known time per run (per crop), for the live runtime's tests.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import numpy as np
 
@@ -166,3 +168,49 @@ class TruthPose(PoseModule):
         best = people.xyxy[int(np.argmax(box_iou(box[None], people.xyxy)[0]))]
         xy = best[:2] + self._rel * (best[2:] - best[:2])
         return xy, np.full(k, 0.9)
+
+
+def _busy(ms: float, spin: bool) -> None:
+    """Take ``ms``: sleeping (the GIL is free, like a model's inference) or spinning in Python (held)."""
+    if ms <= 0:
+        return
+    if not spin:
+        time.sleep(ms / 1000.0)
+        return
+    end = time.perf_counter() + ms / 1000.0
+    while time.perf_counter() < end:
+        pass
+
+
+class SlowTruthDetector(TruthDetector):
+    """A :class:`TruthDetector` that takes ``delay_ms`` per run: a module whose delay is known, for
+    the live runtime's tests. ``spin=True`` holds the GIL meanwhile (``releases_gil = False``: the
+    live runtime runs it in a child process, built by :meth:`spawn_factory`)."""
+
+    def __init__(self, scene: SyntheticScene, delay_ms: float, spin: bool = False) -> None:
+        super().__init__(scene, prior_ms=max(delay_ms, 1e-3))
+        self.delay_ms, self.spin = delay_ms, spin
+        self.releases_gil = not spin
+
+    def spawn_factory(self) -> Callable[[], DetectorModule] | None:
+        return partial(SlowTruthDetector, self.scene, self.delay_ms, self.spin) if self.spin else None
+
+    def _detect(self, image: np.ndarray) -> Detections:
+        _busy(self.delay_ms, self.spin)
+        return super()._detect(image)
+
+
+class SlowTruthPose(TruthPose):
+    """A :class:`TruthPose` that takes ``delay_ms`` per crop (sleeping, or spinning with ``spin``)."""
+
+    def __init__(self, scene: SyntheticScene, delay_ms: float, spin: bool = False) -> None:
+        super().__init__(scene, prior_ms=max(delay_ms, 1e-3))
+        self.delay_ms, self.spin = delay_ms, spin
+        self.releases_gil = not spin
+
+    def spawn_factory(self) -> Callable[[], PoseModule] | None:
+        return partial(SlowTruthPose, self.scene, self.delay_ms, self.spin) if self.spin else None
+
+    def _estimate_one(self, image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _busy(self.delay_ms, self.spin)
+        return super()._estimate_one(image, box)

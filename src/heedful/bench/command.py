@@ -43,14 +43,21 @@ def run_bench(
     models_dir: str | None = None,
     max_frames: int | None = None,
     progress: bool = True,
+    objective: str = "generic",
+    live: bool = False,
 ) -> dict[str, Any]:
+    """``objective``: the human's task (a profile, an objective file or a sentence), checked here and
+    stored in the results as resolved (heedful.scene.objectives)."""
+    from heedful.scene.objectives import resolve_objective
+
+    task = resolve_objective(objective)
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     cache_dir = Path(cache) if cache else out_dir / "traces"
     costs = load_costs(costs_file)
     chosen = tuple(policies) if policies else POLICIES
     sweep_points = SWEEPS if sweeps else {}
-    results: dict[str, Any] = {"clips": {}}
+    results: dict[str, Any] = {"objective": {"spec": str(objective), **task.to_dict()}, "clips": {}}
     total = len(sources) * (len(chosen) + sum(len(v) for v in sweep_points.values()))
     bar = None
     if progress:
@@ -71,6 +78,14 @@ def run_bench(
             results["clips"][stem] = clip
             write_json_atomic(out_dir / "results.json", results)  # each finished clip is kept
             write_bytes_atomic(out_dir / "results.md", markdown(results).encode())
+        if live:  # each policy live against its simulation: live.json, live.md (heedful.runtime.compare)
+            from heedful.runtime.compare import bench_live
+
+            results["live"] = bench_live(
+                sources, out_dir, policies, cache_dir=cache_dir, detector=detector, pose=pose,
+                models_dir=models_dir, fps=fps, max_frames=max_frames, device=device, progress=progress,
+            )  # fmt: skip
+            write_json_atomic(out_dir / "results.json", results)
     finally:
         if bar is not None:
             bar.close()

@@ -99,14 +99,21 @@ def _draw_tracks(img: np.ndarray, tracks: Sequence[dict[str, Any]], scale: float
         x1, y1, x2, y2 = (int(round(float(v))) for v in tr["xyxy"])
         colour = track_colour(int(tr.get("id", -1)))
         observed = bool(tr.get("observed", True))
+        relevant = tr.get("relevant")  # in the relevant set: thicker box, corner marker; not: thinner
+        width = thick if relevant is None else (thick + 2 if relevant else max(1, thick - 1))
         if observed:
-            cv2.rectangle(img, (x1, y1), (x2, y2), colour, thick, cv2.LINE_AA)
+            cv2.rectangle(img, (x1, y1), (x2, y2), colour, width, cv2.LINE_AA)
         else:
-            _dashed_rect(img, (x1, y1), (x2, y2), colour, max(1, thick - 1))
+            _dashed_rect(img, (x1, y1), (x2, y2), colour, max(1, width - 1))
+        if relevant:
+            m = max(6, 4 * thick)
+            cv2.fillPoly(
+                img, [np.array([(x2, y1), (x2 - m, y1), (x2, y1 + m)], np.int32)], colour, cv2.LINE_AA
+            )
         parts = [f"#{tr.get('id', '?')}", str(tr.get("class", ""))]
         score, rel = _fmt(tr.get("score"), ".2f"), _fmt(tr.get("relevance"), ".2f")
         parts += [score] if score else []
-        parts += [f"rel {rel}"] if rel else []
+        parts += [f"rel {rel}{'*' if relevant else ''}"] if rel else []
         parts += [] if observed else ["est"]
         (_, th), base = cv2.getTextSize("Ag", FONT, scale, 1)
         top = y1 - th - base - 4 if y1 - th - base - 4 >= 0 else y1 + 1
@@ -191,7 +198,8 @@ def annotate(
     """The frame with tracks and poses drawn, above a schedule strip; a new (taller) RGB uint8 image.
 
     ``tracks``: dicts with ``id``, ``xyxy``, ``class``, ``score``, ``relevance``, ``observed`` (solid box
-    when observed, dashed and labelled ``est`` when estimated). ``poses``: dicts with ``track_id``,
+    when observed, dashed and labelled ``est`` when estimated) and ``relevant`` (in the relevant set: a
+    thicker box, a filled corner triangle and ``rel 0.85*``; out of it: a thinner box). ``poses``: dicts with ``track_id``,
     ``layout`` (name for ``skeleton_for``), ``keypoints`` ([[x, y, conf], ...]; points with conf > 0.3 and
     links between two such points are drawn) and ``estimated`` (muted colour). ``history`` lists the
     module names that ran on earlier frames, oldest first; ``ran`` is this frame's and is the strip's

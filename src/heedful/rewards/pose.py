@@ -32,10 +32,13 @@ def extrapolate_confidence(
     t_prev: np.ndarray | float | None,
     t_now: np.ndarray | float,
     eps: float = 1e-3,
+    horizon_s: float | None = None,
 ) -> np.ndarray:
     """s_hat = clamp(s_last + (s_last - s_prev) / (t_last - t_prev) * (t_now - t_last), eps, 1 - eps).
 
     Without a previous run (``s_prev`` None or ``t_prev`` not before ``t_last``) the slope is 0.
+    ``horizon_s`` (heedful) extrapolates at most that far past the last run, then holds: a line
+    through two noisy confidences is no forecast seconds ahead (None: the paper's, unbounded).
     Arrays broadcast: ``s_*`` (n, D), times (n,) or scalars.
     """
     s_last = np.asarray(s_last, dtype=np.float64)
@@ -45,6 +48,8 @@ def extrapolate_confidence(
     t_last_a = np.broadcast_to(np.asarray(t_last, dtype=np.float64), lead)
     t_prev_a = np.broadcast_to(np.asarray(t_prev, dtype=np.float64), lead)
     ahead = np.broadcast_to(np.asarray(t_now, dtype=np.float64), lead) - t_last_a
+    if horizon_s is not None:
+        ahead = np.minimum(ahead, horizon_s)
     span = t_last_a - t_prev_a
     ok = np.isfinite(span) & (span > 0)
     slope = np.where(

@@ -10,8 +10,9 @@ so no decision is lost), while the modules still run concurrently with each othe
 Per frame, as :class:`~heedful.runtime.replay.StreamSimulator` does against simulated time:
 ``begin`` -> fuse every finished result (``apply_detections`` / ``apply_poses`` at the time of the
 frame it was computed on) -> ask the policy per module; a module that is free and chosen is given
-its job (``detector_job`` / ``pose_job``) -> ``finish``. At most one run per module is in flight
-(``device="shared"``: one run in all, the modules queue behind each other). The ``always`` policy
+its job (``detector_job`` / ``pose_job``) -> ``finish``. At most one run per module is in flight;
+``device="shared"`` also makes the modules' runs execute one at a time, queued behind each other
+(the simulator's shared-device model, e.g. for one GPU). The ``always`` policy
 is the naive synchronous loop instead (``synchronous``): ``Pipeline.step`` per frame, every module
 one after another, so live it falls behind and drops frames.
 
@@ -34,8 +35,7 @@ from heedful.io.frame_source import FrameSource
 from heedful.pipeline import DetectorJob, FrameContext, Pipeline
 from heedful.runtime.live_stats import LiveStats
 from heedful.runtime.replay import SimFrame
-from heedful.runtime.workers import ModuleWorker, RemoteModule, RunResult
-from heedful.runtime.workers import Mailbox as Mailbox
+from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
 from heedful.types import Frame
 
 DEVICES = ("separate", "shared")
@@ -51,6 +51,8 @@ class LiveFrame(SimFrame):
     dropped_before: int = 0  # frames dropped since the previous processed frame
     wall0: float = 0.0  # epoch seconds at runner clock 0
     module_ms: dict[str, float] = field(default_factory=dict)  # measured, of the results fused here
+    arrived_from: dict[str, int] = field(default_factory=dict)  # module -> frame its fused result came from
+    image: np.ndarray | None = field(default=None, repr=False)  # the frame's image (set to None when used)
 
     def to_dict(self) -> dict[str, Any]:
         """The frames.jsonl line: the pipeline's record plus the live fields."""
@@ -58,6 +60,7 @@ class LiveFrame(SimFrame):
         data.update(
             ran=list(self.started),
             arrived=list(self.arrived),
+            arrived_from=dict(self.arrived_from),
             module_ms={k: round(v, 3) for k, v in self.module_ms.items()},
             arrival_wall=round(self.wall0 + self.arrival, 6),
             ready_wall=round(self.wall0 + self.ready, 6),
@@ -66,6 +69,16 @@ class LiveFrame(SimFrame):
             dropped_before=self.dropped_before,
         )
         return data
+
+
+def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
+    """One run of each module on a grey frame of the stream's size, before the clock starts, so the
+    first live frames do not pay lazy initialisation (the cost estimates skip their first runs)."""
+    frame = Frame(0, 0.0, np.full((height, width, 3), 114, np.uint8), "warm-up")
+    pipeline.detector(frame)
+    if pipeline.pose is not None:
+        box = np.array([[width * 0.25, height * 0.1, width * 0.75, height * 0.9]])
+        pipeline.pose(frame, box, np.array([-1]))
 
 
 def is_synchronous(policy: Any) -> bool:
@@ -101,6 +114,7 @@ class LiveRunner:
         self.workers: dict[str, ModuleWorker] = {}
         self._remote: list[RemoteModule] = []
         self._stop = threading.Event()
+        self._device_lock = threading.Lock() if device == "shared" else None
         self._reader: threading.Thread | None = None
         self._reader_error: BaseException | None = None
         self.mailbox: Mailbox | None = None
@@ -108,6 +122,8 @@ class LiveRunner:
         self._out_arrival: dict[str, float] = {}  # module -> arrival of the frame of its output in use
         self._arrival_at: dict[float, float] = {}  # frame time -> its arrival, for frames run on
         self._dropped_seen = 0
+        self.scheduler_ms: list[float] = []  # the loop's own time per processed frame
+        self.pose_crops = 0
 
     # -- workers --------------------------------------------------------------------------------
     def _worker(self, name: str, module: Any) -> ModuleWorker:
@@ -120,12 +136,10 @@ class LiveRunner:
             measure: Callable[[], float] = lambda: float(module.last_ms)  # noqa: E731
         else:
             measure = lambda: float(sum(module.last_crop_ms))  # noqa: E731
-        return ModuleWorker(name, call, measure, self.clock)
+        return ModuleWorker(name, call, measure, self.clock, device=self._device_lock)
 
     def _free(self, name: str) -> bool:
-        if self.workers[name].busy:
-            return False
-        return self.device == "separate" or not any(w.busy for w in self.workers.values())
+        return not self.workers[name].busy
 
     # -- the stream -----------------------------------------------------------------------------
     def frames(self, source: FrameSource, max_frames: int | None = None) -> Iterator[LiveFrame]:
@@ -201,12 +215,12 @@ class LiveRunner:
         wanted = [m for m, d in record.decisions.items() if d.run]
         return self._frame(frame, record, arrival, ready, list(record.ran), wanted, list(record.ran),
                            record.pose_targets, record.pose_targets, dict(record.module_ms),
-                           dict(record.module_ms), record.scheduler_ms)  # fmt: skip
+                           dict(record.module_ms), record.scheduler_ms, {m: frame.index for m in record.ran})  # fmt: skip
 
     def _async(self, frame: Frame, arrival: float) -> LiveFrame:
         pipe = self.pipe
         ctx = pipe.begin(frame)
-        arrived: dict[str, float] = {}
+        arrived: dict[str, RunResult] = {}
         run_ms: dict[str, float] = {}  # filled in by the runs started here when they finish
         waited = self._collect(ctx, arrived)
         started: list[str] = []
@@ -241,7 +255,8 @@ class LiveRunner:
         ready = self.clock()
         sched_ms = record.scheduler_ms - waited * 1000.0
         return self._frame(frame, record, arrival, ready, started, wanted, list(arrived), pose_started,
-                           pose_wanted, run_ms, arrived, sched_ms)  # fmt: skip
+                           pose_wanted, run_ms, {m: r.inference_ms for m, r in arrived.items()}, sched_ms,
+                           {m: r.job.index for m, r in arrived.items()})  # fmt: skip
 
     def _submit(
         self, name: str, job: Any, args: tuple, arrival: float, run_ms: dict[str, float], ctx: FrameContext
@@ -250,19 +265,17 @@ class LiveRunner:
         self.workers[name].submit(job, *args, tag=(arrival, run_ms))
         self.stats.started(name)
 
-    def _make_free(self, name: str, ctx: FrameContext, arrived: dict[str, float]) -> float:
-        """Read as fast as possible: wait for the run(s) keeping ``name`` from starting; seconds waited."""
+    def _make_free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
+        """Read as fast as possible: wait for the run keeping ``name`` from starting; seconds waited."""
         if self.mailbox is None or self.mailbox.drop:
             return 0.0
         start = self.clock()
-        blocking = [self.workers[name]] if self.device == "separate" else list(self.workers.values())
-        for worker in blocking:
-            result = worker.wait()
-            if result is not None:
-                self._fuse(ctx, result, arrived)
+        result = self.workers[name].wait()
+        if result is not None:
+            self._fuse(ctx, result, arrived)
         return self.clock() - start
 
-    def _collect(self, ctx: FrameContext, arrived: dict[str, float]) -> float:
+    def _collect(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
         """Fuse every finished result, in the order they finished."""
         start = self.clock()
         done = [r for w in self.workers.values() if (r := w.poll()) is not None]
@@ -270,7 +283,7 @@ class LiveRunner:
             self._fuse(ctx, result, arrived)
         return self.clock() - start if done else 0.0
 
-    def _fuse(self, ctx: FrameContext, result: RunResult, arrived: dict[str, float]) -> None:
+    def _fuse(self, ctx: FrameContext, result: RunResult, arrived: dict[str, RunResult]) -> None:
         if result.error is not None:
             raise RuntimeError(f"{result.module} failed in its worker") from result.error
         arrival, run_ms = result.tag
@@ -281,12 +294,12 @@ class LiveRunner:
         else:
             self.pipe.apply_poses(ctx, result.job, result.output)
         self._out_arrival[result.module] = arrival
-        arrived[result.module] = result.inference_ms
+        arrived[result.module] = result
 
     def _frame(
         self, frame: Frame, record: Any, arrival: float, ready: float, started: list[str], wanted: list[str],
         arrived: list[str], pose_started: list[int], pose_wanted: list[int], run_ms: dict[str, float],
-        module_ms: dict[str, float], sched_ms: float,
+        module_ms: dict[str, float], sched_ms: float, arrived_from: dict[str, int],
     ) -> LiveFrame:  # fmt: skip
         pipe = self.pipe
         age = {m: (ready - a) * 1000.0 for m, a in self._out_arrival.items()}
@@ -303,15 +316,17 @@ class LiveRunner:
         self._dropped_seen += dropped
         latency = (ready - arrival) * 1000.0
         self.stats.processed(latency)
+        self.scheduler_ms.append(sched_ms)
+        self.pose_crops += len(pose_started)
         return LiveFrame(
             frame.index, record.t, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age,
             record, pose_age, arrival=arrival, ready=ready, latency_ms=latency, dropped_before=dropped,
-            wall0=self.wall0, module_ms=module_ms,
+            wall0=self.wall0, module_ms=module_ms, arrived_from=arrived_from, image=frame.image,
         )  # fmt: skip
 
     def _prune(self) -> None:
         """Forget the arrival of frames no output in use comes from."""
         pipe = self.pipe
-        keep = {memo.t_last for tid in pipe.memory.ids() if (memo := pipe.memory.get(tid)) is not None}
+        keep = {m.t_last for tid in pipe.tracker.ids.tolist() if (m := pipe.memory.get(tid)) is not None}
         keep |= set(list(self._arrival_at)[-8:])  # runs possibly in flight
         self._arrival_at = {t: a for t, a in self._arrival_at.items() if t in keep}

@@ -1,5 +1,12 @@
 """The main job: run the scheduling loop over a source and write its outputs.
 
+The loop is the live runtime's (:mod:`heedful.runtime.live`), for files too: a file read as fast
+as possible processes every frame; a realtime file, a camera or a URL drops the frames the loop had
+no time for (counted in ``frames_dropped``). Per frame the log has, besides the pipeline's record,
+``arrival_wall`` / ``ready_wall`` (epoch seconds), ``latency_ms`` (ready - arrival), ``age_ms``
+(per module, the age of its output in use when the state was ready), ``arrived`` (the modules whose
+results were fused on it; ``ran`` are the modules started on it) and ``dropped_before``.
+
 Outputs in ``out_dir``: ``frames.jsonl`` (one whole line per frame, appended and flushed as it
 goes), ``annotated.mp4`` when asked (renamed into place on close), ``summary.json`` (written
 atomically on every clean stop, Ctrl-C and SIGTERM included).
@@ -8,9 +15,7 @@ atomically on every clean stop, Ctrl-C and SIGTERM included).
 from __future__ import annotations
 
 import signal
-import time
 from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,54 +25,43 @@ from heedful.io.sinks import JsonlWriter, VideoWriter, write_json_atomic
 from heedful.io.sources import FrameSource
 from heedful.layouts import get_layout
 from heedful.pipeline import Pipeline
+from heedful.runtime.live import LiveRunner, warm_up
 
 
 class _Stop(Exception):
     pass
 
 
-@dataclass
-class RunStats:
-    frames: int = 0
-    runs: dict[str, int] = field(default_factory=dict)
-    module_ms: dict[str, list[float]] = field(default_factory=dict)
-    scheduler_ms: list[float] = field(default_factory=list)
-    pose_crops: int = 0
-    stopped_by: str = "end of source"
-
-    def add(self, record: Any) -> None:
-        self.frames += 1
-        self.scheduler_ms.append(record.scheduler_ms)
-        for name in record.ran:
-            self.runs[name] = self.runs.get(name, 0) + 1
-            self.module_ms.setdefault(name, []).append(record.module_ms.get(name, 0.0))
-        self.pose_crops += len(record.pose_targets)
-
-
-def _summary(stats: RunStats, pipeline: Pipeline, source: FrameSource, wall_s: float, extra: dict) -> dict:
+def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, extra: dict) -> dict:
+    names = ["detector"] + (["pose"] if pipeline.pose is not None else [])
+    live = runner.stats.summary(names)
+    frames = live["frames_processed"]
     modules: dict[str, Any] = {}
     for name, module in (("detector", pipeline.detector), ("pose", pipeline.pose)):
         if module is None:
             continue
-        ms = stats.module_ms.get(name, [])
-        runs = stats.runs.get(name, 0)
+        figures = live["modules"][name]
         modules[name] = {
             "backend": module.backend,
-            "runs": runs,
-            "share_of_frames": runs / stats.frames if stats.frames else 0.0,
-            "inference_ms_mean": float(np.mean(ms)) if ms else None,
+            **figures,
+            "share_of_frames": figures["runs"] / frames if frames else 0.0,
             "cost_estimate_ms": module.cost_ms,
             "lambda_final": pipeline.lams.get(name),
         }
-    modules.get("pose", {})["crops"] = stats.pose_crops
-    sched = np.asarray(stats.scheduler_ms) if stats.scheduler_ms else np.zeros(1)
+    modules.get("pose", {})["crops"] = runner.pose_crops
+    sched = np.asarray(runner.scheduler_ms) if runner.scheduler_ms else np.zeros(1)
+    live.pop("modules")
     return {
         "source": source.name,
-        "frames": stats.frames,
-        "stopped_by": stats.stopped_by,
+        "frames": frames,
+        "stopped_by": runner.stopped_by,
         "truncated": bool(getattr(source, "truncated", False)),
         "source_fps": source.fps,
-        "wall_s": wall_s,
+        "wall_s": runner.stats.wall_s,
+        "policy": pipeline.policy.name,
+        "synchronous": runner.synchronous,
+        "device": runner.device,
+        **live,
         "modules": modules,
         "scheduler_ms_mean": float(sched.mean()),
         "scheduler_ms_p99": float(np.percentile(sched, 99)),
@@ -86,11 +80,18 @@ def run_source(
     max_frames: int | None = None,
     progress: bool = True,
     extra_summary: dict | None = None,
+    device: str = "separate",
+    warmup: bool = False,
 ) -> dict:
-    """Run ``pipeline`` over every frame of ``source``; returns the summary (also on disk)."""
+    """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
+    their own workers; a live or realtime source drops the frames it has no time for, a file read
+    as fast as possible drops none); returns the summary (also on disk). ``warmup``: run each module
+    once on a grey frame before the stream starts (:func:`~heedful.runtime.live.warm_up`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stats = RunStats()
+    runner = LiveRunner(pipeline, device=device)
+    if warmup and source.width and source.height:
+        warm_up(pipeline, source.width, source.height)
     history: deque[list[str]] = deque(maxlen=120)
     modules = ["detector"] + (["pose"] if pipeline.pose is not None else [])
     writer = VideoWriter(out / "annotated.mp4", fps=source.fps or 30.0) if video_out else None
@@ -100,7 +101,6 @@ def run_source(
     def on_term(signum: int, frame: Any) -> None:
         raise _Stop("SIGTERM")
 
-    start = time.perf_counter()
     try:
         signal.signal(signal.SIGTERM, on_term)
     except ValueError:  # not in the main thread: leave signals alone
@@ -108,31 +108,28 @@ def run_source(
     try:
         with JsonlWriter(out) as log:
             try:
-                for frame in source:
-                    record = pipeline.step(frame)
-                    data = record.to_dict()
+                for live in runner.frames(source, max_frames):
+                    data = live.to_dict()
                     log.write(data)
-                    stats.add(record)
-                    if writer is not None:
-                        writer.write(_annotated(frame.image, data, history, modules))
-                    history.append(record.ran)
+                    if writer is not None and live.image is not None:
+                        writer.write(_annotated(live.image, data, history, modules))
+                    live.image = None
+                    history.append(live.started)
                     if bar is not None:
-                        bar.update(1)
-                    if max_frames is not None and stats.frames >= max_frames:
-                        stats.stopped_by = "max frames"
-                        break
+                        bar.update(1 + live.dropped_before)
             except KeyboardInterrupt:
-                stats.stopped_by = "interrupted (Ctrl-C)"
+                runner.stopped_by = "interrupted (Ctrl-C)"
             except _Stop:
-                stats.stopped_by = "terminated (SIGTERM)"
+                runner.stopped_by = "terminated (SIGTERM)"
     finally:
+        runner.close()
         if bar is not None:
             bar.close()
         if writer is not None:
             writer.close()
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
-        summary = _summary(stats, pipeline, source, time.perf_counter() - start, extra_summary or {})
+        summary = _summary(runner, pipeline, source, extra_summary or {})
         write_json_atomic(out / "summary.json", summary)
     return summary
 

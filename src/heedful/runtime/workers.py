@@ -45,7 +45,8 @@ class ModuleWorker:
 
     :meth:`submit` refuses a second run while one is in flight (nothing queues); finished runs are
     collected with :meth:`poll` (non-blocking) or :meth:`wait` (until the run in flight is done).
-    ``measure(output)`` returns the module's own measured time of the run (ms).
+    ``measure()`` returns the module's own measured time of the run (ms). Workers given the same
+    ``device`` lock run one at a time (a run submitted meanwhile waits for the device).
     """
 
     def __init__(
@@ -55,8 +56,10 @@ class ModuleWorker:
         measure: Callable[[], float] | None = None,
         clock: Callable[[], float] = time.perf_counter,
         on_done: Callable[[], None] | None = None,
+        device: threading.Lock | None = None,
     ) -> None:
         self.name = name
+        self._device = device  # shared with other workers: their runs queue behind each other
         self._call, self._measure, self._clock, self._on_done = call, measure, clock, on_done
         self._cv = threading.Condition()
         self._pending: tuple[Any, tuple[Any, ...], Any] | None = None
@@ -117,6 +120,8 @@ class ModuleWorker:
                 self._pending = None
                 self._in_flight += 1
                 self.in_flight_max = max(self.in_flight_max, self._in_flight)
+            if self._device is not None:
+                self._device.acquire()
             start = self._clock()
             output: Any = None
             error: BaseException | None = None
@@ -125,6 +130,8 @@ class ModuleWorker:
             except Exception as exc:  # reported by the loop, which owns the pipeline
                 error = exc
             end = self._clock()
+            if self._device is not None:
+                self._device.release()
             ms = (end - start) * 1000.0
             if error is None and self._measure is not None:
                 ms = self._measure()

@@ -26,6 +26,18 @@ class PoseMemo:
     sigma_last: np.ndarray  # (k,) pixel std of each keypoint at the last run
     box_var_at_run: float  # mean positional variance (px^2) of the track's box at the last run
     produced: np.ndarray  # (k,) bool: keypoints the backend produced at the last run
+    runs: int = 1  # pose runs on this track so far
+    found: int = 1  # of which produced at least one keypoint
+
+    @property
+    def empty(self) -> bool:
+        """The last run found nobody in the crop."""
+        return not bool(self.produced.any())
+
+    @property
+    def success_rate(self) -> float:
+        """Laplace estimate of the chance that the next run finds the person: (found + 1) / (runs + 2)."""
+        return (self.found + 1.0) / (self.runs + 2.0)
 
 
 class PoseMemory:
@@ -60,34 +72,42 @@ class PoseMemory:
             sigma_last=np.asarray(sigma, float).copy(),
             box_var_at_run=float(box_var),
             produced=np.asarray(conf, float) > 0,
+            runs=1 if old is None else old.runs + 1,
+            found=int(np.any(np.asarray(conf) > 0)) + (0 if old is None else old.found),
         )
 
-    def estimate(self, track_id: int, box: np.ndarray, t: float, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    def estimate(
+        self, track_id: int, box: np.ndarray, t: float, eps: float, horizon_s: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Keypoints carried with ``box`` (xyxy) and confidences extrapolated to time ``t``."""
         memo = self._memos[track_id]
         x1, y1, x2, y2 = np.asarray(box, float)
         xy = memo.rel_xy * [x2 - x1, y2 - y1] + [x1, y1]
-        conf = extrapolate_confidence(memo.conf_last, memo.conf_prev, memo.t_last, memo.t_prev, t, eps)
+        conf = extrapolate_confidence(
+            memo.conf_last, memo.conf_prev, memo.t_last, memo.t_prev, t, eps, horizon_s
+        )
         return xy, np.where(memo.produced, conf, 0.0)
 
-    def extrapolated_confidence(self, memos: list[PoseMemo], t: float, eps: float) -> np.ndarray:
+    def extrapolated_confidence(
+        self, memos: list[PoseMemo], t: float, eps: float, horizon_s: float | None = None
+    ) -> np.ndarray:
         """(m, k) confidences of ``memos`` extrapolated to time ``t`` in one batched call; the same
         numbers as :func:`extrapolate_confidence` memo by memo (no previous run: slope 0)."""
         conf_last = np.stack([m.conf_last for m in memos])
         conf_prev = np.stack([m.conf_last if m.conf_prev is None else m.conf_prev for m in memos])
         t_last = np.array([m.t_last for m in memos])
         t_prev = np.array([np.nan if m.t_prev is None else m.t_prev for m in memos])
-        return extrapolate_confidence(conf_last, conf_prev, t_last, t_prev, t, eps)
+        return extrapolate_confidence(conf_last, conf_prev, t_last, t_prev, t, eps, horizon_s)
 
     def estimate_many(
-        self, track_ids: list[int], boxes: np.ndarray, t: float, eps: float
+        self, track_ids: list[int], boxes: np.ndarray, t: float, eps: float, horizon_s: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`estimate` for several tracks at once: (m, k, 2) keypoints and (m, k) confidences."""
         memos = [self._memos[tid] for tid in track_ids]
         boxes = np.asarray(boxes, float).reshape(-1, 4)
         rel = np.stack([m.rel_xy for m in memos])
         xy = rel * (boxes[:, 2:] - boxes[:, :2])[:, None, :] + boxes[:, None, :2]
-        conf = self.extrapolated_confidence(memos, t, eps)
+        conf = self.extrapolated_confidence(memos, t, eps, horizon_s)
         produced = np.stack([m.produced for m in memos])
         return xy, np.where(produced, conf, 0.0)
 

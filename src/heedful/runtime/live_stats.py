@@ -1,0 +1,101 @@
+"""The live figures of a run: frames received / processed / dropped, end-to-end latency, CPU, and
+per module its runs, measured inference time and share of the run's wall time it was busy."""
+
+from __future__ import annotations
+
+import resource
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process (all its threads) and its finished children."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _stat(values: list[float], q: float | None = None) -> float | None:
+    if not values:
+        return None
+    return float(np.percentile(values, q)) if q is not None else float(np.mean(values))
+
+
+@dataclass
+class ModuleStats:
+    started: int = 0
+    ms: list[float] = field(default_factory=list)  # measured inference per finished run
+    busy_s: float = 0.0  # wall time its worker spent in runs
+
+
+@dataclass
+class LiveStats:
+    clock: Callable[[], float] = time.perf_counter
+    mode: str = "fast"
+    received: int = 0
+    frames: int = 0
+    dropped: int = 0
+    latency_ms: list[float] = field(default_factory=list)
+    modules: dict[str, ModuleStats] = field(default_factory=dict)
+    t0: float | None = None
+    t1: float | None = None
+    cpu0: float = 0.0
+    cpu1: float = 0.0
+
+    def __post_init__(self) -> None:
+        self._lock = threading.Lock()
+
+    def start(self) -> None:
+        self.t0, self.cpu0 = self.clock(), cpu_seconds()
+
+    def stop(self) -> None:
+        if self.t0 is not None and self.t1 is None:
+            self.t1, self.cpu1 = self.clock(), cpu_seconds()
+
+    def started(self, name: str) -> None:
+        self.modules.setdefault(name, ModuleStats()).started += 1
+
+    def ran(self, name: str, inference_ms: float, busy_s: float) -> None:
+        with self._lock:
+            m = self.modules.setdefault(name, ModuleStats())
+            m.ms.append(float(inference_ms))
+            m.busy_s += max(float(busy_s), 0.0)
+
+    def processed(self, latency_ms: float) -> None:
+        self.frames += 1
+        self.latency_ms.append(float(latency_ms))
+
+    @property
+    def wall_s(self) -> float:
+        if self.t0 is None:
+            return 0.0
+        return (self.t1 if self.t1 is not None else self.clock()) - self.t0
+
+    def summary(self, names: list[str]) -> dict[str, Any]:
+        """The summary.json keys (``modules`` per module name in ``names``)."""
+        wall = self.wall_s
+        cpu = (self.cpu1 if self.t1 is not None else cpu_seconds()) - self.cpu0
+        mods = {}
+        for name in names:
+            m = self.modules.get(name, ModuleStats())
+            mods[name] = {
+                "runs": m.started,
+                "inference_ms_mean": _stat(m.ms),
+                "inference_ms_p95": _stat(m.ms, 95),
+                "busy_share": m.busy_s / wall if wall > 0 else 0.0,
+            }
+        return {
+            "mode": self.mode,
+            "frames_received": self.received,
+            "frames_processed": self.frames,
+            "frames_dropped": self.dropped,
+            "latency_ms_mean": _stat(self.latency_ms),
+            "latency_ms_p95": _stat(self.latency_ms, 95),
+            "cpu_percent": 100.0 * cpu / wall if wall > 0 else 0.0,
+            "modules": mods,
+        }

@@ -1,0 +1,281 @@
+"""The live runtime against the real clock, with modules whose delay is known (they sleep)."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heedful.bench.policies import AlwaysPolicy, ParallelPolicy
+from heedful.config import Config
+from heedful.io.frame_source import ArraySource
+from heedful.pipeline import Pipeline
+from heedful.policy import HeedfulPolicy, Policy
+from heedful.runtime.live import LiveFrame, LiveRunner
+from heedful.runtime.offline import run_source
+from heedful.runtime.workers import Mailbox
+from heedful.synthetic import Actor, SlowTruthDetector, SlowTruthPose, SyntheticScene
+
+FPS = 30.0
+PERIOD_MS = 1000.0 / FPS
+
+
+def _scene(speed: float = 0.0, width: int = 640, height: int = 360) -> SyntheticScene:
+    return SyntheticScene(
+        width=width,
+        height=height,
+        fps=FPS,
+        actors=[
+            Actor("person", (60, 80), (70, 160), (speed, 0.0)),
+            Actor("cup", (380, 280), (36, 44), class_id=41),
+        ],
+    )
+
+
+def _source(scene: SyntheticScene, seconds: float, realtime: bool = True) -> ArraySource:
+    images = [scene.render(i / FPS) for i in range(int(seconds * FPS))]
+    return ArraySource(images, source_fps=FPS, realtime=realtime, name="synthetic")
+
+
+class Counting:
+    """Wraps a module's run to record how many runs of each module are in flight at once."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.active: dict[str, int] = {}
+        self.most: dict[str, int] = {}
+        self.overlap = 0  # runs that started while another module was running
+        self.total_most = 0
+
+    def wrap(self, module: SlowTruthDetector | SlowTruthPose, name: str) -> None:
+        inner = module._detect if name == "detector" else module._estimate_one  # type: ignore[union-attr]
+
+        def run(*args):  # type: ignore[no-untyped-def]
+            with self.lock:
+                self.active[name] = self.active.get(name, 0) + 1
+                self.most[name] = max(self.most.get(name, 0), self.active[name])
+                self.overlap += any(v for k, v in self.active.items() if k != name)
+                self.total_most = max(self.total_most, sum(self.active.values()))
+            try:
+                return inner(*args)
+            finally:
+                with self.lock:
+                    self.active[name] -= 1
+
+        setattr(module, "_detect" if name == "detector" else "_estimate_one", run)
+
+
+def _run(
+    policy: Policy,
+    det_ms: float,
+    pose_ms: float | None,
+    seconds: float = 2.0,
+    speed: float = 0.0,
+    realtime: bool = True,
+    device: str = "separate",
+    counting: Counting | None = None,
+) -> tuple[LiveRunner, list[LiveFrame], SyntheticScene]:
+    scene = _scene(speed)
+    det = SlowTruthDetector(scene, det_ms)
+    pose = SlowTruthPose(scene, pose_ms) if pose_ms is not None else None
+    if counting is not None:
+        counting.wrap(det, "detector")
+        if pose is not None:
+            counting.wrap(pose, "pose")
+    pipe = Pipeline(det, pose, Config(), policy=policy)
+    runner = LiveRunner(pipe, device=device)
+    frames = list(runner.frames(_source(scene, seconds, realtime)))
+    return runner, frames, scene
+
+
+def test_mailbox_keeps_the_newest_frame_and_counts_drops() -> None:
+    box = Mailbox(drop=True)
+    for i in range(5):
+        box.put(f"frame {i}", i)
+    assert box.get() == "frame 4"
+    assert box.dropped == 4 and list(box.dropped_indices) == [0, 1, 2, 3]
+    box.close()
+    assert box.get() is None
+
+
+def test_one_run_in_flight_per_module_and_modules_overlap() -> None:
+    counting = Counting()
+    runner, frames, _ = _run(ParallelPolicy(), det_ms=100, pose_ms=60, counting=counting)
+    assert counting.most == {"detector": 1, "pose": 1}
+    assert all(w.in_flight_max == 1 for w in runner.workers.values())
+    assert counting.overlap > 5, "the detector and the pose module should run at the same time"
+    # parallel re-runs a module on the first frame after it is free: a 100 ms detector every 4
+    # frame periods (133 ms: 15 runs in 2 s, busy 75 %), a 60 ms pose every 2 (30 runs)
+    runs = runner.stats.summary(["detector", "pose"])["modules"]
+    assert 13 <= runs["detector"]["runs"] <= 16
+    assert 25 <= runs["pose"]["runs"] <= 31
+    assert 0.6 < runs["detector"]["busy_share"] < 0.85
+    assert runs["detector"]["inference_ms_mean"] == pytest.approx(100, abs=15)
+
+
+def test_shared_device_has_one_run_in_flight_in_all() -> None:
+    counting = Counting()
+    runner, _, _ = _run(ParallelPolicy(), det_ms=60, pose_ms=40, device="shared", counting=counting)
+    assert counting.total_most == 1 and counting.overlap == 0
+    # runs queue behind each other: both modules run, each about once per 100 ms + a frame
+    assert runner.stats.modules["detector"].started >= 10 and runner.stats.modules["pose"].started >= 10
+
+
+def test_synchronous_always_decides_on_the_newest_frame_and_drops_the_rest() -> None:
+    runner, frames, _ = _run(AlwaysPolicy(), det_ms=100, pose_ms=50, seconds=2.0)
+    s = runner.stats.summary(["detector", "pose"])
+    indices = [f.index for f in frames]
+    assert s["frames_received"] == 60
+    assert s["frames_dropped"] == s["frames_received"] - s["frames_processed"] > 30
+    assert sum(f.dropped_before for f in frames) == s["frames_dropped"]
+    assert indices == sorted(indices) and np.diff(indices).max() >= 4  # ~150 ms per frame: 4-5 periods
+    # the newest frame is taken: it waited at most one frame period before its 150 ms of modules
+    late = [f.latency_ms for f in frames[1:]]
+    assert np.percentile(late, 90) < 150 + PERIOD_MS + 25  # a loaded machine may delay the odd frame
+    assert all(f.started == ["detector", "pose"] for f in frames[1:])
+
+
+def test_async_loop_keeps_up_where_the_synchronous_one_cannot() -> None:
+    _, heedful, _ = _run(HeedfulPolicy(), det_ms=100, pose_ms=50)
+    _, always, _ = _run(AlwaysPolicy(), det_ms=100, pose_ms=50)
+    lat_h = np.percentile([f.latency_ms for f in heedful], 95)
+    lat_a = np.percentile([f.latency_ms for f in always], 95)
+    assert lat_h < 40 < 140 < lat_a
+    dropped_h = sum(f.dropped_before for f in heedful)
+    assert dropped_h <= 3 < sum(f.dropped_before for f in always)
+
+
+def _center_error(frames: list[LiveFrame], scene: SyntheticScene, at_job: bool = False) -> list[float]:
+    """Distance of the person track's centre from the true centre, on frames where a late
+    detection was fused (``at_job``: the truth at the frame the detection was computed on)."""
+    errs = []
+    for f in frames:
+        if "detector" not in f.arrived or f.index < 20:
+            continue
+        t = f.arrived_from["detector"] / FPS if at_job else f.t
+        truth = scene.truth(t)
+        person = truth.xyxy[truth.class_name == "person"][0]
+        track = next(d["xyxy"] for d in f.record.tracks if d["class"] == "person")
+        errs.append(float(np.hypot(*((np.add(track[:2], track[2:]) - (person[:2] + person[2:])) / 2))))
+    return errs
+
+
+def test_late_detections_are_fused_at_their_own_time_and_predicted_to_now() -> None:
+    speed = 150.0  # px/s: a 100 ms-late detection applied as if it were of now would be 15 px behind
+    _, frames, scene = _run(ParallelPolicy(), det_ms=100, pose_ms=None, seconds=3.0, speed=speed)
+    lateness = [f.index - f.arrived_from["detector"] for f in frames if "detector" in f.arrived]
+    assert np.median(lateness) >= 3, "the detector's results should arrive several frames late"
+    now_err = _center_error(frames, scene)
+    job_err = _center_error(frames, scene, at_job=True)
+    assert len(now_err) >= 10
+    assert np.median(now_err) < 4.0, now_err
+    assert np.median(job_err) > 12.0  # the state is of now, not of the frame the detection saw
+
+
+def test_late_poses_are_carried_from_their_own_time() -> None:
+    speed = 150.0
+    _, frames, scene = _run(ParallelPolicy(), det_ms=30, pose_ms=120, seconds=3.0, speed=speed)
+    pose_late = [f.index - f.arrived_from["pose"] for f in frames if "pose" in f.arrived]
+    assert np.median(pose_late) >= 3
+    rel = SlowTruthPose(scene, 0)._rel
+    errs = []
+    for f in frames[30:]:
+        poses = f.record.poses
+        if poses is None or not len(poses):
+            continue
+        person = scene.truth(f.t)
+        box = person.xyxy[person.class_name == "person"][0]
+        truth_xy = box[:2] + rel * (box[2:] - box[:2])
+        errs.append(float(np.median(np.hypot(*(poses.xy[0] - truth_xy).T))))
+    assert len(errs) > 30 and np.median(errs) < 8.0, errs
+
+
+def test_fast_file_mode_never_drops_and_still_overlaps_modules() -> None:
+    counting = Counting()
+    runner, frames, _ = _run(ParallelPolicy(), 40, 25, seconds=1.0, realtime=False, counting=counting)
+    assert [f.index for f in frames] == list(range(30))
+    assert runner.stats.dropped == 0 and counting.overlap > 3
+    assert counting.most == {"detector": 1, "pose": 1}
+
+
+def test_a_module_holding_the_gil_runs_in_a_process() -> None:
+    scene = _scene()
+    det = SlowTruthDetector(scene, 60, spin=True)
+    pipe = Pipeline(det, None, Config(), policy=ParallelPolicy())
+    runner = LiveRunner(pipe)
+    frames = []
+    for f in runner.frames(_source(scene, 3.0)):
+        frames.append(f)
+        if f.index == 5:
+            assert runner._remote, "the spinning detector should run in a child process"
+    assert sum("detector" in f.arrived for f in frames) >= 10
+    assert len(frames[-1].record.tracks) == 2
+    assert det.cost.count >= 5  # the child's measured times reach the parent's estimate
+    assert det.cost.ms == pytest.approx(60, abs=20) or det.cost.fixed
+
+
+def test_run_source_writes_the_live_figures(tmp_path: Path) -> None:
+    scene = _scene(speed=60.0)
+    pipe = Pipeline(SlowTruthDetector(scene, 50), SlowTruthPose(scene, 30), Config())
+    summary = run_source(pipe, _source(scene, 1.5), tmp_path, progress=False)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk == json.loads(json.dumps(summary))
+    for key in (
+        "frames_received",
+        "frames_processed",
+        "frames_dropped",
+        "latency_ms_mean",
+        "latency_ms_p95",
+        "cpu_percent",
+    ):
+        assert key in summary
+    assert summary["frames_received"] == 45 and summary["mode"] == "realtime"
+    assert summary["frames"] == summary["frames_processed"]
+    for name in ("detector", "pose"):
+        assert {"runs", "inference_ms_mean", "inference_ms_p95", "busy_share"} <= set(
+            summary["modules"][name]
+        )
+    lines = [json.loads(x) for x in (tmp_path / "frames.jsonl").read_text().splitlines()]
+    assert len(lines) == summary["frames_processed"]
+    for line in lines:
+        assert line["ready_wall"] >= line["arrival_wall"]
+        assert line["latency_ms"] == pytest.approx(
+            (line["ready_wall"] - line["arrival_wall"]) * 1000, abs=0.01
+        )
+        assert set(line["age_ms"]) <= {"detector", "pose"}
+    assert "detector" in lines[-1]["age_ms"] and summary["modules"]["detector"]["runs"] >= 1
+    assert summary["modules"]["detector"]["runs"] == sum("detector" in x["ran"] for x in lines)
+
+
+@pytest.mark.slow
+def test_real_models_in_real_time_heedful_keeps_up_where_always_cannot(
+    tmp_path: Path, shared_data: Path
+) -> None:
+    """30 FPS, the first 150 frames of a webcam clip played in real time with the offline models."""
+    from heedful.bench.policies import make_policy
+    from heedful.io.sources import open_source
+    from heedful.modules.registry import build_detector, build_pose
+
+    clip = shared_data / "clips" / "seated-webcam.mp4"
+    summaries = {}
+    for name in ("heedful", "always"):
+        det, pose = build_detector("auto", shared_data / "models"), build_pose("wholebody")
+        pipe = Pipeline(det, pose, Config(), policy=make_policy(name))
+        with open_source(clip, realtime=True) as source:
+            assert source.fps == pytest.approx(30.0)
+            summaries[name] = run_source(
+                pipe, source, tmp_path / name, max_frames=150, progress=False, warmup=True
+            )
+        lines = [json.loads(x) for x in (tmp_path / name / "frames.jsonl").read_text().splitlines()]
+        latency = [x["latency_ms"] for x in lines]
+        third = len(latency) // 3
+        # bounded over the whole clip: the last third is not slower than the first by much
+        assert np.median(latency[-third:]) < 2.0 * np.median(latency[:third]) + 50
+    h, a = summaries["heedful"], summaries["always"]
+    assert h["frames_received"] == a["frames_received"] == 150
+    assert h["latency_ms_p95"] < a["latency_ms_p95"]
+    assert h["frames_dropped"] <= a["frames_dropped"]
+    assert a["frames_dropped"] > 75  # the synchronous loop cannot keep up with 30 FPS here
