@@ -13,7 +13,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from heedful.config import BudgetSpec, Config
+from heedful.config import BudgetSpec, Config, PoseRewardParams
 from heedful.pipeline import FrameRecord, Pipeline
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 from heedful.types import Frame
@@ -171,7 +171,13 @@ def test_person_entering_triggers_pose_on_first_tracked_frame(variant: str, pose
         "person", (380, 120), (90, 220), velocity=(-20.0, 0.0), t_in=2.0, class_id=0, color=(60, 200, 60)
     )
     scene = SyntheticScene(actors=[*still_objects(1), person])
-    config = Config(variant=variant, pose_mode=pose_mode, worth={"detector": 4.0, "pose": 1000.0})
+    # no staleness trigger: this is about the gain-based decision
+    config = Config(
+        variant=variant,
+        pose_mode=pose_mode,
+        worth={"detector": 4.0, "pose": 1000.0},
+        pose=PoseRewardParams(max_age_s=None),
+    )
     _, records = run(scene, config, seconds=4.0, pose=True)
     first = next(r for r in records if track_ids(r, "person"))
     assert first.t >= 2.0
@@ -194,21 +200,45 @@ def test_still_person_is_skipped_while_moving_people_are_posed() -> None:
             Actor("person", (330, 150), (90, 220), velocity=(-25.0, 15.0), class_id=0, color=(60, 60, 200)),
         ]
     )
-    _, records = run(scene, Config(), seconds=6.0, pose=True)
+    # the gain's own discrimination, without the staleness trigger (tested below)
+    _, records = run(scene, Config(pose=PoseRewardParams(max_age_s=None)), seconds=6.0, pose=True)
     assert all(track_ids(r, "person") == {1, 2, 3} for r in records)
     posed = Counter(t for r in records for t in r.pose_targets)
     chosen = Counter(t for r in records for t, d in r.decisions["pose"].per_target.items() if d["run"])
     assert posed == chosen
     # the still person (id 1): posed on entry and refreshed now and then, far less than the others
     assert 1 <= posed[1] <= 0.25 * min(posed[2], posed[3]), posed
-    # frames where the still person is skipped while a moving one is posed
-    assert sum(1 not in r.pose_targets and bool(r.pose_targets) for r in records) > len(records) / 3
+    # on most frames where the pose module runs, it runs on moving people and skips the still one
+    pose_frames = [r for r in records[1:] if r.pose_targets]
+    skipped = sum(1 not in r.pose_targets for r in pose_frames)
+    assert pose_frames and skipped >= 0.75 * len(pose_frames), (skipped, len(pose_frames))
+
+
+def test_stale_pose_is_refreshed_at_max_age() -> None:
+    """heedful's staleness trigger: with a prohibitive worth, a still person is re-posed once
+    their pose is older than pose.max_age_s, and the record says why."""
+    scene = SyntheticScene(actors=[Actor("person", (60, 120), (90, 220), class_id=0)])
+    config = Config(worth={"detector": 4.0, "pose": 1000.0}, pose=PoseRewardParams(max_age_s=0.5))
+    _, records = run(scene, config, seconds=3.0, pose=True)
+    times = [r.t for r in records if r.pose_targets]
+    assert len(times) >= 5
+    gaps = np.diff(times)
+    assert np.all(gaps > 0.5) and np.all(gaps < 0.5 + 2.5 / FPS)
+    refreshed = [r for r in records[1:] if r.pose_targets]
+    assert all(r.decisions["pose"].g1_reason == "pose stale" for r in refreshed)
+    # the paper variant has no such trigger
+    _, paper = run(scene, config.replace(variant="paper"), seconds=3.0, pose=True)
+    assert (
+        sum(bool(r.pose_targets) for r in paper[1:]) == 0
+        or paper[1].decisions["pose"].g1_reason != "pose stale"
+    )
 
 
 def test_estimated_poses_follow_the_box_between_runs() -> None:
     person = Actor("person", (100, 120), (90, 220), velocity=(60.0, 10.0), class_id=0, color=(60, 200, 60))
     scene = SyntheticScene(actors=[person])
-    config = Config(worth={"detector": 4.0, "pose": 1000.0})  # pose only on entry, then carried
+    # pose only on entry, then carried (no staleness trigger)
+    config = Config(worth={"detector": 4.0, "pose": 1000.0}, pose=PoseRewardParams(max_age_s=None))
     _, records = run(scene, config, seconds=3.0, pose=True)
     assert records[0].pose_targets == [1] and not records[0].poses.estimated[0]
     ran_at = records[0].to_dict()

@@ -91,7 +91,9 @@ class PoseRewardParams:
     confidence_eps: float = 1e-3  # clamp of the extrapolated confidence to [eps, 1 - eps]
     prior_confidence: float = 0.5  # assumed confidence of a person never posed
     sigma_floor_px: float = 1.0  # heedful: no keypoint is located better than this (px)
+    sigma_floor_fraction: float = 0.5  # heedful: ... nor better than this fraction of sigma_base
     extrapolation_horizon_s: float = 0.5  # heedful: confidences extrapolated at most this far
+    max_age_s: float | None = 1.0  # heedful: re-pose a person whose pose is older (None: never)
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
     person_class: str = "person"
@@ -105,8 +107,12 @@ class PoseRewardParams:
             raise ConfigError(
                 f"PoseRewardParams.prior_confidence must be in (0, 1), got {self.prior_confidence!r}"
             )
-        _positive(self, "sigma_floor_px", "drift_moving", "drift_still", allow_zero=True)
+        _positive(
+            self, "sigma_floor_px", "sigma_floor_fraction", "drift_moving", "drift_still", allow_zero=True
+        )
         _positive(self, "extrapolation_horizon_s")
+        if self.max_age_s is not None:
+            _positive(self, "max_age_s")
 
 
 @dataclass(frozen=True)

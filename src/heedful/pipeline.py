@@ -251,8 +251,10 @@ class Pipeline:
         live = set(self.tracker.ids.tolist())
         base = pose_rewards.sigma_base(self.pose.layout.sigma_array, job.sizes[:, 0], job.sizes[:, 1])
         s = np.clip(out.confidence, pp.confidence_eps, 1 - pp.confidence_eps)
-        floor = pp.sigma_floor_px if self.config.variant == "heedful" else 0.0
-        sigmas = pose_rewards.keypoint_sigma(s, base, floor)
+        if self.config.variant == "heedful":
+            sigmas = pose_rewards.keypoint_sigma(s, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
+        else:
+            sigmas = pose_rewards.keypoint_sigma(s, base)
         for i, tid in enumerate(job.targets):
             if tid not in live:
                 continue

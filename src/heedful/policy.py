@@ -129,22 +129,27 @@ class HeedfulPolicy(Policy):
         persons = set(ids.tolist())
         gains = self.pose_gains(ctx, idx)
         new = np.array([int(i) not in pipe.memory and int(i) not in pipe.pose_pending for i in ids], bool)
+        stale = self._stale(ctx, ids)
         left = bool(self._persons_at_last_pose - persons) and any(
             tid in self._persons_at_last_pose for tid in ctx.died
         )
         cost = pipe.pose.cost_ms
         lam = self._lams["pose"]
         if cfg.pose_mode == "frame":
-            g1 = bool(new.any() or left)
-            why = "person entered" if new.any() else ("person left" if left else "")
+            g1 = bool(new.any() or left or stale.any())
+            why = (
+                "person entered"
+                if new.any()
+                else ("person left" if left else ("pose stale" if stale.any() else ""))
+            )
             total_cost = cost * len(ids)
             rho = reward(float(gains.sum()), lam, total_cost)
             chosen = ids.tolist() if decide(rho, g1) and len(ids) > 0 else []
         else:
-            sel = decide_targets(gains, np.full(len(ids), cost), lam, new)
+            sel = decide_targets(gains, np.full(len(ids), cost), lam, new | stale)
             chosen = ids[sel].tolist()
-            g1 = bool(new.any())
-            why = "person entered" if g1 else ""
+            g1 = bool(new.any() or stale.any())
+            why = "person entered" if new.any() else ("pose stale" if stale.any() else "")
             total_cost = cost * max(len(chosen), 1)
             # the frame's reward: the summed reward of the people chosen, else the best one's
             per_reward = gains - lam * cost
@@ -153,15 +158,28 @@ class HeedfulPolicy(Policy):
             int(tid): {
                 "gain": float(g),
                 "reward": float(g - lam * cost),
-                "g1": bool(n),
+                "g1": bool(n or st),
                 "run": int(tid) in chosen,
             }
-            for tid, g, n in zip(ids, gains, new)
+            for tid, g, n, st in zip(ids, gains, new, stale)
         }
         if chosen:
             self._persons_at_last_pose = persons
         gain = float(gains.sum())
         return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+
+    def _stale(self, ctx: FrameContext, ids: np.ndarray) -> np.ndarray:
+        """heedful's staleness trigger: people whose last pose run is older than ``pose.max_age_s``
+        (docs/rewards.md); never in the paper variant."""
+        pipe = self.pipe
+        limit = pipe.config.pose.max_age_s
+        if pipe.config.variant != "heedful" or limit is None:
+            return np.zeros(len(ids), dtype=bool)
+        ages = []
+        for tid in ids.tolist():
+            memo = pipe.memory.get(tid)
+            ages.append(memo is not None and tid not in pipe.pose_pending and ctx.t - memo.t_last > limit)
+        return np.array(ages, dtype=bool)
 
     def pose_gains(self, ctx: FrameContext, idx: np.ndarray) -> np.ndarray:
         """Per-person pose gain (nats) of the people at tracker rows ``idx``, this policy's variant."""
@@ -210,7 +228,7 @@ class HeedfulPolicy(Policy):
         if cfg.variant == "paper":
             sigma = pose_rewards.keypoint_sigma(s_hat, base)
             return pose_rewards.gain_paper(box_ent, sigma, produced, rel)
-        sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px)
+        sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
         return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
 
     def pose_completed(self, produced: float) -> None:

@@ -40,7 +40,10 @@ def _simulate(
     det = TraceDetector(trace, cost_ms=det_ms)
     pose = TracePose(trace, cost_ms=pose_ms) if pose_ms is not None else None
     pipe = Pipeline(det, pose, Config(), policy=ParallelPolicy())
-    sim = StreamSimulator(pipe, det.run_ms, pose.run_ms if pose else None, device=device)
+    # the scheduler's (noisy) wall time is not charged here, so timings are the arithmetic's
+    sim = StreamSimulator(
+        pipe, det.run_ms, pose.run_ms if pose else None, device=device, charge_scheduler=False
+    )
     return sim.run(frames)
 
 

@@ -108,3 +108,36 @@ def test_motion_and_interaction() -> None:
     assert ev.interaction(np.array([0.0, 2.0, 1e6]), t0=2.0).tolist() == pytest.approx(
         [0.0, 1 - math.exp(-1), 1.0]
     )
+
+
+def test_batched_heads_and_hands_match_one_pose_at_a_time() -> None:
+    poses = [
+        _coco({"nose": (120, 50), "left_ear": (100, 50), "left_wrist": (5, 5)}),
+        _coco({"nose": (100, 60), "left_eye": (95, 50), "right_eye": (105, 50), "right_wrist": (7, 9)}),
+        _coco({"left_ear": (90, 50)}),  # no nose: no head, no hands
+    ]
+    xy, conf = np.stack([p[0] for p in poses]), np.stack([p[1] for p in poses])
+    origin, direction, k, found = ev.head_directions(xy, conf, "coco17", np.full(3, 200.0))
+    assert found.tolist() == [True, True, False] and k[2] == 0.0
+    for i in range(2):
+        one = ev.head_direction(*poses[i], "coco17", 200.0)
+        assert one is not None
+        assert origin[i].tolist() == one[0].tolist() and direction[i].tolist() == pytest.approx(
+            one[1].tolist()
+        )
+        assert k[i] == pytest.approx(one[2])
+    points, owner = ev.hand_points_many(xy, conf, "coco17")
+    assert points.tolist() == [[5, 5], [7, 9]] and owner.tolist() == [0, 1]
+
+
+def test_several_people_give_the_max_of_their_terms() -> None:
+    boxes = np.array([[0, 0, 10, 10]], float)
+    hands = np.array([[40.0, 5.0], [16.0, 5.0]])  # two people's hands, of sizes 100 and 300
+    p = ev.proximity(boxes, hands, np.array([100.0, 300.0]), d0=0.1)
+    assert p[0] == pytest.approx(max(math.exp(-30 / 10), math.exp(-6 / 30)))
+    people = np.array([[20, 0, 120, 50], [500, 0, 600, 50]], float)
+    assert ev.proximity_to_box(boxes, people)[0] == pytest.approx(0.5 * math.exp(-10 / 15))
+    heads = np.array([[20.0, 5.0], [5.0, 40.0]]), np.array([[1.0, 0.0], [0.0, -1.0]])
+    assert ev.gaze(boxes, *heads, np.array([0.9, 0.4]))[0] == pytest.approx(
+        0.4
+    )  # only the second looks at it

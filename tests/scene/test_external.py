@@ -65,24 +65,34 @@ def test_bad_updates_are_refused(bad: object) -> None:
 
 def test_store_is_thread_safe() -> None:
     store = ExternalRelevance()
+    start, done = threading.Barrier(9), threading.Event()
+    polls = []
 
     def writer(k: int) -> None:
+        start.wait()
         for i in range(500):
             store.set_track(k, (i % 100) / 100)
             store.set_class(f"c{k}", 0.5)
 
+    def poller() -> None:
+        start.wait()
+        while True:  # polls while the writers write, and once after
+            stop = done.is_set()
+            polls.append(len(store.poll(0.0)[0]))
+            if stop:
+                return
+
     threads = [threading.Thread(target=writer, args=(k,)) for k in range(8)]
-    for th in threads:
+    reader = threading.Thread(target=poller)
+    for th in [*threads, reader]:
         th.start()
-    polls = 0
-    while any(th.is_alive() for th in threads):
-        store.poll(0.0)
-        polls += 1
     for th in threads:
         th.join()
+    done.set()
+    reader.join()
     tracks, classes = store.poll(0.0)
-    assert {k: v.relevance for k, v in tracks.items()} == {k: 0.99 for k in range(8)}
-    assert len(classes) == 8 and polls > 0
+    assert {k: v.relevance for k, v in tracks.items()} == {k: 0.99 for k in range(8)}  # each one's last
+    assert len(classes) == 8 and polls[-1] == 8
 
 
 def test_external_values_apply_on_the_next_frame() -> None:
@@ -139,3 +149,18 @@ def test_build_task_relevance_reads_the_file_before_the_first_frame(tmp_path: Pa
     finally:
         reader.stop()
     assert build_task_relevance("reading")[1] is None
+
+
+def test_an_external_objective_change_is_an_event() -> None:
+    store = ExternalRelevance()
+    model = TaskRelevance("eating", external=store)
+    store.submit({"t": 0.1, "objective": "reading"})
+    store.submit({"objective": "cooking"})  # not a profile: recorded, the objective is kept
+    r0 = model.relevance(_state(0.0))
+    assert model.objective.name == "eating" and model.events[0]["event"] == "objective-error"
+    r1 = model.relevance(_state(0.1))
+    assert model.objective.name == "reading"
+    assert model.events[-1] == {"t": 0.1, "event": "objective", "from": "eating", "to": "reading"}
+    assert r0[0] > 0.5 > r1[0] and r1[1] > 0.5 > r0[1]  # the cup and the book swap
+    with pytest.raises(ValueError, match="exactly one"):
+        store.submit({"objective": "reading", "class": "cup", "relevance": 0.5})

@@ -65,9 +65,16 @@ def sigma_base(layout_sigmas: np.ndarray, box_w: np.ndarray, box_h: np.ndarray) 
     return 2.0 * np.asarray(layout_sigmas, float)[None, :] * scale[:, None]
 
 
-def keypoint_sigma(s_hat: np.ndarray, base: np.ndarray, floor_px: float = 0.0) -> np.ndarray:
-    """sigma_d = -sigma_base_d log(s_hat_d) (paper), optionally floored at ``floor_px`` pixels."""
-    sigma = -np.asarray(base, float) * np.log(np.asarray(s_hat, float))
+def keypoint_sigma(
+    s_hat: np.ndarray, base: np.ndarray, floor_px: float = 0.0, floor_fraction: float = 0.0
+) -> np.ndarray:
+    """sigma_d = -sigma_base_d log(s_hat_d) (paper), optionally floored (heedful) at
+    max(``floor_px``, ``floor_fraction`` sigma_base_d): no model locates a keypoint better than a
+    fraction of the human annotators' own spread, whatever confidence it reports."""
+    base = np.asarray(base, float)
+    sigma = -base * np.log(np.asarray(s_hat, float))
+    if floor_fraction > 0:
+        sigma = np.maximum(sigma, floor_fraction * base)
     return np.maximum(sigma, floor_px) if floor_px > 0 else sigma
 
 

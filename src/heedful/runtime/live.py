@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from heedful.io.frame_source import FrameSource
-from heedful.pipeline import DetectorJob, FrameContext, Pipeline
+from heedful.pipeline import DetectorJob, FrameContext, Pipeline, PoseJob
 from heedful.runtime.live_stats import LiveStats
 from heedful.runtime.replay import SimFrame
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
@@ -79,6 +79,11 @@ def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
     if pipeline.pose is not None:
         box = np.array([[width * 0.25, height * 0.1, width * 0.75, height * 0.9]])
         pipeline.pose(frame, box, np.array([-1]))
+
+
+def _items(job: Any) -> int:
+    """Crops of a pose job, 1 for a detector job."""
+    return len(job.targets) if isinstance(job, PoseJob) else 1
 
 
 def is_synchronous(policy: Any) -> bool:
@@ -138,7 +143,11 @@ class LiveRunner:
             measure = lambda: float(sum(module.last_crop_ms))  # noqa: E731
         return ModuleWorker(name, call, measure, self.clock, device=self._device_lock)
 
-    def _free(self, name: str) -> bool:
+    def _free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> bool:
+        """Whether ``name`` can start now (a result that came in since the last look is fused first)."""
+        result = self.workers[name].poll()
+        if result is not None:
+            self._fuse(ctx, result, arrived)
         return not self.workers[name].busy
 
     # -- the stream -----------------------------------------------------------------------------
@@ -192,7 +201,7 @@ class LiveRunner:
         for worker in self.workers.values():
             worker.close()
             while (res := worker.poll()) is not None:
-                self.stats.ran(res.module, res.inference_ms, res.end - res.start)
+                self.stats.ran(res.module, res.inference_ms, res.end - res.start, _items(res.job))
         for remote in self._remote:
             remote.close()
         self._remote = []
@@ -208,7 +217,7 @@ class LiveRunner:
         for name in record.ran:
             ms = record.module_ms.get(name, 0.0)
             self.stats.started(name)
-            self.stats.ran(name, ms, ms / 1000.0)
+            self.stats.ran(name, ms, ms / 1000.0, len(record.pose_targets) if name == "pose" else 1)
             self._out_arrival[name] = arrival
         if pipe.pose is not None and "pose" in record.ran:
             self._arrival_at[record.t] = arrival
@@ -230,7 +239,7 @@ class LiveRunner:
         if det.run:
             wanted.append("detector")
             waited += self._make_free("detector", ctx, arrived)
-            if self._free("detector"):
+            if self._free("detector", ctx, arrived):
                 job = pipe.detector_job(ctx)
                 self._submit("detector", job, (frame,), arrival, run_ms, ctx)
                 started.append("detector")
@@ -243,7 +252,7 @@ class LiveRunner:
             if targets:
                 wanted.append("pose")
                 waited += self._make_free("pose", ctx, arrived)
-                if self._free("pose"):
+                if self._free("pose", ctx, arrived):
                     pjob = pipe.pose_job(ctx, targets)
                     self._submit(
                         "pose", pjob, (frame, pjob.boxes, np.array(pjob.targets)), arrival, run_ms, ctx
@@ -288,7 +297,7 @@ class LiveRunner:
             raise RuntimeError(f"{result.module} failed in its worker") from result.error
         arrival, run_ms = result.tag
         run_ms[result.module] = result.inference_ms
-        self.stats.ran(result.module, result.inference_ms, result.end - result.start)
+        self.stats.ran(result.module, result.inference_ms, result.end - result.start, _items(result.job))
         if isinstance(result.job, DetectorJob):
             self.pipe.apply_detections(ctx, result.job, result.output)
         else:

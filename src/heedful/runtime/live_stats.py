@@ -31,6 +31,12 @@ class ModuleStats:
     started: int = 0
     ms: list[float] = field(default_factory=list)  # measured inference per finished run
     busy_s: float = 0.0  # wall time its worker spent in runs
+    items: int = 0  # crops for pose, runs for the detector, of the finished runs
+
+    @property
+    def ms_per_item(self) -> float | None:
+        """Measured inference per crop (pose) or per run (detector)."""
+        return float(sum(self.ms)) / self.items if self.items else None
 
 
 @dataclass
@@ -60,11 +66,12 @@ class LiveStats:
     def started(self, name: str) -> None:
         self.modules.setdefault(name, ModuleStats()).started += 1
 
-    def ran(self, name: str, inference_ms: float, busy_s: float) -> None:
+    def ran(self, name: str, inference_ms: float, busy_s: float, items: int = 1) -> None:
         with self._lock:
             m = self.modules.setdefault(name, ModuleStats())
             m.ms.append(float(inference_ms))
             m.busy_s += max(float(busy_s), 0.0)
+            m.items += items
 
     def processed(self, latency_ms: float) -> None:
         self.frames += 1

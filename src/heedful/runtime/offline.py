@@ -32,10 +32,10 @@ class _Stop(Exception):
     pass
 
 
-def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, extra: dict) -> dict:
+def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, frames: int, extra: dict) -> dict:
+    """``frames``: the lines written to frames.jsonl (a stop may fall between processing and writing)."""
     names = ["detector"] + (["pose"] if pipeline.pose is not None else [])
     live = runner.stats.summary(names)
-    frames = live["frames_processed"]
     modules: dict[str, Any] = {}
     for name, module in (("detector", pipeline.detector), ("pose", pipeline.pose)):
         if module is None:
@@ -105,12 +105,14 @@ def run_source(
         signal.signal(signal.SIGTERM, on_term)
     except ValueError:  # not in the main thread: leave signals alone
         old_term = None
+    written = 0
     try:
         with JsonlWriter(out) as log:
             try:
                 for live in runner.frames(source, max_frames):
                     data = live.to_dict()
                     log.write(data)
+                    written += 1
                     if writer is not None and live.image is not None:
                         writer.write(_annotated(live.image, data, history, modules))
                     live.image = None
@@ -129,7 +131,7 @@ def run_source(
             writer.close()
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
-        summary = _summary(runner, pipeline, source, extra_summary or {})
+        summary = _summary(runner, pipeline, source, written, extra_summary or {})
         write_json_atomic(out / "summary.json", summary)
     return summary
 

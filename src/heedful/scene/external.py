@@ -7,12 +7,13 @@ once per frame (:meth:`~ExternalRelevance.poll`), so an update is applied on the
 with a stream time ``t`` waits until the stream reaches ``t``; among the updates of one key that apply,
 the latest submitted wins. ``relevance: null`` removes the key's value. By default a value replaces the
 objective's prior of that track or class (the scene evidence still moves it); ``"fixed": true`` makes
-it the output itself.
+it the output itself. ``{"objective": "reading"}`` changes the task (an objective-change event).
 
 :class:`JsonlRelevanceReader` tails a JSON-lines file (``heedful run --relevance-in``), one update a line::
 
     {"t": 1.2, "track_id": 3, "relevance": 0.9}
     {"class": "cup", "relevance": 0.8, "fixed": true}
+    {"t": 5.0, "objective": "reading"}
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ class ExternalRelevance:
         self._pending: list[tuple[Key, ExternalValue]] = []
         self._tracks: dict[int, ExternalValue] = {}
         self._classes: dict[str, ExternalValue] = {}
+        self._objectives: list[tuple[float | None, str]] = []
         self._seq = 0
 
     def _put(self, key: Key, relevance: Any, t: float | None, fixed: bool) -> None:
@@ -73,17 +75,33 @@ class ExternalRelevance:
     ) -> None:
         self._put(("class", str(class_name)), relevance, t, fixed)
 
+    def set_objective(self, objective: str, t: float | None = None) -> None:
+        """Change the task (a profile name, an objective file or a sentence) from stream time ``t``."""
+        with self._lock:
+            self._objectives.append((None if t is None else float(t), str(objective)))
+
+    def poll_objective(self, now: float) -> str | None:
+        """The latest objective submitted that is due at ``now`` (None when there is none)."""
+        with self._lock:
+            due = [o for t, o in self._objectives if t is None or t <= now]
+            self._objectives = [(t, o) for t, o in self._objectives if not (t is None or t <= now)]
+            return due[-1] if due else None
+
     def submit(self, update: dict[str, Any]) -> None:
-        """One update as data: ``{"track_id": 3 | "class": "cup", "relevance": p | null, "t"?, "fixed"?}``."""
+        """One update as data: ``{"track_id": 3 | "class": "cup", "relevance": p | null, "t"?, "fixed"?}``
+        or ``{"objective": "reading", "t"?}``."""
         if not isinstance(update, dict):
             raise ValueError(f"an external relevance update must be an object, got {update!r}")
-        if ("track_id" in update) == ("class" in update):
-            raise ValueError(f"give exactly one of track_id or class: {update!r}")
-        if "relevance" not in update:
-            raise ValueError(f"no relevance in {update!r}")
+        if sum(k in update for k in ("track_id", "class", "objective")) != 1:
+            raise ValueError(f"give exactly one of track_id, class or objective: {update!r}")
         t = update.get("t")
         if t is not None and (isinstance(t, bool) or not isinstance(t, int | float)):
             raise ValueError(f"t must be a number of seconds, got {t!r}")
+        if "objective" in update:
+            self.set_objective(str(update["objective"]), t)
+            return
+        if "relevance" not in update:
+            raise ValueError(f"no relevance in {update!r}")
         fixed = bool(update.get("fixed", False))
         if "track_id" in update:
             tid = update["track_id"]
@@ -109,7 +127,7 @@ class ExternalRelevance:
 
     def __len__(self) -> int:
         with self._lock:
-            return len(self._pending) + len(self._tracks) + len(self._classes)
+            return len(self._pending) + len(self._tracks) + len(self._classes) + len(self._objectives)
 
 
 class JsonlRelevanceReader:

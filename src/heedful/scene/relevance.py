@@ -146,39 +146,6 @@ def posterior(prior: Any, d: Any, limit: float) -> np.ndarray:
     return sigmoid(np.clip(logit(prior) + np.asarray(d, float), -limit, limit))
 
 
-def scene_evidence(state: SceneState, p: RelevanceParams) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Every evidence term of every track (max over people; people only get motion) and the (n,)
-    availability ``a`` of the people's evidence (0 for people themselves)."""
-    n = len(state.track_ids)
-    terms = {k: np.zeros(n) for k in ("contact", "proximity", "gaze")}
-    terms["motion"] = ev.motion(state.moving) if len(state.moving) == n else np.zeros(n)
-    is_person = np.asarray(state.class_name == p.person_class, bool).reshape(-1)
-    people = np.flatnonzero(is_person)
-    objects = np.flatnonzero(~is_person)
-    availability = 0.0
-    for row in people:
-        box = state.xyxy[row]
-        scale = ev.person_scale(box)
-        pose = state.poses.get(int(state.track_ids[row]))
-        hands = ev.hand_points(*pose, state.layout_name, p.min_conf) if pose is not None else np.zeros((0, 2))
-        head = ev.head_direction(*pose, state.layout_name, scale, p.min_conf) if pose is not None else None
-        availability = max(availability, 1.0 if len(hands) or head is not None else p.box_weight)
-        if not len(objects):
-            continue
-        obj = state.xyxy[objects]
-        if len(hands):
-            prox = ev.proximity(obj, hands, scale, p.d0)
-            terms["contact"][objects] = np.maximum(
-                terms["contact"][objects], ev.contact(obj, hands, p.contact_grow)
-            )
-        else:
-            prox = ev.proximity_to_box(obj, box, p.d0, p.box_weight)
-        terms["proximity"][objects] = np.maximum(terms["proximity"][objects], prox)
-        if head is not None:
-            terms["gaze"][objects] = np.maximum(terms["gaze"][objects], ev.gaze(obj, *head, p.gaze_power))
-    return terms, np.where(is_person, 0.0, availability)
-
-
 @dataclass
 class _Track:
     class_name: str
@@ -200,7 +167,7 @@ class TaskRelevance:
         self.external = external
         self.events: list[dict[str, Any]] = []
         self.last: dict[int, float] = {}  # latest relevance per track id
-        self.last_evidence: dict[int, dict[str, float]] = {}
+        self._evidence: tuple[list[int], dict[str, np.ndarray]] = ([], {})
         self._tracks: dict[int, _Track] = {}
         self._ext: tuple[dict[int, ExternalValue], dict[str, ExternalValue]] = ({}, {})
         self._t: float | None = None
@@ -247,12 +214,20 @@ class TaskRelevance:
 
     def relevance(self, state: SceneState) -> np.ndarray:
         p = self.params
+        spec = self.external.poll_objective(float(state.t)) if self.external is not None else None
+        if spec is not None:  # an external objective change: applied before this frame's update
+            try:
+                self.set_objective(spec, float(state.t))
+            except (ValueError, ImportError) as exc:
+                self.events.append(
+                    {"t": float(state.t), "event": "objective-error", "to": spec, "error": str(exc)}
+                )
         with self._lock:
             dt = 0.0 if self._t is None else max(float(state.t) - self._t, 0.0)
             self._t = float(state.t)
             if self.external is not None:
                 self._ext = self.external.poll(self._t)
-            terms, availability = scene_evidence(state, p)
+            terms, availability = ev.scene_evidence(state, p)
             ids = [int(i) for i in state.track_ids]
             tracks = [self._tracks.get(tid) or _Track(str(c)) for tid, c in zip(ids, state.class_name)]
             total = ev.accumulate_contact(
@@ -263,18 +238,27 @@ class TaskRelevance:
             attention = np.maximum(terms["proximity"], terms["gaze"])
             target = target_deviation(s, attention, availability, p.gain, p.neglect)
             d = update_deviation([tr.d for tr in tracks], target, dt, p.tau_rise_s, p.tau_fall_s)
-            out = np.zeros(len(ids))
-            self._tracks, self.last, self.last_evidence = {}, {}, {}
-            for i, (tid, tr) in enumerate(zip(ids, tracks)):
-                tr.d, tr.contact_s = float(d[i]), float(total[i])
-                self._tracks[tid] = tr
-                prior, fixed = self._prior(tid, tr.class_name)
-                out[i] = fixed if fixed is not None else self._output(tr, prior)
-                self.last[tid] = float(out[i])
-                self.last_evidence[tid] = {k: round(float(v[i]), 4) for k, v in terms.items()} | {
-                    "engagement": round(float(s[i]), 4)
-                }
+            names = [str(c) for c in state.class_name]
+            for tr, name, d_i, t_i in zip(tracks, names, d.tolist(), total.tolist()):
+                tr.class_name, tr.d, tr.contact_s = name, d_i, t_i
+            self._tracks = dict(zip(ids, tracks))
+            pf = [self._prior(tid, name) for tid, name in zip(ids, names)]
+            prior = np.array([a for a, _ in pf], float)
+            fixed = np.array([np.nan if b is None else b for _, b in pf], float)
+            out = posterior(prior, d, p.limit)
+            if p.people_fixed:
+                out = np.where(np.array(names, dtype=object) == p.person_class, prior, out)
+            out = np.where(np.isnan(fixed), out, fixed)
+            self.last = dict(zip(ids, out.tolist()))
+            self._evidence = (ids, terms | {"engagement": s})
             return out
+
+    @property
+    def last_evidence(self) -> dict[int, dict[str, float]]:
+        """Every evidence term (and the engagement s) of each track on the latest frame."""
+        ids, terms = self._evidence
+        rounded = {k: np.round(v, 4).tolist() for k, v in terms.items()}
+        return {tid: {k: v[i] for k, v in rounded.items()} for i, tid in enumerate(ids)}
 
 
 def build_task_relevance(
