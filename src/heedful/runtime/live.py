@@ -23,52 +23,24 @@ frame it was computed on (wall clock: a synchronous run's outputs are as old as 
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from heedful.io.frame_source import FrameSource
 from heedful.pipeline import DetectorJob, FrameContext, Pipeline, PoseJob
-from heedful.runtime.live_stats import LiveStats
-from heedful.runtime.replay import SimFrame
+from heedful.runtime.live_stats import LiveFrame, LiveStats
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
 from heedful.types import Frame
 
+__all__ = ["DEVICES", "LiveFrame", "LiveRunner", "is_synchronous", "warm_up"]
+
 DEVICES = ("separate", "shared")
-
-
-@dataclass
-class LiveFrame(SimFrame):
-    """A processed frame (the simulator's fields, so ``bench.metrics`` scores it) plus its wall times."""
-
-    arrival: float = 0.0  # runner clock
-    ready: float = 0.0
-    latency_ms: float = 0.0
-    dropped_before: int = 0  # frames dropped since the previous processed frame
-    wall0: float = 0.0  # epoch seconds at runner clock 0
-    module_ms: dict[str, float] = field(default_factory=dict)  # measured, of the results fused here
-    arrived_from: dict[str, int] = field(default_factory=dict)  # module -> frame its fused result came from
-    image: np.ndarray | None = field(default=None, repr=False)  # the frame's image (set to None when used)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The frames.jsonl line: the pipeline's record plus the live fields."""
-        data = self.record.to_dict()
-        data.update(
-            ran=list(self.started),
-            arrived=list(self.arrived),
-            arrived_from=dict(self.arrived_from),
-            module_ms={k: round(v, 3) for k, v in self.module_ms.items()},
-            arrival_wall=round(self.wall0 + self.arrival, 6),
-            ready_wall=round(self.wall0 + self.ready, 6),
-            latency_ms=round(self.latency_ms, 3),
-            age_ms={k: round(v, 3) for k, v in self.age_ms.items()},
-            dropped_before=self.dropped_before,
-        )
-        return data
+logger = logging.getLogger(__name__)
 
 
 def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
@@ -133,10 +105,15 @@ class LiveRunner:
     # -- workers --------------------------------------------------------------------------------
     def _worker(self, name: str, module: Any) -> ModuleWorker:
         call: Callable[..., Any] = module
-        if not getattr(module, "releases_gil", True) and module.spawn_factory() is not None:
-            remote = RemoteModule(module)
-            self._remote.append(remote)
-            call = remote
+        if not getattr(module, "releases_gil", True):
+            if module.spawn_factory() is None:
+                logger.warning(
+                    "%s holds the GIL but has no spawn_factory: it runs in a thread", module.backend
+                )
+            else:
+                remote = RemoteModule(module)
+                self._remote.append(remote)
+                call = remote
         if name == "detector":
             measure: Callable[[], float] = lambda: float(module.last_ms)  # noqa: E731
         else:

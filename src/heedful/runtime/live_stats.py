@@ -1,5 +1,6 @@
-"""The live figures of a run: frames received / processed / dropped, end-to-end latency, CPU, and
-per module its runs, measured inference time and share of the run's wall time it was busy."""
+"""What the live runtime records: per frame a :class:`LiveFrame` (the simulator's fields plus wall
+times), per run :class:`LiveStats` (frames received / processed / dropped, end-to-end latency, CPU,
+and per module its runs, measured inference time and share of the run's wall time it was busy)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,38 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from heedful.runtime.replay import SimFrame
+
+
+@dataclass
+class LiveFrame(SimFrame):
+    """A processed frame (the simulator's fields, so ``bench.metrics`` scores it) plus its wall times."""
+
+    arrival: float = 0.0  # runner clock
+    ready: float = 0.0
+    latency_ms: float = 0.0
+    dropped_before: int = 0  # frames dropped since the previous processed frame
+    wall0: float = 0.0  # epoch seconds at runner clock 0
+    module_ms: dict[str, float] = field(default_factory=dict)  # measured, of the results fused here
+    arrived_from: dict[str, int] = field(default_factory=dict)  # module -> frame its fused result came from
+    image: np.ndarray | None = field(default=None, repr=False)  # the frame's image (set to None when used)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The frames.jsonl line: the pipeline's record plus the live fields."""
+        data = self.record.to_dict()
+        data.update(
+            ran=list(self.started),
+            arrived=list(self.arrived),
+            arrived_from=dict(self.arrived_from),
+            module_ms={k: round(v, 3) for k, v in self.module_ms.items()},
+            arrival_wall=round(self.wall0 + self.arrival, 6),
+            ready_wall=round(self.wall0 + self.ready, 6),
+            latency_ms=round(self.latency_ms, 3),
+            age_ms={k: round(v, 3) for k, v in self.age_ms.items()},
+            dropped_before=self.dropped_before,
+        )
+        return data
 
 
 def cpu_seconds() -> float:
