@@ -4,9 +4,10 @@
 
 On one frame of the clip (its first person box for the pose module): the detector ``runs`` times
 and the pose module ``runs / 2`` times one after another, then the same two loops in two threads at
-once; if inference released no GIL the concurrent wall time would be the sequential one. Also a pure
-Python counter thread's rate while each module runs, against its rate beside ``time.sleep``: a module
-holding the GIL would slow it to a crawl (the OS also shares the cores, so some slowing is expected).
+once; if inference released no GIL the concurrent wall time would be the sequential one (on a loaded
+2-core machine it may be anyway: both models already use both cores). Then a pure-Python counter
+thread beside each module: its longest stall against the module's run time tells whether the call
+holds the GIL (a stall as long as a run) or not (stalls of an OS time slice).
 Best (lowest) wall time of ``repeats``; the machine's load average is printed beside.
 """
 
@@ -29,15 +30,19 @@ def _timed(fn: Callable[[], object]) -> float:
     return time.perf_counter() - start
 
 
-def _counter_rate(work: Callable[[], object]) -> float:
-    """Millions of pure-Python loop iterations per second in a thread while ``work`` runs."""
-    stop, count = threading.Event(), [0]
+def _counter(work: Callable[[], object]) -> tuple[float, float]:
+    """A pure-Python thread counting while ``work`` runs: (millions of iterations per second, the
+    longest stall between two iterations in ms). A call that held the GIL would stall it for the
+    whole call; one that releases it stalls it only as long as the OS gives the core to others."""
+    stop, out = threading.Event(), [0, 0.0]
 
     def spin() -> None:
-        n = 0
+        n, worst, last = 0, 0.0, time.perf_counter()
         while not stop.is_set():
             n += 1
-        count[0] = n
+            now = time.perf_counter()
+            worst, last = max(worst, now - last), now
+        out[0], out[1] = n, worst
 
     thread = threading.Thread(target=spin)
     start = time.perf_counter()
@@ -45,7 +50,7 @@ def _counter_rate(work: Callable[[], object]) -> float:
     work()
     stop.set()
     thread.join()
-    return count[0] / (time.perf_counter() - start) / 1e6
+    return out[0] / (time.perf_counter() - start) / 1e6, out[1] * 1000.0
 
 
 def main() -> None:
@@ -93,9 +98,17 @@ def main() -> None:
         f"{n_det} detector + {n_pose} pose runs: sequential {seq:.2f} s, in two threads {both:.2f} s "
         f"({100 * (1 - both / seq):.0f} % less)"
     )
-    idle = _counter_rate(lambda: time.sleep(1.0))
-    print(f"python counter thread: {idle:.1f} M it/s beside sleep", end="")
-    print(f", {_counter_rate(run_det):.1f} beside the detector, {_counter_rate(run_pose):.1f} beside pose")
+    # control: one C call that keeps the GIL throughout (builtin sum over a range)
+    held_ms = _timed(lambda: sum(range(3_000_000))) * 1000
+
+    def hold() -> None:
+        for _ in range(10):
+            sum(range(3_000_000))
+
+    works = (("sleep", lambda: time.sleep(1.0)), ("the detector", run_det), ("pose", run_pose))
+    for name, work in (*works, (f"a {held_ms:.0f} ms C call holding the GIL (control)", hold)):
+        rate, stall = _counter(work)
+        print(f"python counter thread beside {name}: {rate:.1f} M it/s, longest stall {stall:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -279,3 +279,37 @@ def test_real_models_in_real_time_heedful_keeps_up_where_always_cannot(
     assert h["latency_ms_p95"] < a["latency_ms_p95"]
     assert h["frames_dropped"] <= a["frames_dropped"]
     assert a["frames_dropped"] > 75  # the synchronous loop cannot keep up with 30 FPS here
+
+
+def test_cli_takes_the_live_flags(
+    tmp_path: Path, shared_data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from heedful.cli import build_parser, main
+
+    args = build_parser().parse_args(["bench", "--source", "a.mp4", "--out", "o", "--live"])
+    assert args.live is True
+    args = build_parser().parse_args(
+        ["run", "--source", "a.mp4", "--out", "o", "--realtime", "--policy", "always"]
+    )
+    assert args.realtime and args.policy == "always" and args.device == "separate"
+    clip = shared_data / "clips" / "carphone-seated.mp4"
+    argv = ["run", "--source", str(clip), "--out", str(tmp_path / "o"), "--pose", "none", "--policy", "bogus"]
+    assert main(argv) == 2
+    assert "bogus" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_live_vs_sim_reports_the_gap_per_policy(tmp_path: Path, shared_data: Path) -> None:
+    from heedful.runtime.compare import RUNS_TOLERANCE_PCT, live_vs_sim
+
+    clip = shared_data / "clips" / "carphone-seated.mp4"  # 120 frames of 176x144 at 30 FPS
+    out = live_vs_sim(clip, ["parallel", "always"], cache_dir=tmp_path, max_frames=60)
+    assert set(out) == {"parallel", "always"}
+    for name, r in out.items():
+        assert r["sim_policy"] == ("parallel" if name == "always" else name)
+        assert min(r["runs"]["detector"]) > 0
+        for m, (live, sim) in r["runs"].items():
+            assert r["gap_pct"][m] == pytest.approx(100 * abs(live - sim) / max(sim, 1))
+        assert r["within_tolerance"] == all(g <= RUNS_TOLERANCE_PCT for g in r["gap_pct"].values())
+        assert set(r["live_clock"]["runs"]) == set(r["runs"])
+        assert r["live"]["frames_received"] == 60

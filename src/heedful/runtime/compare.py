@@ -260,12 +260,12 @@ def bench_live(
     fps: float | None = None,
     max_frames: int | None = None,
     device: str = "shared",
-    live_device: str | None = None,
+    live_device: str = "separate",
     progress: bool = False,
 ) -> dict[str, Any]:
     """``heedful bench --live``: :func:`live_vs_sim` on every clip (the oracle, which needs the
-    trace, is not run live), the live runner on the simulator's device model unless ``live_device``
-    says otherwise; writes ``live.json`` and ``live.md`` in ``out_dir``."""
+    trace, is not run live): the live runtime as ``heedful run`` runs it (module threads at once)
+    against the simulator on ``device``; writes ``live.json`` and ``live.md`` in ``out_dir``."""
     from heedful.io.sinks import write_bytes_atomic, write_json_atomic
 
     chosen = [p for p in policies if p != "oracle"] if policies else list(LIVE_POLICIES)
@@ -274,7 +274,7 @@ def bench_live(
     for src in sources:
         clips[Path(src).stem] = live_vs_sim(
             src, chosen, cache_dir=cache_dir, detector=detector, pose=pose, models_dir=models_dir,
-            fps=fps, max_frames=max_frames, device=device, live_device=live_device or device,
+            fps=fps, max_frames=max_frames, device=device, live_device=live_device,
             progress=progress,
         )  # fmt: skip
         write_json_atomic(out / "live.json", {"tolerance_runs_pct": RUNS_TOLERANCE_PCT, "clips": clips})
