@@ -1,6 +1,6 @@
 """Plot the detector and pose rewards of both variants over a real clip (docs/rewards_plot.png).
 
-    python benchmarks/plot_rewards.py [--clip PATH] [--frames N] [--out docs/rewards_plot.png]
+python benchmarks/plot_rewards.py [--clip PATH] [--frames N] [--out docs/rewards_plot.png]
 """
 
 from __future__ import annotations
@@ -37,7 +37,17 @@ def trace(clip: str, frames: int, variant: str) -> dict[str, np.ndarray]:
                 (rec.t, d.gain, d.lam * d.cost_ms, d.run, d.g1, p.gain, p.lam * p.cost_ms, p.run, p.g1)
             )
     a = np.array(rows, dtype=float)
-    keys = ("t", "det_gain", "det_price", "det_run", "det_g1", "pose_gain", "pose_price", "pose_run", "pose_g1")
+    keys = (
+        "t",
+        "det_gain",
+        "det_price",
+        "det_run",
+        "det_g1",
+        "pose_gain",
+        "pose_price",
+        "pose_run",
+        "pose_g1",
+    )
     return {k: a[:, i] for i, k in enumerate(keys)}
 
 

@@ -82,7 +82,9 @@ class SceneAnalyzer:
         # halving by area averaging is fast; an arbitrary INTER_AREA factor costs 10 ms at 1080p
         small = image
         while small.shape[1] >= 2 * width:
-            small = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
+            small = cv2.resize(
+                small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA
+            )
         if small.shape[1] != width:
             small = cv2.resize(small, size, interpolation=cv2.INTER_LINEAR)
         return small, scale
