@@ -210,7 +210,9 @@ class HeedfulPolicy(Policy):
             rows = np.array(have)
             held = [memos[row] for row in have]
             produced[rows] = np.stack([memo.produced for memo in held])  # type: ignore[union-attr]
-            s_hat[rows] = pipe.memory.extrapolated_confidence(held, t, pp.confidence_eps, cfg.horizon_s)  # type: ignore[arg-type]
+            s_hat[rows] = pipe.memory.extrapolated_confidence(
+                [person_ids[row] for row in have], t, pp.confidence_eps, cfg.horizon_s
+            )
             t_last = np.array([memo.t_last for memo in held])  # type: ignore[union-attr]
             tau = np.maximum(t - t_last, 0.0)
             drift = np.array(

@@ -25,17 +25,20 @@ def pose_in(box: Sequence[float], conf: float = 0.9, shift: Sequence[float] = (0
 def make_trace(
     frames: list[dict[str, Any]], t: Sequence[float] | None = None, layout: str | None = "coco17"
 ) -> Trace:
-    """``frames[k]`` = ``{"dets": [(xyxy, score, class name)], "crops": [(xyxy, track id, xy, conf)]}``;
-    tracks are left empty (the needs and the metrics do not read them); ``t`` defaults to 10 FPS."""
+    """``frames[k]`` = ``{"dets": [(xyxy, score, class name)], "crops": [(xyxy, track id, xy, conf)],
+    "tracks": [(xyxy, track id, class name)]}``; tracks (the always-run tracker's, read by the
+    relevance over the trace) default to none; ``t`` defaults to 10 FPS."""
     n = len(frames)
     times = np.arange(n) / 10.0 if t is None else np.asarray(t, float)
     dets = [d for f in frames for d in f.get("dets", [])]
     crops = [c for f in frames for c in f.get("crops", [])]
+    tracks = [tr for f in frames for tr in f.get("tracks", [])]
 
     def offsets(key: str) -> np.ndarray:
         return np.concatenate([[0], np.cumsum([len(f.get(key, [])) for f in frames])]).astype(np.int64)
 
     cls = np.array([CLASSES.index(d[2]) for d in dets], dtype=np.int64)
+    track_cls = np.array([CLASSES.index(tr[2]) for tr in tracks], dtype=np.int64)
     meta = {
         "class_names": list(CLASSES),
         "pose": None if layout is None else {"layout": layout, "keypoints": get_layout(layout).num_keypoints},
@@ -57,11 +60,11 @@ def make_trace(
         pose_xy=np.array([c[2] for c in crops], dtype=np.float32).reshape(-1, K, 2),
         pose_conf=np.array([c[3] for c in crops], dtype=np.float32).reshape(-1, K),
         crop_ms=np.full(len(crops), 20.0),
-        track_offsets=np.zeros(n + 1, dtype=np.int64),
-        track_xyxy=np.zeros((0, 4)),
-        track_id=np.zeros(0, dtype=np.int64),
-        track_class_id=np.zeros(0, dtype=np.int64),
-        track_class=np.zeros(0, dtype=np.int64),
-        track_score=np.zeros(0),
-        track_observed=np.zeros(0, dtype=bool),
+        track_offsets=offsets("tracks"),
+        track_xyxy=np.array([tr[0] for tr in tracks], dtype=np.float64).reshape(-1, 4),
+        track_id=np.array([tr[1] for tr in tracks], dtype=np.int64),
+        track_class_id=track_cls.copy(),
+        track_class=track_cls,
+        track_score=np.full(len(tracks), 0.9),
+        track_observed=np.ones(len(tracks), dtype=bool),
     )

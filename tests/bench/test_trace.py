@@ -283,3 +283,28 @@ def test_real_models_trace_and_cache(
     second = cached_trace(cache, clip, "yolox", "body", max_frames=10, models_dir=models, progress=False)
     np.testing.assert_array_equal(second.det_xyxy, first.det_xyxy)
     np.testing.assert_array_equal(second.crop_ms, first.crop_ms)
+    # a re-timed request reuses the own-rate recording: same outputs, timestamps re-timed
+    third = cached_trace(cache, clip, "yolox", "body", 30.0, 10, models_dir=models, progress=False)
+    assert len(list(cache.iterdir())) == 1 and third.meta["fps"] == 30.0
+    np.testing.assert_array_equal(third.det_xyxy, first.det_xyxy)
+    np.testing.assert_allclose(third.t, first.t * (first.meta["clip"]["source_fps"] / 30.0))
+
+
+def test_retimed_trace_matches_a_retimed_recording() -> None:
+    scene = _scene()
+    pairs = [(f.t, f.image) for f in scene.frames(1.0)]
+    own = record_trace(ArraySource(pairs, source_fps=10.0), TruthDetector(scene), TruthPose(scene), progress=False)
+    fast = record_trace(
+        ArraySource(pairs, source_fps=10.0, fps=30.0), TruthDetector(scene), TruthPose(scene), fps=30.0,
+        progress=False,
+    )  # fmt: skip
+    again = trace_io.retimed(own, 30.0)
+    np.testing.assert_allclose(again.t, fast.t)
+    assert again.meta["fps"] == 30.0 and again.meta["retimed"] == {"from_fps": 10.0, "to_fps": 30.0}
+    # the truth modules read the frame's time, so only the own-rate outputs are expected back
+    np.testing.assert_array_equal(again.det_xyxy, own.det_xyxy)
+    np.testing.assert_array_equal(again.pose_xy, own.pose_xy)
+    with pytest.raises(ValueError, match="already re-timed"):
+        trace_io.retimed(again, 10.0)
+    with pytest.raises(ValueError, match="positive number"):
+        trace_io.retimed(own, 0.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from heedful.scene.change import chi_square, histograms
 from heedful.scene.regions import SceneAnalyzer, SceneParams
 
 H, W = 120, 160
@@ -189,8 +190,38 @@ def test_narrow_image_not_upscaled() -> None:
         ({"hist_bins": 1}, "hist_bins"),
         ({"hist_bins": 257}, "hist_bins"),
         ({"analysis_width": -1}, "analysis_width"),
+        ({"hist_stride": 0}, "hist_stride"),
     ],
 )
 def test_params_validation_names_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(ValueError, match=f"SceneParams.{field}"):
         SceneParams(**kwargs)
+
+
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_background_histograms_on_the_stride_grid_are_exact(stride: int) -> None:
+    """Whichever path counts them (whole frame, frame minus the foreground rectangle, masked), the
+    background histograms equal a direct masked count on every ``stride``-th pixel."""
+    rng = np.random.default_rng(stride)
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(20, 90, 2))
+        a = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+        b = a.copy()
+        b[rng.random((h, w)) < 0.3] = rng.integers(0, 255, 3)
+        k = int(rng.integers(0, 4))
+        corners = np.sort(rng.uniform(-10, max(h, w) + 10, (k, 2, 2)), axis=1)
+        boxes = corners.transpose(0, 2, 1).reshape(k, 4)[:, [0, 2, 1, 3]]
+        analyzer = SceneAnalyzer(SceneParams(analysis_width=0, hist_stride=stride))
+        analyzer.analyze(a, boxes)
+        got = analyzer.analyze(b, boxes).bg_hist
+        background = np.ones((h, w), bool)
+        for x1, y1, x2, y2 in boxes:
+            r1, r2 = int(min(h, max(0, np.floor(y1)))), int(min(h, max(0, np.ceil(y2))))
+            c1, c2 = int(min(w, max(0, np.floor(x1)))), int(min(w, max(0, np.ceil(x2))))
+            background[r1:r2, c1:c2] = False
+        if not background.any():
+            background[:] = True
+        hs, ws = h // stride * stride, w // stride * stride
+        grid = (slice(0, hs, stride), slice(0, ws, stride))
+        want = chi_square(histograms(a[grid], 32, background[grid]), histograms(b[grid], 32, background[grid]))
+        assert got == pytest.approx(want, abs=1e-12)

@@ -47,7 +47,8 @@ def run_bench(
     live: bool = False,
 ) -> dict[str, Any]:
     """``objective``: the human's task (a profile, an objective file or a sentence), checked here and
-    stored in the results as resolved (heedful.scene.objectives)."""
+    stored in the results as resolved (heedful.scene.objectives); heedful's relevance and the
+    reference relevant set of ``stream_box_iou_relevant`` follow it (``heedful-uniform`` does not)."""
     from heedful.scene.objectives import resolve_objective
 
     task = resolve_objective(objective)
@@ -68,7 +69,7 @@ def run_bench(
         for src in sources:
             trace = cached_trace(cache_dir, src, detector, pose, fps, max_frames, models_dir, progress)
             clip, timelines = bench_trace(
-                trace, chosen, sweep_points, device=device, costs=costs, progress=bar
+                trace, chosen, sweep_points, device=device, costs=costs, progress=bar, objective=task
             )
             stem = Path(src).stem
             clip["plots"] = [f"timeline_{stem}.png"] + ([f"curve_{stem}.png"] if clip["curves"] else [])

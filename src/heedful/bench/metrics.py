@@ -12,7 +12,9 @@ dict (undefined ratios, 0 / 0, are None):
   needed it), and the same per person: ``person_activation_recall``, ``person_keyframe_accuracy``;
 - freshness: ``staleness_ms_mean`` / ``staleness_ms_p95``, the age of the output in use;
 - streaming accuracy against the ``always`` output of every frame: ``stream_box_iou``,
-  ``stream_box_miss_rate``, ``stream_pose_oks``;
+  ``stream_box_miss_rate``, ``stream_pose_oks``; with a reference relevant set (``relevant``, from
+  :func:`relevant_references`) the box figures restricted to it, ``stream_box_iou_relevant`` and
+  ``stream_box_miss_rate_relevant``, and ``stream_box_relevant_share``;
 - counts: ``frames``, ``duration_s``, ``needs``, ``person_needs``.
 """
 
@@ -27,6 +29,7 @@ from scipy.optimize import linear_sum_assignment
 from heedful.bench.needs import Needs, PoseRows, pair_oks
 from heedful.bench.trace import PERSON, Trace
 from heedful.runtime.replay import SimFrame
+from heedful.scene.trace_relevance import FrameRelevance
 from heedful.types import box_iou
 
 MODULES = ("detector", "pose")
@@ -80,11 +83,12 @@ class _Reference:
         self.rows = PoseRows(trace, needs.params.conf_min) if trace.layout is not None else None
         self.names = trace.class_names
 
-    def confident(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def confident(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Frame ``k``'s confident detections: boxes, class names and their rows in the trace."""
         t = self.trace
         s = slice(int(t.det_offsets[k]), int(t.det_offsets[k + 1]))
         keep = t.det_score[s] >= self.score_hi
-        return t.det_xyxy[s][keep], self.names[t.det_class[s][keep]]
+        return t.det_xyxy[s][keep], self.names[t.det_class[s][keep]], np.arange(s.start, s.stop)[keep]
 
     def crops(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         t = self.trace
@@ -92,20 +96,56 @@ class _Reference:
         return t.crop_xyxy[s], t.crop_track_id[s]
 
 
-def _box_accuracy(frames: Sequence[SimFrame], ref: _Reference, iou_match: float) -> tuple[list[float], int]:
-    """IoUs of the matched (reference detection, track in use) pairs, and the reference count."""
+def relevant_references(
+    trace: Trace, relevance: Sequence[FrameRelevance], min_iou: float = 0.5
+) -> np.ndarray:
+    """(N,) bool over the trace's detection rows: the detection is one of a relevant track.
+
+    ``relevance`` is :func:`~heedful.scene.trace_relevance.relevance_over_trace` of the trace (one
+    :class:`FrameRelevance` per frame, over the always-run tracks after that frame's update). Each
+    frame's detections are matched one-to-one to its tracks of the same class (Hungarian on box IoU
+    >= ``min_iou``: an observed track's box is its detection's, filtered); a detection takes its
+    track's relevant flag, and one without a track (a detection too faint to start one) is not relevant.
+    """
+    if len(relevance) != len(trace):
+        raise ValueError(f"relevance of {len(relevance)} frames for a trace of {len(trace)} frames")
+    out = np.zeros(len(trace.det_score), dtype=bool)
+    names = trace.class_names
+    for k, fr in enumerate(relevance):
+        s = slice(int(trace.det_offsets[k]), int(trace.det_offsets[k + 1]))
+        tracks = trace.tracks(k)
+        if s.stop == s.start or not len(tracks) or not fr.relevant.any():
+            continue
+        if len(fr.track_ids) != len(tracks) or not np.array_equal(fr.track_ids, tracks.track_id):
+            raise ValueError(f"frame {k}: the relevance's track ids are not the trace's")
+        same = names[trace.det_class[s]][:, None] == np.asarray(tracks.class_name, dtype=object)[None, :]
+        iou = np.where(same, box_iou(trace.det_xyxy[s], tracks.xyxy), 0.0)
+        r, c = match(iou, min_iou)
+        out[s.start + r] = fr.relevant[c]
+    return out
+
+
+def _box_accuracy(
+    frames: Sequence[SimFrame], ref: _Reference, iou_match: float, relevant: np.ndarray | None
+) -> tuple[list[float], int, list[float], int]:
+    """IoUs of the matched (reference detection, track in use) pairs and the reference count; then
+    the same restricted to the relevant reference detections (the same matching, not a new one)."""
     ious: list[float] = []
-    total = 0
+    rel_ious: list[float] = []
+    total = rel_total = 0
     for f in frames:
-        gt, gt_names = ref.confident(f.index)
+        gt, gt_names, rows = ref.confident(f.index)
         total += len(gt)
+        is_rel = relevant[rows] if relevant is not None else np.zeros(len(rows), dtype=bool)
+        rel_total += int(is_rel.sum())
         if not len(gt):
             continue
         xyxy, names, _ = _tracks(f)
         iou = np.where(gt_names[:, None] == names[None, :], box_iou(gt, xyxy), 0.0)
         r, c = match(iou, iou_match)
         ious.extend(iou[r, c].tolist())
-    return ious, total
+        rel_ious.extend(iou[r, c][is_rel[r]].tolist())
+    return ious, total, rel_ious, rel_total
 
 
 def _pose_accuracy(frames: Sequence[SimFrame], ref: _Reference) -> list[float]:
@@ -166,11 +206,20 @@ def _staleness(frames: Sequence[SimFrame]) -> dict[str, list[float]]:
 
 
 def evaluate(
-    frames: Sequence[SimFrame], trace: Trace, needs: Needs, *, iou_match: float = 0.5
+    frames: Sequence[SimFrame],
+    trace: Trace,
+    needs: Needs,
+    *,
+    iou_match: float = 0.5,
+    relevant: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """Every metric of one policy's simulated stream ``frames`` over ``trace`` (module docstring)."""
+    """Every metric of one policy's simulated stream ``frames`` over ``trace`` (module docstring).
+    ``relevant``: the reference relevant set, (N,) bool over the trace's detection rows
+    (:func:`relevant_references`); without it the ``*_relevant`` figures are None."""
     if not frames:
         raise ValueError("no frames to evaluate")
+    if relevant is not None and len(relevant) != len(trace.det_score):
+        raise ValueError(f"relevant has {len(relevant)} entries for {len(trace.det_score)} trace detections")
     idx = np.array([f.index for f in frames], dtype=int)
     if idx.min() < 0 or idx.max() >= len(trace):
         raise ValueError(f"frame indices {idx.min()}..{idx.max()} outside the trace's {len(trace)} frames")
@@ -187,7 +236,7 @@ def evaluate(
     compute = {m: float(run[m].sum()) for m in MODULES}
 
     ref = _Reference(trace, needs)
-    ious, n_ref_boxes = _box_accuracy(frames, ref, iou_match)
+    ious, n_ref_boxes, rel_ious, n_rel_boxes = _box_accuracy(frames, ref, iou_match, relevant)
     oks = _pose_accuracy(frames, ref)
     pairs, activated, chosen = _person_hits(frames, ref, needs.person)
     stale = _staleness(frames)
@@ -211,5 +260,8 @@ def evaluate(
         "staleness_ms_p95": {m: _p95(stale[m]) for m in MODULES},
         "stream_box_iou": _mean(ious),
         "stream_box_miss_rate": _ratio(n_ref_boxes - len(ious), n_ref_boxes),
+        "stream_box_iou_relevant": _mean(rel_ious),
+        "stream_box_miss_rate_relevant": _ratio(n_rel_boxes - len(rel_ious), n_rel_boxes),
+        "stream_box_relevant_share": _ratio(n_rel_boxes, n_ref_boxes) if relevant is not None else None,
         "stream_pose_oks": _mean(oks),
     }

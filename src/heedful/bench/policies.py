@@ -146,8 +146,8 @@ class OraclePolicy(_AllPeople):
 
 
 def make_policy(name: str, needs: tuple[set[int], set[int]] | None = None) -> Policy:
-    """A policy from its benchmark name (``heedful`` and its variants are configured by the
-    caller's :class:`~heedful.config.Config`)."""
+    """A policy from its benchmark name (``heedful`` and its variants, ``heedful-uniform`` among them,
+    are configured by the caller's :class:`~heedful.config.Config` and relevance model)."""
     if name.startswith("heedful"):
         return HeedfulPolicy()
     if name == "always":
@@ -165,6 +165,6 @@ def make_policy(name: str, needs: tuple[set[int], set[int]] | None = None) -> Po
     if name.startswith("diff-"):
         return DiffThresholdPolicy(float(name.split("-", 1)[1]))
     raise ValueError(
-        f"unknown policy {name!r}: heedful, heedful-paper, heedful-frame, always, parallel, oracle, "
-        "interval-N, diff-T, detect-when-lost"
+        f"unknown policy {name!r}: heedful, heedful-uniform, heedful-paper, heedful-frame, always, "
+        "parallel, oracle, interval-N, diff-T, detect-when-lost"
     )

@@ -60,15 +60,16 @@ def markdown(results: dict[str, Any]) -> str:
             "",
             f"## {stem}",
             "",
-            f"{clip['frames']} frames at {_f(clip['fps'], 1)} FPS, device model `{clip['device']}`.",
+            f"{clip['frames']} frames at {_f(clip['fps'], 1)} FPS, device model `{clip['device']}`."
+            + _relevance_line(clip.get("relevance")),
             "",
         ]
         head = (
             "| policy | latency ms | compute ms/s | det runs | pose runs | det recall | pose recall | "
             "det keyframe | pose keyframe | det precision | person recall | det stale ms | pose stale ms | "
-            "box IoU | box miss | pose OKS |"
+            "box IoU | box miss | box IoU relevant | pose OKS |"
         )
-        lines += [head, "|" + "---|" * 16]
+        lines += [head, "|" + "---|" * 17]
         for name, m in clip["policies"].items():
             cells = [
                 _f(m.get("latency_ms"), 1),
@@ -85,12 +86,24 @@ def markdown(results: dict[str, Any]) -> str:
                 _f(_get(m, "staleness_ms_mean", "pose"), 0),
                 _f(m.get("stream_box_iou"), 3),
                 _f(m.get("stream_box_miss_rate"), 3),
+                _f(m.get("stream_box_iou_relevant"), 3),
                 _f(m.get("stream_pose_oks"), 3),
             ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         if clip.get("plots"):
             lines += [""] + [f"![{p}]({p})" for p in clip["plots"]]
     return "\n".join(lines) + "\n"
+
+
+def _relevance_line(rel: dict[str, Any] | None) -> str:
+    """`` Objective `reading`: 40% of the reference boxes relevant (person 440/440, tv 0/3).``"""
+    if not rel or rel.get("relevant_share") is None:
+        return ""
+    classes = ", ".join(f"{c} {n}/{total}" for c, (n, total) in rel["by_class"].items())
+    return (
+        f" Objective `{rel['objective']}`: {100 * rel['relevant_share']:.0f}% of the reference boxes "
+        f"relevant ({classes})."
+    )
 
 
 def plot_timeline(timelines: dict[str, list[SimFrame]], path: Path, title: str) -> None:

@@ -5,7 +5,9 @@ and renames it to ``DIR``, so an interrupted save never leaves a half trace unde
 :func:`load_trace` reads with ``allow_pickle=False`` and checks the format and version, every array's
 presence, dtype and shape, and that the offsets start at 0, never decrease and end at the row count,
 raising :class:`TraceError` naming what is wrong. :func:`cached_trace` records a clip once per
-(clip bytes, module names, re-timing, frame limit, trace format) and reloads it afterwards.
+(clip bytes, module names, frame limit, trace format) and reloads it afterwards; a re-timed
+trace (``fps``) is the clip's own-rate trace with its timestamps re-timed (:func:`retimed`):
+re-timing changes when frames arrive, not what the models see, so it is never recorded twice.
 """
 
 from __future__ import annotations
@@ -233,6 +235,28 @@ def trace_cache_key(
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode("utf-8")).hexdigest()
 
 
+def retimed(trace: Trace, fps: float) -> Trace:
+    """``trace`` played at ``fps`` frames per second, re-timed as :class:`FrameSource` re-times a
+    file: timestamps scaled by ``source_fps / fps`` (``index / fps`` when the clip's rate is
+    unknown). Every module output and measured time is kept; the frames are the same frames.
+
+    One approximation: the crops the pose model ran on came from a tracker stepped at the
+    original rate, whose boxes after a detector update differ from a re-timed tracker's by a
+    fraction of the Kalman gain's change (docs/benchmark.md)."""
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number of frames per second, got {fps}")
+    source_fps = (trace.meta.get("clip") or {}).get("source_fps")
+    if trace.meta.get("fps") is not None:
+        raise ValueError(f"trace is already re-timed to {trace.meta['fps']} FPS; re-time its own-rate trace")
+    if source_fps:
+        t = trace.t * (float(source_fps) / fps)
+    else:
+        t = trace.frame_index.astype(np.float64) / fps
+    meta = {**trace.meta, "fps": float(fps), "retimed": {"from_fps": source_fps, "to_fps": float(fps)}}
+    fields = {name: getattr(trace, name) for name in trace.__dataclass_fields__ if not name.startswith("_")}
+    return Trace(**{**fields, "meta": meta, "t": t})
+
+
 def cached_trace(
     cache_dir: str | os.PathLike[str],
     clip: str | os.PathLike[str],
@@ -248,6 +272,9 @@ def cached_trace(
     from heedful.modules.registry import build_detector, build_pose
     from heedful.paths import models_dir as default_models_dir
 
+    if fps is not None:
+        own = cached_trace(cache_dir, clip, detector_name, pose_name, None, max_frames, models_dir, progress)
+        return retimed(own, fps)
     folder_models = Path(models_dir) if models_dir else default_models_dir()
     extra = {"models_dir": None if folder_models is None else str(folder_models.resolve())}
     key = trace_cache_key(clip, detector_name, pose_name, fps, max_frames, extra)

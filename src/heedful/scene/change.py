@@ -45,10 +45,9 @@ def changed_box_ratios(above: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         return np.zeros(0)
     h, w = above.shape
     integral = cv2.integral(above.view(np.uint8))
-    x1 = np.clip(np.floor(boxes[:, 0]), 0, w).astype(int)
-    y1 = np.clip(np.floor(boxes[:, 1]), 0, h).astype(int)
-    x2 = np.clip(np.ceil(boxes[:, 2]), 0, w).astype(int)
-    y2 = np.clip(np.ceil(boxes[:, 3]), 0, h).astype(int)
+    # floor the top-left corner, ceil the bottom-right one, clamp into the frame: one array op each
+    corners = np.concatenate([np.floor(boxes[:, :2]), np.ceil(boxes[:, 2:])], axis=1)
+    x1, y1, x2, y2 = np.minimum(np.maximum(corners, 0), [w, h, w, h]).astype(int).T
     area = (x2 - x1) * (y2 - y1)
     count = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
     return np.where(area > 0, count / np.maximum(area, 1), 0.0)

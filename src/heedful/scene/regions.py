@@ -38,6 +38,9 @@ class SceneParams:
     bg_hist_distance: float = 0.002  # background chi-square threshold of the hard trigger
     hist_bins: int = 32
     analysis_width: int = 320  # px; 0 analyses at full resolution
+    # background histograms count every hist_stride-th pixel of the analysis copy in each direction
+    # (a colour distribution needs far fewer pixels than the per-patch change ratios do)
+    hist_stride: int = 2
 
     def __post_init__(self) -> None:
         if not 0 <= self.zeta <= 255:
@@ -50,6 +53,8 @@ class SceneParams:
             raise ValueError(f"SceneParams.hist_bins must be in [2, 256], got {self.hist_bins}")
         if self.analysis_width < 0:
             raise ValueError(f"SceneParams.analysis_width must be >= 0, got {self.analysis_width}")
+        if not 1 <= self.hist_stride <= 16:
+            raise ValueError(f"SceneParams.hist_stride must be in [1, 16], got {self.hist_stride}")
 
 
 @dataclass
@@ -71,7 +76,8 @@ class SceneAnalyzer:
     def __init__(self, params: SceneParams | None = None) -> None:
         self.params = params or SceneParams()
         self._prev: np.ndarray | None = None
-        self._prev_counts: np.ndarray | None = None  # unmasked histogram counts of ``_prev``, if known
+        self._prev_sub: np.ndarray | None = None  # ``_prev`` subsampled for the histograms
+        self._prev_counts: np.ndarray | None = None  # unmasked histogram counts of ``_prev_sub``, if known
 
     def _small(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         width = self.params.analysis_width
@@ -95,9 +101,12 @@ class SceneAnalyzer:
         small, scale = self._small(image)
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) * scale
         prev, self._prev = self._prev, small
+        stride = p.hist_stride
+        sub = _subsample(small, stride)
+        prev_sub, self._prev_sub = self._prev_sub, sub
         prev_counts, self._prev_counts = self._prev_counts, None
         n = len(boxes)
-        if prev is None or prev.shape != small.shape:
+        if prev is None or prev_sub is None or prev.shape != small.shape:
             return SceneAnalysis(True, np.zeros(n), np.zeros(n, bool), 1.0, 1.0, True, scale)
         delta = luminance_diff(prev, small)
         above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
@@ -105,34 +114,52 @@ class SceneAnalyzer:
         background = np.ones(delta.shape, dtype=bool)
         h, w = delta.shape
         top, bottom, left, right = h, 0, w, 0  # bounding rectangle of the boxes (the foreground)
-        for x1, y1, x2, y2 in boxes.tolist():
+        if n:
             # clamp both ends into the frame: a negative end would index from the far side
-            r1, r2 = min(h, max(0, math.floor(y1))), min(h, max(0, math.ceil(y2)))
-            c1, c2 = min(w, max(0, math.floor(x1))), min(w, max(0, math.ceil(x2)))
-            if r2 > r1 and c2 > c1:
-                background[r1:r2, c1:c2] = False
-                top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)
+            rows = np.clip(np.stack([np.floor(boxes[:, 1]), np.ceil(boxes[:, 3])], axis=1), 0, h).astype(int)
+            cols = np.clip(np.stack([np.floor(boxes[:, 0]), np.ceil(boxes[:, 2])], axis=1), 0, w).astype(int)
+            for r1, r2, c1, c2 in np.concatenate([rows, cols], axis=1).tolist():
+                if r2 > r1 and c2 > c1:
+                    background[r1:r2, c1:c2] = False
+                    top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)
+        bins = p.hist_bins
         if bottom <= top or not background.any():  # no box, or boxes cover the frame: whole frame
             background[:] = True
-            prev_counts = histogram_counts(prev, p.hist_bins) if prev_counts is None else prev_counts
-            cur_counts = histogram_counts(small, p.hist_bins)
-            self._prev_counts = cur_counts
-            prev_bg, cur_bg = prev_counts, cur_counts
+            prev_bg = histogram_counts(prev_sub, bins) if prev_counts is None else prev_counts
+            cur_bg = self._prev_counts = histogram_counts(sub, bins)
         elif (bottom - top) * (right - left) <= FOREGROUND_SUBTRACT_MAX * h * w:
             # background counts = whole-frame counts - counts of the (small) foreground rectangle,
-            # exactly (integer counts); the whole-frame counts of this frame serve the next one
-            prev_counts = histogram_counts(prev, p.hist_bins) if prev_counts is None else prev_counts
-            cur_counts = histogram_counts(small, p.hist_bins)
-            self._prev_counts = cur_counts
-            fg = np.logical_not(background[top:bottom, left:right]).view(np.uint8)
-            prev_bg = prev_counts - histogram_counts(prev[top:bottom, left:right], p.hist_bins, fg)
-            cur_bg = cur_counts - histogram_counts(small[top:bottom, left:right], p.hist_bins, fg)
+            # exactly (integer counts); the whole-frame counts of this frame serve the next one.
+            # On the subsampled grid, row r is pixel row r * stride: the rectangle's rows are
+            # ceil(top / stride) .. ceil(bottom / stride)
+            prev_counts = histogram_counts(prev_sub, bins) if prev_counts is None else prev_counts
+            cur_counts = self._prev_counts = histogram_counts(sub, bins)
+            sh, sw = sub.shape[:2]
+            t0, b0 = min(-(-top // stride), sh), min(-(-bottom // stride), sh)
+            l0, r0 = min(-(-left // stride), sw), min(-(-right // stride), sw)
+            fg = _subsample(background.view(np.uint8), stride)[t0:b0, l0:r0] ^ 1
+            prev_bg, cur_bg = prev_counts, cur_counts
+            if b0 > t0 and r0 > l0:
+                prev_bg = prev_counts - histogram_counts(prev_sub[t0:b0, l0:r0], bins, fg)
+                cur_bg = cur_counts - histogram_counts(sub[t0:b0, l0:r0], bins, fg)
         else:
-            mask = background.view(np.uint8)
-            prev_bg = histogram_counts(prev, p.hist_bins, mask)
-            cur_bg = histogram_counts(small, p.hist_bins, mask)
+            mask = _subsample(background.view(np.uint8), stride)
+            prev_bg = histogram_counts(prev_sub, bins, mask)
+            cur_bg = histogram_counts(sub, bins, mask)
         count = np.count_nonzero(background)
         bg_cr = float(np.count_nonzero(above & background) / count)
         bg_hist = chi_square(normalize_counts(prev_bg), normalize_counts(cur_bg))
         changed = bg_cr > p.bg_change_ratio and bg_hist > p.bg_hist_distance
         return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale)
+
+
+def _subsample(image: np.ndarray, stride: int) -> np.ndarray:
+    """Every ``stride``-th pixel of ``image`` in each direction (``image[::s, ::s]`` of its
+    stride-multiple part), contiguous; nearest-neighbour resizing by an exact factor does this
+    several times faster than numpy's strided copy."""
+    if stride == 1:
+        return image
+    h, w = image.shape[0] // stride, image.shape[1] // stride
+    if not h or not w:
+        return image[:1, :1].copy()
+    return cv2.resize(image[: h * stride, : w * stride], (w, h), interpolation=cv2.INTER_NEAREST)

@@ -56,8 +56,15 @@ def initiate(measurement: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.n
         + [10 * wv * w * per_s, 10 * wv * h * per_s, 10 * wv * w * per_s, 10 * wv * h * per_s],
         axis=1,
     )
-    cov = np.einsum("ni,ij->nij", std**2, np.eye(8))
-    return mean, cov
+    return mean, _diagonal(std**2)
+
+
+def _diagonal(diag: np.ndarray) -> np.ndarray:
+    """(n, d, d) matrices with the rows of ``diag`` (n, d) on their diagonals."""
+    n, d = diag.shape
+    out = np.zeros((n, d, d))
+    out.reshape(n, d * d)[:, :: d + 1] = diag
+    return out
 
 
 def transition(dt: float) -> np.ndarray:
@@ -74,20 +81,19 @@ def process_noise(
     w, h = _sizes(mean, p)
     wp, wv = p.std_weight_position, p.std_weight_velocity
     per_s = 1.0 / p.ref_dt
-    std = np.stack(
-        [wp * w, wp * h, wp * w, wp * h] + [wv * w * per_s, wv * h * per_s, wv * w * per_s, wv * h * per_s],
-        axis=1,
-    )
-    scale = (dt / p.ref_dt) * (np.ones(len(mean)) if noise_scale is None else np.asarray(noise_scale, float))
-    return np.einsum("ni,ij->nij", std**2 * scale[:, None], np.eye(8))
+    wh = np.stack([w, h, w, h], axis=1)
+    var = (wh[:, None, :] * np.array([wp, wv * per_s])[None, :, None]).reshape(-1, 8) ** 2
+    scale = dt / p.ref_dt
+    if noise_scale is not None:
+        scale = scale * np.asarray(noise_scale, float)[:, None]
+    return _diagonal(var * scale)
 
 
 def measurement_noise(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
     """(n, 4, 4) measurement noise R of the detector for boxes of the tracks' current size."""
     w, h = _sizes(mean, p)
     wp = p.std_weight_position
-    std = np.stack([wp * w, wp * h, wp * w, wp * h], axis=1)
-    return np.einsum("ni,ij->nij", std**2, np.eye(4))
+    return _diagonal(np.stack([wp * w, wp * h, wp * w, wp * h], axis=1) ** 2)
 
 
 def predict(
@@ -122,8 +128,9 @@ def predict(
 
 
 def project(mean: np.ndarray, cov: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Measurement-space mean, ``H P H^T`` and ``R`` for every track."""
-    return mean @ H.T, H @ cov @ H.T, measurement_noise(mean, p)
+    """Measurement-space mean, ``H P H^T`` and ``R`` for every track (``H`` selects the first
+    four state components, so the products are slices)."""
+    return mean[:, :4], cov[:, :4, :4], measurement_noise(mean, p)
 
 
 def update(
@@ -133,11 +140,12 @@ def update(
     z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
     z_pred, hph, r = project(mean, cov, p)
     s = hph + r
-    pht = cov @ H.T  # (n, 8, 4)
+    pht = cov[:, :, :4]  # P H^T, (n, 8, 4)
     gain = np.linalg.solve(s, np.transpose(pht, (0, 2, 1))).transpose(0, 2, 1)  # P H^T S^-1
     innovation = z - z_pred
-    new_mean = mean + np.einsum("nij,nj->ni", gain, innovation)
-    i_kh = np.eye(8)[None] - gain @ H
+    new_mean = mean + (gain @ innovation[:, :, None])[:, :, 0]
+    i_kh = np.broadcast_to(np.eye(8), cov.shape).copy()
+    i_kh[:, :, :4] -= gain  # I - K H
     new_cov = i_kh @ cov @ np.transpose(i_kh, (0, 2, 1)) + gain @ r @ np.transpose(gain, (0, 2, 1))
     return new_mean, _symmetrize(new_cov)
 

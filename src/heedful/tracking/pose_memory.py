@@ -45,6 +45,10 @@ class PoseMemory:
 
     def __init__(self) -> None:
         self._memos: dict[int, PoseMemo] = {}
+        # extrapolated confidences at one (t, eps, horizon): the rewards and the carried poses of a
+        # frame ask for the same numbers; a new run of a track drops its entry
+        self._at: tuple[float, float, float | None] | None = None
+        self._conf_at: dict[int, np.ndarray] = {}
 
     def __contains__(self, track_id: int) -> bool:
         return track_id in self._memos
@@ -63,6 +67,7 @@ class PoseMemory:
         size = np.array([max(x2 - x1, 1e-6), max(y2 - y1, 1e-6)])
         rel = (np.asarray(xy, float) - [x1, y1]) / size
         old = self._memos.get(track_id)
+        self._conf_at.pop(track_id, None)
         self._memos[track_id] = PoseMemo(
             rel_xy=rel,
             conf_last=np.asarray(conf, float).copy(),
@@ -89,15 +94,23 @@ class PoseMemory:
         return xy, np.where(memo.produced, conf, 0.0)
 
     def extrapolated_confidence(
-        self, memos: list[PoseMemo], t: float, eps: float, horizon_s: float | None = None
+        self, track_ids: list[int], t: float, eps: float, horizon_s: float | None = None
     ) -> np.ndarray:
-        """(m, k) confidences of ``memos`` extrapolated to time ``t`` in one batched call; the same
-        numbers as :func:`extrapolate_confidence` memo by memo (no previous run: slope 0)."""
-        conf_last = np.stack([m.conf_last for m in memos])
-        conf_prev = np.stack([m.conf_last if m.conf_prev is None else m.conf_prev for m in memos])
-        t_last = np.array([m.t_last for m in memos])
-        t_prev = np.array([np.nan if m.t_prev is None else m.t_prev for m in memos])
-        return extrapolate_confidence(conf_last, conf_prev, t_last, t_prev, t, eps, horizon_s)
+        """(m, k) confidences of the memos of ``track_ids`` extrapolated to time ``t``, batched; the
+        same numbers as :func:`extrapolate_confidence` memo by memo (no previous run: slope 0)."""
+        key = (float(t), float(eps), horizon_s)
+        if key != self._at:
+            self._at, self._conf_at = key, {}
+        todo = [tid for tid in track_ids if tid not in self._conf_at]
+        if todo:
+            memos = [self._memos[tid] for tid in todo]
+            conf_last = np.stack([m.conf_last for m in memos])
+            conf_prev = np.stack([m.conf_last if m.conf_prev is None else m.conf_prev for m in memos])
+            t_last = np.array([m.t_last for m in memos])
+            t_prev = np.array([np.nan if m.t_prev is None else m.t_prev for m in memos])
+            rows = extrapolate_confidence(conf_last, conf_prev, t_last, t_prev, t, eps, horizon_s)
+            self._conf_at.update(zip(todo, rows))
+        return np.stack([self._conf_at[tid] for tid in track_ids])
 
     def estimate_many(
         self, track_ids: list[int], boxes: np.ndarray, t: float, eps: float, horizon_s: float | None = None
@@ -107,7 +120,7 @@ class PoseMemory:
         boxes = np.asarray(boxes, float).reshape(-1, 4)
         rel = np.stack([m.rel_xy for m in memos])
         xy = rel * (boxes[:, 2:] - boxes[:, :2])[:, None, :] + boxes[:, None, :2]
-        conf = self.extrapolated_confidence(memos, t, eps, horizon_s)
+        conf = self.extrapolated_confidence(track_ids, t, eps, horizon_s)
         produced = np.stack([m.produced for m in memos])
         return xy, np.where(produced, conf, 0.0)
 
@@ -115,3 +128,4 @@ class PoseMemory:
         live = set(int(i) for i in live_ids)
         for tid in [k for k in self._memos if k not in live]:
             del self._memos[tid]
+            self._conf_at.pop(tid, None)
