@@ -60,20 +60,28 @@ class ParallelPolicy(AlwaysPolicy):
 
 
 class IntervalPolicy(_AllPeople):
+    """Due on the first frame processed in each block of ``every`` source frames (blocks by frame
+    index: 0..N-1, N..2N-1, ...). Offline that is every frame whose index is a multiple of N; live,
+    where the loop drops frames, a block whose first frame was dropped is still served by the
+    next frame that arrives in it, so dropped frames never skip an inference."""
+
     def __init__(self, every: int) -> None:
         if every < 1:
             raise ValueError(f"interval must be >= 1 frame, got {every}")
         self.every = every
         self.name = f"interval-{every}"
-
-    def _due(self, ctx: FrameContext) -> bool:
-        return ctx.frame.index % self.every == 0
+        self._block = -1  # the last block that was due
+        self._due_index: int | None = None  # the frame the detector was due on
 
     def detector(self, ctx: FrameContext) -> Decision:
-        return _decision("detector", self._due(ctx), self.name, self.pipe.detector.cost_ms)
+        block = ctx.frame.index // self.every
+        due = block != self._block
+        if due:
+            self._block, self._due_index = block, ctx.frame.index
+        return _decision("detector", due, self.name, self.pipe.detector.cost_ms)
 
     def pose_now(self, ctx: FrameContext) -> bool:
-        return self._due(ctx)
+        return ctx.frame.index == self._due_index  # the detector's frames, as DeepStream's secondaries
 
 
 class DiffThresholdPolicy(_AllPeople):

@@ -1,0 +1,40 @@
+"""The baseline policies' decisions, on a synthetic scene through the real loop."""
+
+from __future__ import annotations
+
+import pytest
+
+from heedful.bench.policies import IntervalPolicy
+from heedful.config import Config
+from heedful.pipeline import Pipeline
+from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
+from heedful.types import Frame
+
+
+def _pipeline(every: int) -> tuple[Pipeline, SyntheticScene]:
+    scene = SyntheticScene(fps=30.0, actors=[Actor("person", (200, 100), (80, 200), (20.0, 0.0))])
+    return Pipeline(TruthDetector(scene), TruthPose(scene), Config(), policy=IntervalPolicy(every)), scene
+
+
+def _ran(pipe: Pipeline, frames: list[Frame]) -> dict[int, list[str]]:
+    return {f.index: pipe.step(f).ran for f in frames}
+
+
+def test_interval_runs_every_nth_frame_and_poses_on_the_same_frames() -> None:
+    pipe, scene = _pipeline(3)
+    ran = _ran(pipe, list(scene.frames(1.0)))
+    assert [k for k, r in ran.items() if "detector" in r] == list(range(0, 30, 3))
+    assert [k for k, r in ran.items() if "pose" in r] == list(range(0, 30, 3))
+
+
+def test_interval_survives_dropped_frames() -> None:
+    """Live, the loop drops frames: a block whose first frame is missing is served by the next one."""
+    pipe, scene = _pipeline(3)
+    frames = [f for f in scene.frames(1.0) if f.index not in (3, 4, 9, 12, 13, 14)]
+    ran = _ran(pipe, frames)
+    assert [k for k, r in ran.items() if "detector" in r] == [0, 5, 6, 10, 15, 18, 21, 24, 27]
+
+
+def test_interval_validates() -> None:
+    with pytest.raises(ValueError, match="interval must be >= 1"):
+        IntervalPolicy(0)
