@@ -65,3 +65,57 @@ def test_person_who_appears_is_selected_on_that_frame() -> None:
     else:
         pytest.fail("the second person was never selected on the frame it appeared")
     assert np.isfinite(rec.decisions["pose"].gain)
+
+
+def _entering_gains(reshape_var: float) -> list[float]:
+    """The pose gain of a person walking in from the left edge (its box grows by extent for 2 s),
+    posed once when it appears (the price is prohibitive afterwards), articulation drift off."""
+    from heedful.config import PoseRewardParams
+
+    scene = SyntheticScene(actors=[Actor("person", (-80.0, 120.0), (80, 200), (40.0, 0.0))])
+    pose = PoseRewardParams(reshape_var=reshape_var, max_age_s=None, drift_moving=0.0, drift_still=0.0)
+    cfg = Config(lambdas={"pose": 1e6}, pose=pose)
+    pipe = Pipeline(TruthDetector(scene), TruthPose(scene), cfg)
+    gains = []
+    for frame in scene.frames(2.0):
+        rec = pipe.step(frame)
+        if "pose" in rec.decisions and rec.decisions["pose"].per_target:
+            gains.append(rec.decisions["pose"].gain)
+    return gains
+
+
+def test_a_box_growing_by_extent_makes_the_carried_pose_stale() -> None:
+    """The carry rescales a pose with its box; when the box grew because more of the person came
+    into view that is wrong, and the reshape term raises the gain of re-posing the person."""
+    with_term, without = np.array(_entering_gains(1.0 / 3.0)), np.array(_entering_gains(0.0))
+    assert len(with_term) == len(without) > 30
+    assert np.all(with_term >= without - 1e-9)
+    assert with_term[-1] > without[-1] + 5.0  # nats, once the box has grown by tens of pixels
+
+
+def test_each_persons_run_is_priced_by_the_keypoints_it_produces() -> None:
+    scene = _people_scene()
+    pipe = Pipeline(TruthDetector(scene), TruthPose(scene), Config())
+    frames = list(scene.frames(1.0))
+    rec = pipe.step(frames[0])
+    assert rec.pose_targets  # everyone posed on the first frame
+    policy = pipe.policy
+    ref = policy._kp_ref
+    ids = pipe.tracker.ids[pipe.person_index()]
+    assert ref == pytest.approx(max(pipe.memory.get(int(i)).conf_last.sum() for i in ids))
+    memo = pipe.memory.get(int(ids[0]))
+    half = memo.conf_last.copy()
+    half[: len(half) // 2] = 0.0
+    box = pipe.tracker.xyxy[pipe.person_index()][0]
+    xy = memo.rel_xy * (box[2:] - box[:2]) + box[:2]
+    pipe.memory.record(int(ids[0]), xy, half, box, frames[0].t, memo.sigma_last, memo.box_var_at_run)
+    scale = policy._price_scale(ids)
+    assert scale[0] == pytest.approx(half.sum() / ref)
+    rec = pipe.step(frames[1])
+    per = rec.decisions["pose"].per_target
+    price = pipe.lams["pose"] * pipe.pose.cost_ms * policy._price_scale(ids)
+    for row, tid in enumerate(ids.tolist()):
+        assert per[tid]["reward"] == pytest.approx(per[tid]["gain"] - price[row])
+    paper = Pipeline(TruthDetector(scene), TruthPose(scene), Config(variant="paper"))
+    paper.step(frames[0])
+    np.testing.assert_array_equal(paper.policy._price_scale(ids), np.ones(len(ids)))

@@ -58,10 +58,14 @@ class HeedfulPolicy(Policy):
         super().bind(pipe)
         cfg = pipe.config
         self._lams = {"detector": cfg.lam("detector", pipe.detector.cost.prior_ms)}
+        self._kp_ref: float | None = None
         if pipe.pose is not None:
             produced = getattr(pipe.pose, "produced_mask", None)
             count = pipe.pose.layout.num_keypoints if produced is None else int(np.sum(produced))
             self._lams["pose"] = cfg.lam("pose", pipe.pose.cost.prior_ms, count)
+            # the keypoints (summed confidence) the pose lambda was priced for; heedful prices each
+            # person's run by the keypoints it will produce relative to these (docs/rewards.md)
+            self._kp_ref = None if "pose" in cfg.lambdas else float(count)
         # worth-derived pose lambda: re-derived from the keypoints the backend really produces
         self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas
         self.budgets = {
@@ -135,6 +139,7 @@ class HeedfulPolicy(Policy):
         )
         cost = pipe.pose.cost_ms
         lam = self._lams["pose"]
+        price = lam * cost * self._price_scale(ids)  # (n,) nats each person's run must beat
         if cfg.pose_mode == "frame":
             g1 = bool(new.any() or left or stale.any())
             why = (
@@ -143,30 +148,47 @@ class HeedfulPolicy(Policy):
                 else ("person left" if left else ("pose stale" if stale.any() else ""))
             )
             total_cost = cost * len(ids)
-            rho = reward(float(gains.sum()), lam, total_cost)
+            rho = float(gains.sum() - price.sum())
             chosen = ids.tolist() if decide(rho, g1) and len(ids) > 0 else []
         else:
-            sel = decide_targets(gains, np.full(len(ids), cost), lam, new | stale)
+            sel = decide_targets(gains, price / max(lam, 1e-300), lam, new | stale)
             chosen = ids[sel].tolist()
             g1 = bool(new.any() or stale.any())
             why = "person entered" if new.any() else ("pose stale" if stale.any() else "")
             total_cost = cost * max(len(chosen), 1)
             # the frame's reward: the summed reward of the people chosen, else the best one's
-            per_reward = gains - lam * cost
+            per_reward = gains - price
             rho = float(per_reward[sel].sum()) if chosen else float(per_reward.max(initial=-lam * cost))
         per = {
             int(tid): {
                 "gain": float(g),
-                "reward": float(g - lam * cost),
+                "reward": float(g - pr),
                 "g1": bool(n or st),
                 "run": int(tid) in chosen,
             }
-            for tid, g, n, st in zip(ids, gains, new, stale)
+            for tid, g, pr, n, st in zip(ids, gains, price, new, stale)
         }
         if chosen:
             self._persons_at_last_pose = persons
         gain = float(gains.sum())
         return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+
+    def _price_scale(self, ids: np.ndarray) -> np.ndarray:
+        """heedful: each person's run priced by the keypoints it is expected to produce (the summed
+        confidence of that person's last run) over those the pose lambda was priced for, so that
+        ``worth`` means nats per produced keypoint for every person, whether the backend finds a
+        whole body with face and hands or the body alone. 1 in the paper variant, with a
+        configured lambda, and for people never posed (or whose last run found nobody)."""
+        scale = np.ones(len(ids))
+        ref = self._kp_ref
+        pipe = self.pipe
+        if ref is None or ref <= 0 or pipe.config.variant != "heedful":
+            return scale
+        for row, tid in enumerate(ids.tolist()):
+            memo = pipe.memory.get(tid)
+            if memo is not None and not memo.empty:
+                scale[row] = float(memo.conf_last.sum()) / ref
+        return scale
 
     def _stale(self, ctx: FrameContext, ids: np.ndarray) -> np.ndarray:
         """heedful's staleness trigger: people whose last pose run is older than ``pose.max_age_s``
@@ -219,11 +241,16 @@ class HeedfulPolicy(Policy):
                 [pp.drift_moving if ctx.moving.get(person_ids[row], True) else pp.drift_still for row in have]
             )
             scale = np.sqrt(w[rows] * h[rows])
+            wh_now = np.stack([w[rows], h[rows]], axis=1)
+            wh_run = np.array(
+                [wh if (wh := memo.box_wh) is not None else now for memo, now in zip(held, wh_now)]  # type: ignore[union-attr]
+            )
             box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
             held_var[rows] = pose_rewards.held_variance(
                 np.stack([memo.sigma_last for memo in held]),  # type: ignore[union-attr]
                 box_var - np.array([memo.box_var_at_run for memo in held]),  # type: ignore[union-attr]
                 (drift * scale) ** 2 * tau,
+                pose_rewards.reshape_variance(wh_now, wh_run, pp.reshape_var),
             )
         base = pose_rewards.sigma_base(layout.sigma_array, w, h)
         box_ent = pose_rewards.box_entropy(w, h, sw, sh)
@@ -240,6 +267,7 @@ class HeedfulPolicy(Policy):
             pipe = self.pipe
             assert pipe.pose is not None
             self._lams["pose"] = pipe.config.lam("pose", pipe.pose.cost.prior_ms, produced)
+            self._kp_ref = produced
             self._pose_lambda_pending = False
 
     # -- budget -----------------------------------------------------------------------------

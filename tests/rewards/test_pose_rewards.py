@@ -261,3 +261,13 @@ def test_gain_heedful_strictly_grows_until_the_cap() -> None:
     values = [gain(tau) for tau in (0.0, 0.01, 0.1, 0.5)]
     assert values[0] == 0.0 and all(b > a for a, b in zip(values, values[1:]))
     assert gain(1e6) == pytest.approx(box_ent[0] - (L + 2 * math.log(2.0)))  # capped
+
+
+def test_reshape_variance_by_hand() -> None:
+    # box grew by 6 px in width and 12 px in height: 1/3 * (36 + 144) / 2 = 30 px^2
+    got = pr.reshape_variance(np.array([[106.0, 212.0]]), np.array([[100.0, 200.0]]))
+    np.testing.assert_allclose(got, [30.0])
+    np.testing.assert_allclose(pr.reshape_variance(np.array([[94.0, 188.0]]), np.array([[100.0, 200.0]])), [30.0])
+    np.testing.assert_allclose(pr.reshape_variance(np.array([[94.0, 188.0]]), np.array([[100.0, 200.0]]), 0.0), [0.0])
+    got = pr.held_variance(np.array([[1.0, 2.0]]), np.array([3.0]), np.array([4.0]), np.array([30.0]))
+    np.testing.assert_allclose(got, [[38.0, 41.0]])

@@ -106,11 +106,32 @@ def gain_paper(
     return h_pre(count, box_ent, relevance) - h_pose(sigma, produced, relevance)
 
 
-def held_variance(sigma_at_run: np.ndarray, box_var_growth: np.ndarray, drift_var: np.ndarray) -> np.ndarray:
+def held_variance(
+    sigma_at_run: np.ndarray,
+    box_var_growth: np.ndarray,
+    drift_var: np.ndarray,
+    reshape_var: np.ndarray | float = 0.0,
+) -> np.ndarray:
     """(n, D) per-coordinate variance of the carried pose: the run's own sigma^2 plus the box's
-    positional variance gained since the run plus articulation drift (both per person)."""
-    grow = np.maximum(np.asarray(box_var_growth, float), 0.0) + np.maximum(np.asarray(drift_var, float), 0.0)
+    positional variance gained since the run, articulation drift and the carry's reshape error
+    (all three per person; see :func:`reshape_variance`)."""
+    grow = (
+        np.maximum(np.asarray(box_var_growth, float), 0.0)
+        + np.maximum(np.asarray(drift_var, float), 0.0)
+        + np.maximum(np.asarray(reshape_var, float), 0.0)
+    )
     return np.asarray(sigma_at_run, float) ** 2 + grow[:, None]
+
+
+def reshape_variance(wh_now: np.ndarray, wh_at_run: np.ndarray, weight: float = 1.0 / 3.0) -> np.ndarray:
+    """(n,) per-coordinate variance (px^2) of a carried pose's error from the box's change of size.
+
+    The carry maps a keypoint at box-relative position u to u * size_now: exact when the body was
+    rescaled, wrong by u * delta when the box grew or shrank by extent (a person walking in from the
+    edge, turning, bending). Over u uniform in [0, 1] that error's mean square is delta^2 / 3 per
+    axis; averaged over the two axes: ``weight * (dw^2 + dh^2) / 2`` with ``weight`` = 1/3."""
+    d = np.asarray(wh_now, float) - np.asarray(wh_at_run, float)
+    return weight * 0.5 * (d[..., 0] ** 2 + d[..., 1] ** 2)
 
 
 def gain_heedful(

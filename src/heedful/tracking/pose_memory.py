@@ -26,6 +26,7 @@ class PoseMemo:
     sigma_last: np.ndarray  # (k,) pixel std of each keypoint at the last run
     box_var_at_run: float  # mean positional variance (px^2) of the track's box at the last run
     produced: np.ndarray  # (k,) bool: keypoints the backend produced at the last run
+    box_wh: np.ndarray | None = None  # (2,) width, height (px) of the box the last run was on
     runs: int = 1  # pose runs on this track so far
     found: int = 1  # of which produced at least one keypoint
 
@@ -77,6 +78,7 @@ class PoseMemory:
             sigma_last=np.asarray(sigma, float).copy(),
             box_var_at_run=float(box_var),
             produced=np.asarray(conf, float) > 0,
+            box_wh=size,
             runs=1 if old is None else old.runs + 1,
             found=int(np.any(np.asarray(conf) > 0)) + (0 if old is None else old.found),
         )
