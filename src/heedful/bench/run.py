@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import platform
+import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -112,7 +113,7 @@ def replay(
 ) -> list[SimFrame]:
     """Run one policy over the trace on the simulated clock, with the relevance model of
     :func:`relevance_for`. ``frames``: the trace's images when the clip is not on disk (default:
-    :func:`frames_of`); ``charge_scheduler=False`` makes the clock ignore the loop's wall time."""
+    :func:`frames_of`); ``charge_scheduler=False`` makes the clock ignore the loop's own time."""
     costs = costs or {}
     det = TraceDetector(trace, cost_ms=costs.get("detector"))
     pose = TracePose(trace, cost_ms=costs.get("pose")) if trace.layout is not None else None
@@ -124,6 +125,7 @@ def replay(
         cfg,
         relevance=relevance_for(policy, objective),
         policy=make_policy(name, needs.oracle_sets()),
+        clock=time.thread_time,  # the loop's CPU time, as the simulator charges it (docs/streaming.md)
     )
     sim = StreamSimulator(
         pipe,

@@ -59,6 +59,13 @@ class _InFlight:
     module: str
 
 
+def _loop_clock() -> float:
+    """The clock the scheduler's time is charged by: this thread's CPU time, not the wall clock,
+    so that other processes on a shared machine (or the trace lookups' waits) do not count as
+    the loop's work and a benchmark repeats its figures whatever the load (docs/streaming.md)."""
+    return time.thread_time()
+
+
 class StreamSimulator:
     """Drives a :class:`Pipeline` whose modules answer from a trace, against a simulated clock."""
 
@@ -89,7 +96,7 @@ class StreamSimulator:
 
     def step(self, frame: Frame) -> SimFrame:
         pipe = self.pipe
-        wall0 = time.perf_counter()
+        wall0 = _loop_clock()
         ctx = pipe.begin(frame)
         now = ctx.t
         arrived = self._deliver(ctx, now)
@@ -155,7 +162,7 @@ class StreamSimulator:
         if self.offline:
             finish = now
         else:
-            ready = now + ((time.perf_counter() - wall0) if self.charge_scheduler else 0.0)
+            ready = now + ((_loop_clock() - wall0) if self.charge_scheduler else 0.0)
             lane = "device" if self.device == "shared" else module
             start = max(ready, self._free_at[lane])
             finish = start + ms / 1000.0
