@@ -140,3 +140,15 @@ def test_budget_controller_ignores_non_positive_dt_and_clips() -> None:
 def test_budget_controller_validation(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         BudgetController(**kwargs)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_budget_controller_survives_an_hour_long_step_and_a_sub_resolution_one() -> None:
+    """Found by tests/test_fuzz_scheduler.py: exp overflowed on an hour-long step, and a step below
+    float resolution made the compute rate infinite."""
+    ctrl = BudgetController(target_ms_per_s=1.0, lam=1.0)
+    assert ctrl.update(3600.0, 1e9) == pytest.approx(ctrl.lam_max)
+    assert ctrl.update(3600.0, 0.0) == pytest.approx(ctrl.lam_min)
+    ctrl = BudgetController(target_ms_per_s=1.0, lam=1.0)
+    ctrl.update(5e-324, 1e9)
+    assert math.isfinite(ctrl.rate) and ctrl.lam_min <= ctrl.lam <= ctrl.lam_max

@@ -111,6 +111,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"heedful: bad configuration: {exc}", file=sys.stderr)
         return 2
+    try:
+        injections = _fault_specs(args.inject_fault)
+    except ValueError as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
     spec: str | int = int(args.source) if args.source.isdigit() else args.source
     try:
         source = open_source(spec, fps=args.fps, realtime=args.realtime)
@@ -129,6 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     (out / "frames.jsonl").unlink(missing_ok=True)  # a new run starts a new log
     try:
         _fix_costs(args.costs, {"detector": detector, "pose": pose})
+        detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
     except ValueError as exc:
         source.close()
         print(f"heedful: {exc}", file=sys.stderr)
@@ -164,7 +170,43 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(
         f"heedful: {summary['frames']} frames ({summary['stopped_by']}; {live}); ran {mods}; outputs in {out}"
     )
+    faults = _fault_line(summary.get("faults", {}))
+    if faults:
+        print(f"heedful: module faults: {faults} (frames.jsonl 'faults', docs/reliability.md)")
     return 0
+
+
+def _fault_specs(specs: list[str] | None) -> list[tuple[str, dict[str, Any]]]:
+    """``--inject-fault MODULE:KIND[:RATE[:GARBAGE]]`` (repeatable), checked before any work."""
+    from heedful.modules.faults import parse_fault_spec
+
+    return [parse_fault_spec(spec) for spec in specs or []]
+
+
+def _inject_faults(
+    injections: list[tuple[str, dict[str, Any]]], seed: int, detector: Any, pose: Any
+) -> tuple[Any, Any]:
+    """Wrap each module named by ``--inject-fault`` in a
+    :class:`~heedful.modules.faults.FaultInjector` (docs/reliability.md)."""
+    from heedful.modules.faults import FaultInjector
+
+    modules = {"detector": detector, "pose": pose}
+    for i, (name, kwargs) in enumerate(injections):
+        if modules[name] is None:
+            raise ValueError(f"--inject-fault: there is no {name} module to inject into (--pose none)")
+        modules[name] = FaultInjector(modules[name], seed=seed + i, **kwargs)
+    return modules["detector"], modules["pose"]
+
+
+def _fault_line(faults: dict[str, Any]) -> str:
+    """``detector 5 (error 3, timeout 2; degraded 2.5 s)`` per module with faults."""
+    parts = []
+    for name, figures in faults.items():
+        if not figures.get("total"):
+            continue
+        kinds = ", ".join(f"{kind} {n}" for kind, n in figures["counts"].items() if n)
+        parts.append(f"{name} {figures['total']} ({kinds}; degraded {figures['degraded_s']:.1f} s)")
+    return "; ".join(parts)
 
 
 def _live_policy(name: str) -> Any:
@@ -294,6 +336,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
     run.add_argument("--costs", default=None, help="fixed module costs: detector=17,pose=70 or a JSON file")
+    run.add_argument(
+        "--inject-fault",
+        action="append",
+        default=None,
+        metavar="MODULE:KIND[:RATE[:GARBAGE]]",
+        help="make a share of a module's calls fail (repeatable): KIND raise | hang | slow | garbage, "
+        "e.g. detector:raise:0.2 or pose:garbage:0.1:nan (docs/reliability.md)",
+    )
+    run.add_argument("--fault-seed", type=int, default=0, help="seed of --inject-fault (default 0)")
     run.add_argument("--max-frames", type=int, default=None)
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)

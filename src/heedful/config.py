@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from heedful.modules.guard import GuardParams
 from heedful.scene.regions import SceneParams
 from heedful.tracking.kalman import KalmanParams
 from heedful.tracking.tracker import TrackerParams
@@ -96,6 +97,9 @@ class PoseRewardParams:
     max_age_s: float | None = 1.0  # heedful: re-pose a person whose pose is older (None: never)
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
+    # heedful: mean square of a keypoint's carry error per px^2 of box-size change since the run
+    # (a box that grew by extent, not by scale: a person entering or turning); 1/3 = E[u^2], u ~ U(0, 1)
+    reshape_var: float = 1.0 / 3.0
     person_class: str = "person"
 
     def __post_init__(self) -> None:
@@ -108,7 +112,13 @@ class PoseRewardParams:
                 f"PoseRewardParams.prior_confidence must be in (0, 1), got {self.prior_confidence!r}"
             )
         _positive(
-            self, "sigma_floor_px", "sigma_floor_fraction", "drift_moving", "drift_still", allow_zero=True
+            self,
+            "sigma_floor_px",
+            "sigma_floor_fraction",
+            "drift_moving",
+            "drift_still",
+            "reshape_var",
+            allow_zero=True,
         )
         _positive(self, "extrapolation_horizon_s")
         if self.max_age_s is not None:
@@ -150,6 +160,7 @@ class Config:
     motion: MotionNoise = field(default_factory=MotionNoise)
     detection: DetectionRewardParams = field(default_factory=DetectionRewardParams)
     pose: PoseRewardParams = field(default_factory=PoseRewardParams)
+    guard: GuardParams = field(default_factory=GuardParams)  # module faults (docs/reliability.md)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -258,6 +269,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "DetectionRewardParams",
+    "GuardParams",
     "KalmanParams",
     "MotionNoise",
     "PoseRewardParams",

@@ -24,6 +24,7 @@ import numpy as np
 
 from heedful.config import Config
 from heedful.modules.base import DetectorModule, PoseModule
+from heedful.modules.guard import Attempt, GuardedModule
 from heedful.policy import HeedfulPolicy, Policy
 from heedful.rewards import pose as pose_rewards
 from heedful.scene.regions import SceneAnalysis, SceneAnalyzer
@@ -50,6 +51,8 @@ class FrameRecord:
     module_ms: dict[str, float] = field(default_factory=dict)
     pose_targets: list[int] = field(default_factory=list)
     scene: dict = field(default_factory=dict)
+    faults: list[dict] = field(default_factory=list)  # module faults met on this frame (modules/guard.py)
+    degraded: list[str] = field(default_factory=list)  # modules degraded on this frame
 
     def to_dict(self) -> dict:
         poses = []
@@ -75,6 +78,8 @@ class FrameRecord:
             "scheduler_ms": self.scheduler_ms,
             "module_ms": self.module_ms,
             "scene": self.scene,
+            "faults": self.faults,
+            "degraded": self.degraded,
         }
 
 
@@ -95,6 +100,7 @@ class FrameContext:
     charged_ms: dict[str, float] = field(default_factory=dict)  # compute charged to budgets
     targets: list[int] = field(default_factory=list)  # people the pose module started on
     fresh: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # poses of this frame
+    faults: list[dict] = field(default_factory=list)  # module faults met on this frame
 
 
 @dataclass
@@ -116,6 +122,12 @@ class PoseJob:
     boxes: np.ndarray  # (m, 4) xyxy
     sizes: np.ndarray  # (m, 2) w, h of the tracks' state
     box_var: np.ndarray  # (m,) positional variance of the boxes
+
+    def subset(self, rows: np.ndarray) -> PoseJob:
+        """The job on the people at ``rows`` only (a result whose other rows were rejected)."""
+        rows = np.asarray(rows, dtype=int)
+        targets = [self.targets[i] for i in rows.tolist()]
+        return PoseJob(self.index, self.t, targets, self.boxes[rows], self.sizes[rows], self.box_var[rows])
 
 
 class Pipeline:
@@ -144,6 +156,10 @@ class Pipeline:
         self._last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.policy = policy or HeedfulPolicy()
         self.policy.bind(self)
+        # every run of a module goes through its guard (modules/guard.py)
+        self.guards = {"detector": GuardedModule(detector, self.config.guard, "detector")}
+        if pose is not None:
+            self.guards["pose"] = GuardedModule(pose, self.config.guard, "pose")
 
     @property
     def lams(self) -> dict[str, float]:
@@ -163,21 +179,21 @@ class Pipeline:
         ctx = self.begin(frame)
         det = self.policy.detector(ctx)
         ctx.decisions["detector"] = det
-        if det.run:
+        if det.run and self.guards["detector"].ready(ctx.t):
             job = self.detector_job(ctx)
             t_run = self.clock()
-            detections = self.detector(frame)
+            attempt = self.guards["detector"].call(ctx.t, frame)
             ctx.module_ms["detector"] = (self.clock() - t_run) * 1000.0
-            self.apply_detections(ctx, job, detections)
+            self.apply_attempt(ctx, job, attempt)
         if self.pose is not None:
             dec, targets = self.policy.pose(ctx)
             ctx.decisions["pose"] = dec
-            if targets:
+            if targets and self.guards["pose"].ready(ctx.t):
                 pjob = self.pose_job(ctx, targets)
                 t_run = self.clock()
-                out = self.pose(frame, pjob.boxes, np.array(pjob.targets))
+                attempt = self.guards["pose"].call(ctx.t, frame, pjob.boxes, np.array(pjob.targets))
                 ctx.module_ms["pose"] = (self.clock() - t_run) * 1000.0
-                self.apply_poses(ctx, pjob, out)
+                self.apply_attempt(ctx, pjob, attempt)
         return self.finish(ctx)
 
     # -- phases ----------------------------------------------------------------------------------
@@ -266,6 +282,20 @@ class Pipeline:
         if hook is not None:
             hook(float(out.confidence.sum(axis=1).max(initial=0.0)))
 
+    def apply_attempt(self, ctx: FrameContext, job: DetectorJob | PoseJob, attempt: Attempt) -> None:
+        """Fuse a guarded run: its faults go to the frame's record; nothing usable is not fused (the
+        tracks carry on, predicted, as on a frame without the module); a pose result with some rows
+        rejected is fused for the others (modules/guard.py)."""
+        ctx.faults += attempt.faults
+        if isinstance(job, PoseJob):
+            self.pose_pending.difference_update(job.targets)
+        if attempt.output is None:
+            return
+        if isinstance(job, DetectorJob):
+            self.apply_detections(ctx, job, attempt.output)
+        else:
+            self.apply_poses(ctx, job if attempt.keep is None else job.subset(attempt.keep), attempt.output)
+
     def finish(self, ctx: FrameContext) -> FrameRecord:
         """Carry the poses not refreshed, account compute, and record the frame."""
         poses = self._carried_poses(ctx) if self.pose is not None else None
@@ -287,6 +317,8 @@ class Pipeline:
             module_ms=ctx.module_ms,
             pose_targets=ctx.targets,
             scene={"bg_cr": a.bg_cr, "bg_hist": a.bg_hist, "bg_changed": a.bg_changed},
+            faults=ctx.faults,
+            degraded=[name for name, guard in self.guards.items() if guard.degraded],
         )
 
     # -- helpers ---------------------------------------------------------------------------------

@@ -108,12 +108,14 @@ class BudgetController:
         """Account ``ms_used`` spent on a frame lasting ``dt`` s; returns the new lambda."""
         if dt <= 0:
             return self.lam
-        inst = ms_used / dt
+        inst = min(ms_used / dt, 1e300)  # a step below float resolution must not make the rate inf
         if not np.isfinite(self.rate):
             self.rate = inst
         else:
             a = min(dt / self.window_s, 1.0)
             self.rate += a * (inst - self.rate)
         error = np.log(max(self.rate, 1e-3 * self.target_ms_per_s) / self.target_ms_per_s)
-        self.lam = float(np.clip(self.lam * np.exp(self.gain_per_s * dt * error), self.lam_min, self.lam_max))
+        # clipped in log space: a long step (a stream gap) must not overflow exp
+        log_lam = np.log(self.lam) + self.gain_per_s * dt * error
+        self.lam = float(np.exp(np.clip(log_lam, np.log(self.lam_min), np.log(self.lam_max))))
         return self.lam

@@ -293,7 +293,9 @@ def test_real_models_trace_and_cache(
 def test_retimed_trace_matches_a_retimed_recording() -> None:
     scene = _scene()
     pairs = [(f.t, f.image) for f in scene.frames(1.0)]
-    own = record_trace(ArraySource(pairs, source_fps=10.0), TruthDetector(scene), TruthPose(scene), progress=False)
+    own = record_trace(
+        ArraySource(pairs, source_fps=10.0), TruthDetector(scene), TruthPose(scene), progress=False
+    )
     fast = record_trace(
         ArraySource(pairs, source_fps=10.0, fps=30.0), TruthDetector(scene), TruthPose(scene), fps=30.0,
         progress=False,

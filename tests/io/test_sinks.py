@@ -180,3 +180,15 @@ def test_video_writer_aborts_on_error(tmp_path: Path) -> None:
             writer.write(_frames(1, (32, 24))[0])
             raise RuntimeError("pipeline failed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_plain_records_take_the_fast_path_with_the_same_output() -> None:
+    """dumps() hands plain data straight to the C encoder; the output is that of the Python walk."""
+    from heedful.io.sinks import dumps
+
+    plain = {"index": 3, "t": 0.1, "ran": ["detector"], "tracks": [{"xyxy": [1.5, 2.0, 3.0, 4.0], "id": 7}],
+             "np": np.float64(2.5), "ints": np.arange(3), "flag": np.bool_(False), "name": "ü"}  # fmt: skip
+    assert dumps(plain) == json.dumps(to_jsonable(plain), separators=(",", ":"), ensure_ascii=False)
+    odd = {"nan": float("nan"), "path": Path("a"), "set": {2, 1}, np.int64(4): 1}  # the walk's cases
+    assert json.loads(dumps(odd)) == {"nan": None, "path": "a", "set": [1, 2], "4": 1}
+    assert dumps(plain, indent=2) == json.dumps(to_jsonable(plain), indent=2, ensure_ascii=False)

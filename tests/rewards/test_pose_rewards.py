@@ -267,7 +267,11 @@ def test_reshape_variance_by_hand() -> None:
     # box grew by 6 px in width and 12 px in height: 1/3 * (36 + 144) / 2 = 30 px^2
     got = pr.reshape_variance(np.array([[106.0, 212.0]]), np.array([[100.0, 200.0]]))
     np.testing.assert_allclose(got, [30.0])
-    np.testing.assert_allclose(pr.reshape_variance(np.array([[94.0, 188.0]]), np.array([[100.0, 200.0]])), [30.0])
-    np.testing.assert_allclose(pr.reshape_variance(np.array([[94.0, 188.0]]), np.array([[100.0, 200.0]]), 0.0), [0.0])
+    np.testing.assert_allclose(
+        pr.reshape_variance(np.array([[94.0, 188.0]]), np.array([[100.0, 200.0]])), [30.0]
+    )
+    np.testing.assert_allclose(
+        pr.reshape_variance(np.array([[94.0, 188.0]]), np.array([[100.0, 200.0]]), 0.0), [0.0]
+    )
     got = pr.held_variance(np.array([[1.0, 2.0]]), np.array([3.0]), np.array([4.0]), np.array([30.0]))
     np.testing.assert_allclose(got, [[38.0, 41.0]])

@@ -223,5 +223,7 @@ def test_background_histograms_on_the_stride_grid_are_exact(stride: int) -> None
             background[:] = True
         hs, ws = h // stride * stride, w // stride * stride
         grid = (slice(0, hs, stride), slice(0, ws, stride))
-        want = chi_square(histograms(a[grid], 32, background[grid]), histograms(b[grid], 32, background[grid]))
+        want = chi_square(
+            histograms(a[grid], 32, background[grid]), histograms(b[grid], 32, background[grid])
+        )
         assert got == pytest.approx(want, abs=1e-12)

@@ -312,3 +312,41 @@ def test_velocity_damping_moves_the_mean_not_the_covariance() -> None:
     assert damp_mean[0, 4] == pytest.approx(150.0)  # velocity halved
     assert damp_mean[0, 0] == pytest.approx(100.0 + 0.1 * (300.0 + 150.0) / 2)  # moved by the mean velocity
     assert free_mean[0, 0] == pytest.approx(130.0)
+
+
+def test_gain_solve_matches_a_direct_solve() -> None:
+    """The Kalman gain's SPD solve (eigh, not the OpenBLAS-threaded gesv) gives np.linalg.solve's answer."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 4, 4))
+    s = a @ np.transpose(a, (0, 2, 1)) + np.eye(4) * rng.uniform(1e-3, 1e3, (5, 1, 1))
+    b = rng.normal(size=(5, 4, 8))
+    np.testing.assert_allclose(kalman._spd_solve(s, b), np.linalg.solve(s, b), rtol=1e-9, atol=1e-12)
+
+
+def test_a_long_unobserved_gap_keeps_the_covariance_positive_definite() -> None:
+    """Found by tests/tracking/test_fuzz_tracker.py: a 1 px box updated 41 minutes after its birth,
+    then predicted on (the time base repairs repeated timestamps with its median step, 21 minutes)
+    with no process noise, lost positive definiteness on the third step: position and velocity
+    correlated beyond float64's resolution. The ridge of ``kalman._symmetrize`` keeps it."""
+    from heedful.timebase import TimeBase
+    from heedful.tracking.tracker import Tracker
+
+    tb, tr = TimeBase(), Tracker()
+    box = np.array([[0.0, 0.0, 1.0, 1.0]])
+    tb.advance(0.0)
+    tr.update(Detections(box, [1.0], [0]), tb.advance(0.0)[0], (48, 64))
+    t, dt = tb.advance(2485.75)
+    tr.predict(dt, np.array([74.0]), np.array([0.0]))
+    tr.update(Detections(box, [0.0], [0]), t, (48, 64))
+    for _ in range(3):
+        _, dt = tb.advance(0.0)
+        tr.predict(dt, np.array([0.0]), np.array([0.0]))
+        np.linalg.cholesky(tr.cov)
+        assert np.isfinite(kalman.entropy(tr.cov)).all()
+
+
+def test_gain_solve_of_a_diagonal_system_is_a_division() -> None:
+    rng = np.random.default_rng(1)
+    s = np.eye(4) * rng.uniform(1e-3, 1e3, (6, 1, 4))
+    b = rng.normal(size=(6, 4, 8))
+    np.testing.assert_allclose(kalman._spd_solve(s, b), np.linalg.solve(s, b), rtol=1e-12)

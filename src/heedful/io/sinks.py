@@ -71,12 +71,39 @@ def to_jsonable(obj: Any, where: str = "value") -> Any:
     raise TypeError(f"{where}: cannot serialise a {type(obj).__name__} to JSON")
 
 
+class _NotPlain(Exception):
+    """Raised inside ``json.dumps`` for a value the C encoder cannot take as it is."""
+
+
+def _plain(obj: Any) -> Any:
+    """``json.dumps``'s ``default``: numpy scalars and arrays as plain values, anything else not plain."""
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)  # a NaN raises in the encoder (allow_nan=False): the walk maps it to null
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise _NotPlain
+
+
 def dumps(obj: Any, *, indent: int | None = None) -> str:
-    """``json.dumps`` of :func:`to_jsonable` (strict: no NaN), compact unless ``indent`` is given."""
+    """``json.dumps`` of :func:`to_jsonable` (strict: no NaN), compact unless ``indent`` is given.
+
+    Plain data (dicts with string keys, lists, numbers, numpy scalars and arrays) goes straight to
+    the C encoder; only what it refuses (NaN and infinities, numpy keys, paths, enums, sets,
+    dataclasses, or an error to name) takes the Python walk. Same output, a few times faster on a
+    frame record (a day at 30 FPS is 2.6 million of them). The one difference: a ``True`` /
+    ``None`` dict key is written as JSON's ``"true"`` / ``"null"`` rather than ``"True"`` / ``"None"``.
+    """
     separators = (",", ":") if indent is None else (",", ": ")
-    return json.dumps(
-        to_jsonable(obj), allow_nan=False, ensure_ascii=False, indent=indent, separators=separators
-    )
+    options: dict[str, Any] = {"ensure_ascii": False, "indent": indent, "separators": separators}
+    try:
+        return json.dumps(obj, allow_nan=False, default=_plain, **options)
+    except (_NotPlain, TypeError, ValueError):
+        pass
+    return json.dumps(to_jsonable(obj), allow_nan=False, **options)
 
 
 class JsonlWriter:

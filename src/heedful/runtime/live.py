@@ -16,6 +16,11 @@ its job (``detector_job`` / ``pose_job``) -> ``finish``. At most one run per mod
 is the naive synchronous loop instead (``synchronous``): ``Pipeline.step`` per frame, every module
 one after another, so live it falls behind and drops frames.
 
+Module faults (docs/reliability.md): every result goes through the module's guard
+(``Pipeline.guards``, :mod:`heedful.modules.guard`) before it is fused; a run past its deadline
+(``running_since`` of its worker) is abandoned, so the loop never waits on a hung module, even read
+as fast as possible; a module backing off or with an abandoned run in flight is not started.
+
 Times: ``arrival`` is when the reader got the frame, ``ready`` when its state was finished;
 latency = ready - arrival. The age of a module output in use is ``ready`` minus the arrival of the
 frame it was computed on (wall clock: a synchronous run's outputs are as old as its latency).
@@ -32,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from heedful.io.frame_source import FrameSource
-from heedful.pipeline import DetectorJob, FrameContext, Pipeline, PoseJob
-from heedful.runtime.live_stats import LiveFrame, LiveStats
+from heedful.pipeline import FrameContext, Pipeline, PoseJob
+from heedful.runtime.live_stats import LiveFrame, LiveStats, Sample
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
 from heedful.types import Frame
 
@@ -45,12 +50,13 @@ logger = logging.getLogger(__name__)
 
 def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
     """One run of each module on a grey frame of the stream's size, before the clock starts, so the
-    first live frames do not pay lazy initialisation (the cost estimates skip their first runs)."""
+    first live frames do not pay lazy initialisation (the cost estimates skip their first runs).
+    Through the guards: a module failing or hanging here is logged and the stream starts anyway."""
     frame = Frame(0, 0.0, np.full((height, width, 3), 114, np.uint8), "warm-up")
-    pipeline.detector(frame)
+    pipeline.guards["detector"].warm_up(frame)
     if pipeline.pose is not None:
         box = np.array([[width * 0.25, height * 0.1, width * 0.75, height * 0.9]])
-        pipeline.pose(frame, box, np.array([-1]))
+        pipeline.guards["pose"].warm_up(frame, box, np.array([-1]))
 
 
 def _items(job: Any) -> int:
@@ -99,8 +105,10 @@ class LiveRunner:
         self._out_arrival: dict[str, float] = {}  # module -> arrival of the frame of its output in use
         self._arrival_at: dict[float, float] = {}  # frame time -> its arrival, for frames run on
         self._dropped_seen = 0
-        self.scheduler_ms: list[float] = []  # the loop's own time per processed frame
+        self.scheduler_ms = Sample()  # the loop's own time per processed frame
         self.pose_crops = 0
+        self._jobs: dict[str, Any] = {}  # module -> the job of its run in flight
+        self._abandoned: set[str] = set()  # modules whose run in flight is past its deadline
 
     # -- workers --------------------------------------------------------------------------------
     def _worker(self, name: str, module: Any) -> ModuleWorker:
@@ -175,8 +183,9 @@ class LiveRunner:
         self._stop.set()
         if self._reader is not None and self._reader is not threading.current_thread():
             self._reader.join(5.0)
-        for worker in self.workers.values():
-            worker.close()
+        for name, worker in self.workers.items():  # a hung run (and, on a shared device, all) is left
+            hung = name in self._abandoned or (self._device_lock is not None and bool(self._abandoned))
+            worker.close(0.0 if hung else 10.0)
             while (res := worker.poll()) is not None:
                 self.stats.ran(res.module, res.inference_ms, res.end - res.start, _items(res.job))
         for remote in self._remote:
@@ -208,6 +217,7 @@ class LiveRunner:
         ctx = pipe.begin(frame)
         arrived: dict[str, RunResult] = {}
         run_ms: dict[str, float] = {}  # filled in by the runs started here when they finish
+        self._watch(ctx)
         waited = self._collect(ctx, arrived)
         started: list[str] = []
         wanted: list[str] = []
@@ -216,7 +226,7 @@ class LiveRunner:
         if det.run:
             wanted.append("detector")
             waited += self._make_free("detector", ctx, arrived)
-            if self._free("detector", ctx, arrived):
+            if self._free("detector", ctx, arrived) and pipe.guards["detector"].ready(ctx.t):
                 job = pipe.detector_job(ctx)
                 self._submit("detector", job, (frame,), arrival, run_ms, ctx)
                 started.append("detector")
@@ -229,7 +239,7 @@ class LiveRunner:
             if targets:
                 wanted.append("pose")
                 waited += self._make_free("pose", ctx, arrived)
-                if self._free("pose", ctx, arrived):
+                if self._free("pose", ctx, arrived) and pipe.guards["pose"].ready(ctx.t):
                     pjob = pipe.pose_job(ctx, targets)
                     self._submit(
                         "pose", pjob, (frame, pjob.boxes, np.array(pjob.targets)), arrival, run_ms, ctx
@@ -248,18 +258,43 @@ class LiveRunner:
         self, name: str, job: Any, args: tuple, arrival: float, run_ms: dict[str, float], ctx: FrameContext
     ) -> None:
         self._arrival_at[ctx.t] = arrival
+        self._jobs[name] = job
         self.workers[name].submit(job, *args, tag=(arrival, run_ms))
         self.stats.started(name)
 
     def _make_free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
-        """Read as fast as possible: wait for the run keeping ``name`` from starting; seconds waited."""
+        """Read as fast as possible: wait for the run keeping ``name`` from starting, up to its
+        deadline (a hung run is abandoned, not waited for); seconds waited."""
         if self.mailbox is None or self.mailbox.drop:
             return 0.0
+        if name in self._abandoned or not self.pipe.guards[name].ready(ctx.t):
+            return 0.0
         start = self.clock()
-        result = self.workers[name].wait()
-        if result is not None:
-            self._fuse(ctx, result, arrived)
+        worker = self.workers[name]
+        while worker.busy:
+            result = worker.wait(0.05)
+            if result is not None:
+                self._fuse(ctx, result, arrived)
+                break
+            self._watch(ctx)
+            if name in self._abandoned or (self._device_lock is not None and self._abandoned):
+                break  # hung, or queued behind a hung run on the shared device
         return self.clock() - start
+
+    def _watch(self, ctx: FrameContext) -> None:
+        """Abandon every run past its deadline (its fault is recorded on this frame)."""
+        now = self.clock()
+        for name, worker in self.workers.items():
+            since, job = worker.running_since, self._jobs.get(name)
+            if name in self._abandoned or since is None or job is None:
+                continue
+            guard = self.pipe.guards[name]
+            deadline = guard.deadline_s(_items(job))
+            if deadline is not None and now - since > deadline:
+                self._abandoned.add(name)
+                ctx.faults.append(guard.abandon(ctx.t, job.index, now - since, _items(job)))
+                if isinstance(job, PoseJob):
+                    self.pipe.pose_pending.difference_update(job.targets)
 
     def _collect(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
         """Fuse every finished result, in the order they finished."""
@@ -270,15 +305,25 @@ class LiveRunner:
         return self.clock() - start if done else 0.0
 
     def _fuse(self, ctx: FrameContext, result: RunResult, arrived: dict[str, RunResult]) -> None:
-        if result.error is not None:
-            raise RuntimeError(f"{result.module} failed in its worker") from result.error
+        """Judge a finished run at its guard and fuse what it accepts (an abandoned run's result
+        is discarded)."""
+        self._jobs.pop(result.module, None)
         arrival, run_ms = result.tag
         run_ms[result.module] = result.inference_ms
         self.stats.ran(result.module, result.inference_ms, result.end - result.start, _items(result.job))
-        if isinstance(result.job, DetectorJob):
-            self.pipe.apply_detections(ctx, result.job, result.output)
-        else:
-            self.pipe.apply_poses(ctx, result.job, result.output)
+        guard = self.pipe.guards[result.module]
+        if result.module in self._abandoned:
+            self._abandoned.discard(result.module)
+            guard.returned_late()
+            return
+        frame = ctx.frame
+        attempt = guard.finish(
+            ctx.t, result.job.index, frame.width, frame.height, result.output, result.error,
+            result.end - result.start, _items(result.job),
+        )  # fmt: skip
+        self.pipe.apply_attempt(ctx, result.job, attempt)
+        if attempt.output is None:
+            return
         self._out_arrival[result.module] = arrival
         arrived[result.module] = result
 

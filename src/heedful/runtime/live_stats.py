@@ -1,9 +1,14 @@
 """What the live runtime records: per frame a :class:`LiveFrame` (the simulator's fields plus wall
 times), per run :class:`LiveStats` (frames received / processed / dropped, end-to-end latency, CPU,
-and per module its runs, measured inference time and share of the run's wall time it was busy)."""
+and per module its runs, measured inference time and share of the run's wall time it was busy).
+
+Per-frame and per-run figures are kept as a :class:`Sample` (bounded memory), not a list: a robot's
+run lasts days, and a list of every frame's latency grows without end (the soak test,
+tests/test_soak.py, measures the memory of a one-hour stream)."""
 
 from __future__ import annotations
 
+import random
 import resource
 import threading
 import time
@@ -46,6 +51,39 @@ class LiveFrame(SimFrame):
         return data
 
 
+class Sample:
+    """A stream of numbers in bounded memory: exact count, total and mean; percentiles from a
+    uniform random sample of at most ``capacity`` values (every value until then, so short runs are
+    exact; Vitter's reservoir algorithm R, seeded, so a run's figures are repeatable)."""
+
+    def __init__(self, capacity: int = 4096, seed: int = 0) -> None:
+        self.capacity = capacity
+        self.count = 0
+        self.total = 0.0
+        self._kept: list[float] = []
+        self._rng = random.Random(seed)
+
+    def append(self, value: float) -> None:
+        value = float(value)
+        self.count += 1
+        self.total += value
+        if len(self._kept) < self.capacity:
+            self._kept.append(value)
+            return
+        slot = self._rng.randrange(self.count)
+        if slot < self.capacity:
+            self._kept[slot] = value
+
+    def __len__(self) -> int:
+        return self.count
+
+    def mean(self) -> float | None:
+        return self.total / self.count if self.count else None
+
+    def percentile(self, q: float) -> float | None:
+        return float(np.percentile(self._kept, q)) if self._kept else None
+
+
 def cpu_seconds() -> float:
     """User + system CPU time of this process (all its threads) and its finished children."""
     own = resource.getrusage(resource.RUSAGE_SELF)
@@ -53,23 +91,21 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _stat(values: list[float], q: float | None = None) -> float | None:
-    if not values:
-        return None
-    return float(np.percentile(values, q)) if q is not None else float(np.mean(values))
+def _stat(values: Sample, q: float | None = None) -> float | None:
+    return values.percentile(q) if q is not None else values.mean()
 
 
 @dataclass
 class ModuleStats:
     started: int = 0
-    ms: list[float] = field(default_factory=list)  # measured inference per finished run
+    ms: Sample = field(default_factory=Sample)  # measured inference per finished run
     busy_s: float = 0.0  # wall time its worker spent in runs
     items: int = 0  # crops for pose, runs for the detector, of the finished runs
 
     @property
     def ms_per_item(self) -> float | None:
         """Measured inference per crop (pose) or per run (detector)."""
-        return float(sum(self.ms)) / self.items if self.items else None
+        return self.ms.total / self.items if self.items else None
 
 
 @dataclass
@@ -79,7 +115,7 @@ class LiveStats:
     received: int = 0
     frames: int = 0
     dropped: int = 0
-    latency_ms: list[float] = field(default_factory=list)
+    latency_ms: Sample = field(default_factory=Sample)
     modules: dict[str, ModuleStats] = field(default_factory=dict)
     t0: float | None = None
     t1: float | None = None

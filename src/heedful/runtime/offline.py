@@ -5,7 +5,8 @@ as possible processes every frame; a realtime file, a camera or a URL drops the 
 no time for (counted in ``frames_dropped``). Per frame the log has, besides the pipeline's record,
 ``arrival_wall`` / ``ready_wall`` (epoch seconds), ``latency_ms`` (ready - arrival), ``age_ms``
 (per module, the age of its output in use when the state was ready), ``arrived`` (the modules whose
-results were fused on it; ``ran`` are the modules started on it) and ``dropped_before``.
+results were fused on it; ``ran`` are the modules started on it) and ``dropped_before``, and, from
+the module guards, ``faults`` (the faults met on the frame) and ``degraded`` (docs/reliability.md).
 
 Outputs in ``out_dir``: ``frames.jsonl`` (one whole line per frame, appended and flushed as it
 goes), ``annotated.mp4`` when asked (renamed into place on close), ``summary.json`` (written
@@ -24,6 +25,7 @@ import numpy as np
 from heedful.io.sinks import JsonlWriter, VideoWriter, write_json_atomic
 from heedful.io.sources import FrameSource
 from heedful.layouts import get_layout
+from heedful.modules.guard import fault_summary
 from heedful.pipeline import Pipeline
 from heedful.runtime.live import LiveRunner, warm_up
 
@@ -49,7 +51,7 @@ def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, frames
             "lambda_final": pipeline.lams.get(name),
         }
     modules.get("pose", {})["crops"] = runner.pose_crops
-    sched = np.asarray(runner.scheduler_ms) if runner.scheduler_ms else np.zeros(1)
+    sched = runner.scheduler_ms
     live.pop("modules")
     return {
         "source": source.name,
@@ -63,9 +65,10 @@ def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, frames
         "device": runner.device,
         **live,
         "modules": modules,
-        "scheduler_ms_mean": float(sched.mean()),
-        "scheduler_ms_p99": float(np.percentile(sched, 99)),
+        "scheduler_ms_mean": sched.mean() or 0.0,
+        "scheduler_ms_p99": sched.percentile(99) or 0.0,
         "timestamp_repairs": (getattr(source, "repair_count", 0) or 0) + pipeline.timebase.repair_count,
+        "faults": fault_summary(pipeline.guards, pipeline.timebase.last_t),
         "config": {"variant": pipeline.config.variant, "pose_mode": pipeline.config.pose_mode},
         **extra,
     }

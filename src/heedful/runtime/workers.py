@@ -69,6 +69,7 @@ class ModuleWorker:
         self.runs = 0  # runs started
         self.in_flight_max = 0  # the most runs ever in flight at once (1 by construction)
         self._in_flight = 0
+        self._running_since: float | None = None
         self._thread = threading.Thread(target=self._loop, name=f"heedful-{name}", daemon=True)
         self._thread.start()
 
@@ -77,6 +78,12 @@ class ModuleWorker:
         """A run is in flight or its result has not been collected yet."""
         with self._cv:
             return self._busy or bool(self._done)
+
+    @property
+    def running_since(self) -> float | None:
+        """``clock()`` when the run in flight started running (None: idle, or waiting for the device);
+        the live runtime's hang detection measures from here (modules/guard.py)."""
+        return self._running_since
 
     def submit(self, job: Any, *args: Any, tag: Any = None) -> None:
         with self._cv:
@@ -123,6 +130,7 @@ class ModuleWorker:
             if self._device is not None:
                 self._device.acquire()
             start = self._clock()
+            self._running_since = start
             output: Any = None
             error: BaseException | None = None
             try:
@@ -136,6 +144,7 @@ class ModuleWorker:
             if error is None and self._measure is not None:
                 ms = self._measure()
             with self._cv:
+                self._running_since = None
                 self._in_flight -= 1
                 self._done.append(RunResult(self.name, job, output, start, end, ms, error, tag))
                 self._busy = False

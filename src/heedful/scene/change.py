@@ -82,5 +82,5 @@ def normalize_counts(counts: np.ndarray) -> np.ndarray:
 def chi_square(p: np.ndarray, q: np.ndarray) -> float:
     """D_H: mean over channels of 1/2 sum (p - q)^2 / (p + q), for (3, bins) normalised histograms."""
     s = p + q
-    d = np.divide((p - q) ** 2, s, out=np.zeros_like(s), where=s > 0)
-    return float(0.5 * d.sum(axis=1).mean())
+    d = np.divide(np.square(p - q), s, out=np.zeros_like(s), where=s > 0)
+    return float(0.5 * d.sum() / len(d))  # the mean over channels of each channel's sum

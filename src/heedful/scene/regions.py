@@ -11,7 +11,6 @@ are scaled alike), which keeps it near a millisecond per frame; see docs/scene-a
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cv2
@@ -116,9 +115,9 @@ class SceneAnalyzer:
         top, bottom, left, right = h, 0, w, 0  # bounding rectangle of the boxes (the foreground)
         if n:
             # clamp both ends into the frame: a negative end would index from the far side
-            rows = np.clip(np.stack([np.floor(boxes[:, 1]), np.ceil(boxes[:, 3])], axis=1), 0, h).astype(int)
-            cols = np.clip(np.stack([np.floor(boxes[:, 0]), np.ceil(boxes[:, 2])], axis=1), 0, w).astype(int)
-            for r1, r2, c1, c2 in np.concatenate([rows, cols], axis=1).tolist():
+            corners = np.concatenate([np.floor(boxes[:, :2]), np.ceil(boxes[:, 2:])], axis=1)
+            x1, y1, x2, y2 = np.minimum(np.maximum(corners, 0), [w, h, w, h]).astype(int).T
+            for r1, r2, c1, c2 in zip(y1.tolist(), y2.tolist(), x1.tolist(), x2.tolist()):
                 if r2 > r1 and c2 > c1:
                     background[r1:r2, c1:c2] = False
                     top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)

@@ -83,7 +83,7 @@ def process_noise(
     per_s = 1.0 / p.ref_dt
     wh = np.stack([w, h, w, h], axis=1)
     var = (wh[:, None, :] * np.array([wp, wv * per_s])[None, :, None]).reshape(-1, 8) ** 2
-    scale = dt / p.ref_dt
+    scale: float | np.ndarray = dt / p.ref_dt
     if noise_scale is not None:
         scale = scale * np.asarray(noise_scale, float)[:, None]
     return _diagonal(var * scale)
@@ -141,7 +141,7 @@ def update(
     z_pred, hph, r = project(mean, cov, p)
     s = hph + r
     pht = cov[:, :, :4]  # P H^T, (n, 8, 4)
-    gain = np.linalg.solve(s, np.transpose(pht, (0, 2, 1))).transpose(0, 2, 1)  # P H^T S^-1
+    gain = _spd_solve(s, np.transpose(pht, (0, 2, 1))).transpose(0, 2, 1)  # P H^T S^-1
     innovation = z - z_pred
     new_mean = mean + (gain @ innovation[:, :, None])[:, :, 0]
     i_kh = np.broadcast_to(np.eye(8), cov.shape).copy()
@@ -157,5 +157,42 @@ def entropy(cov: np.ndarray) -> np.ndarray:
     return 0.5 * (d * np.log(2 * np.pi * np.e) + logdet)
 
 
+def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``S^-1 b`` for symmetric positive definite ``S`` (n, d, d), through its eigendecomposition.
+
+    Not ``np.linalg.solve``: OpenBLAS runs LAPACK's ``gesv`` on its thread pool even for a 4x4
+    system, and when the cores are busy (module workers, other processes) each call waits for a
+    pool thread to be scheduled: measured 9-15 ms per call on two loaded cores against 60 us for
+    ``eigh`` (and 10-20 us for either on idle cores); one slow call per detector run is a frame
+    lost at 30 FPS. ``eigh`` (``syevd``) is not threaded at this size and, for a symmetric
+    positive definite ``S`` (a projected covariance plus a positive measurement noise), as exact.
+    """
+    diag = np.diagonal(s, axis1=1, axis2=2)
+    if not np.any(s - diag[..., None] * np.eye(s.shape[-1])):
+        # the usual case, exactly: with BoT-SORT's diagonal noises the coordinates never mix, so
+        # H P H^T + R is diagonal and the solve is a division (no LAPACK call at all)
+        return b / diag[..., None]
+    w, v = np.linalg.eigh(s)
+    return v @ ((np.transpose(v, (0, 2, 1)) @ b) / w[..., None])
+
+
+RIDGE = 1e-13  # relative: every variance is raised by this fraction of itself after each step
+
+
 def _symmetrize(cov: np.ndarray) -> np.ndarray:
-    return 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
+    """The symmetric part of ``cov``, each variance raised by ``RIDGE`` of itself.
+
+    The ridge keeps every covariance numerically positive definite. After a long unobserved gap
+    (minutes between timestamps, or a module down that long) a track's position and velocity
+    become almost perfectly correlated: position variance ~ dt^2 times the velocity's, and the
+    correlation matrix's smallest eigenvalue falls below float64's resolution (found by the fuzz
+    tests, tests/tracking/test_fuzz_tracker.py: a 1 px box predicted over 41 minutes with little
+    process noise). Raising the diagonal by 1e-13 of itself lifts that eigenvalue above the
+    rounding error (~1e-15 in correlation units) and changes no variance by more than 1e-13 of
+    itself: far below anything the rewards or the association can see. It is relative per state
+    component (not a multiple of the identity), so tracks of any size and units are treated alike.
+    """
+    sym = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
+    d = np.arange(sym.shape[-1])
+    sym[:, d, d] *= 1.0 + RIDGE
+    return sym
