@@ -103,3 +103,12 @@ def test_bench_stores_the_objective(clip: Path, tmp_path: Path, monkeypatch: pyt
     with pytest.raises(ValueError, match="cooking"):
         command.run_bench(["scene.mp4"], tmp_path / "never", objective="cooking")
     assert not (tmp_path / "never").exists()
+
+
+def test_run_policy_heedful_uniform_ignores_the_objective(clip: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    args = ["run", "--source", str(clip), "--out", str(out), "--quiet", "--max-frames", "8"]
+    assert main(args + ["--objective", "eating", "--policy", "heedful-uniform"]) == 0
+    tracks = [t for r in read_jsonl(out / "frames.jsonl")[2:] for t in r["tracks"]]
+    assert tracks and {t["relevance"] for t in tracks} == {1.0}
+    assert json.loads((out / "summary.json").read_text())["relevance"]["objective"]["name"] == "eating"

@@ -146,7 +146,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         source.close()
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
-    pipeline = Pipeline(detector, pose, config, policy=policy, relevance=relevance)
+    from heedful.bench.run import config_for, relevance_for
+
+    # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W set the
+    # config, heedful-uniform runs with r = 1 (the objective is still recorded)
+    config = config_for(args.policy, config)
+    uniform = args.policy.partition("@")[0] == "heedful-uniform"
+    pipeline = Pipeline(
+        detector, pose, config, policy=policy, relevance=relevance_for(args.policy) if uniform else relevance
+    )
     extra = {"relevance": {"objective": relevance.objective.to_dict(), "events": relevance.events}}
     try:
         with source:
@@ -326,7 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--policy",
         default="heedful",
-        help="heedful | parallel (each module whenever free) | always (synchronous loop) | interval-N",
+        help="heedful | heedful-uniform | heedful-paper | heedful-frame | heedful@W | parallel (each module "
+        "whenever free) | always (synchronous loop) | interval-N | diff-T | detect-when-lost",
     )
     run.add_argument(
         "--device",

@@ -85,6 +85,7 @@ def run_bench(
             results["live"] = bench_live(
                 sources, out_dir, policies, cache_dir=cache_dir, detector=detector, pose=pose,
                 models_dir=models_dir, fps=fps, max_frames=max_frames, device=device, progress=progress,
+                objective=task,
             )  # fmt: skip
             write_json_atomic(out_dir / "results.json", results)
     finally:

@@ -23,7 +23,7 @@ import numpy as np
 from heedful.bench.metrics import MODULES, evaluate
 from heedful.bench.needs import Needs, compute_needs
 from heedful.bench.policies import make_policy
-from heedful.bench.run import config_for, frames_of
+from heedful.bench.run import config_for, frames_of, relevance_for
 from heedful.bench.trace import Trace
 from heedful.bench.trace_io import cached_trace
 from heedful.bench.trace_modules import TraceDetector, TracePose
@@ -32,6 +32,7 @@ from heedful.io.sources import open_source
 from heedful.pipeline import Pipeline
 from heedful.runtime.live import LiveFrame, LiveRunner, warm_up
 from heedful.runtime.replay import SimFrame, StreamSimulator
+from heedful.scene.objectives import Objective
 
 LIVE_POLICIES = ("heedful", "parallel", "always")
 RUNS_TOLERANCE_PCT = 15.0  # runs per module, live against simulated (docs/benchmark.md)
@@ -52,6 +53,7 @@ def run_live(
     models_dir: str | Path | None = None,
     base: Config | None = None,
     device: str = "separate",
+    objective: Objective | str | None = "generic",
 ) -> tuple[list[LiveFrame], dict[str, Any]]:
     """``policy`` live on ``clip`` in real time (as many frames as ``trace``, timed as it was):
     the frames (images dropped) and the run's live figures. The modules are priced with the trace's
@@ -66,7 +68,10 @@ def run_live(
     if pose_module is not None and len(trace.crop_ms):
         pose_module.cost.prior_ms, pose_module.cost.fixed = float(np.median(trace.crop_ms)), True
     name = policy.partition("@")[0]
-    pipe = Pipeline(det, pose_module, config_for(policy, base or Config()), policy=make_policy(name))
+    cfg = config_for(policy, base or Config())
+    pipe = Pipeline(
+        det, pose_module, cfg, relevance=relevance_for(policy, objective), policy=make_policy(name)
+    )
     runner = LiveRunner(pipe, device=device)
     frames: list[LiveFrame] = []
     with open_source(clip, fps=trace.meta.get("fps"), realtime=True) as source:
@@ -88,6 +93,7 @@ def simulate(
     device: str = "shared",
     clock_ms: dict[str, float | None] | None = None,
     base: Config | None = None,
+    objective: Objective | str | None = "generic",
 ) -> list[SimFrame]:
     """``policy`` on the simulated clock over ``trace``, as ``heedful bench`` replays it; with
     ``clock_ms`` ({detector: ms per run, pose: ms per crop}) the runs take those times instead of
@@ -96,7 +102,11 @@ def simulate(
     pose = TracePose(trace) if trace.layout is not None else None
     name = policy.partition("@")[0]
     pipe = Pipeline(
-        det, pose, config_for(policy, base or Config()), policy=make_policy(name, needs.oracle_sets())
+        det,
+        pose,
+        config_for(policy, base or Config()),
+        relevance=relevance_for(policy, objective),
+        policy=make_policy(name, needs.oracle_sets()),
     )
     det_ms: Callable[[int], float] = det.run_ms
     pose_ms: Callable[[int, np.ndarray], float] | None = pose.run_ms if pose else None
@@ -129,6 +139,7 @@ def live_vs_sim(
     device: str = "shared",
     live_device: str = "separate",
     progress: bool = False,
+    objective: Objective | str | None = "generic",
 ) -> dict[str, Any]:
     """Each policy live and simulated on ``clip``. ``device``: the simulator's device model;
     ``live_device``: the live runner's (``separate``: module threads run concurrently; ``shared``:
@@ -147,18 +158,21 @@ def live_vs_sim(
     results: dict[str, Any] = {}
     for policy in policies:
         sim_name = sim_counterpart(policy)
-        sim = evaluate(simulate(trace, sim_name, needs, device), trace, needs)
+        sim = evaluate(simulate(trace, sim_name, needs, device, objective=objective), trace, needs)
         load0 = os.getloadavg()[0]
         frames, figures = run_live(
-            clip, policy, trace, detector=detector, pose=pose, models_dir=models_dir, device=live_device
-        )
+            clip, policy, trace, detector=detector, pose=pose, models_dir=models_dir, device=live_device,
+            objective=objective,
+        )  # fmt: skip
         figures["load_average"] = (load0, os.getloadavg()[0])
         live = evaluate(frames, trace, needs)
         live["staleness_ms_mean"] = staleness_over_all_frames(frames, trace.t)
         clock_ms = figures.pop("ms_per_item")
         # the synchronous loop runs one module at a time, whatever the live runner's device
         clock_device = "shared" if policy == "always" else live_device
-        sim_clock = evaluate(simulate(trace, sim_name, needs, clock_device, clock_ms), trace, needs)
+        sim_clock = evaluate(
+            simulate(trace, sim_name, needs, clock_device, clock_ms, objective=objective), trace, needs
+        )
         results[policy] = {
             "sim_policy": sim_name,
             "device": device,
@@ -262,6 +276,7 @@ def bench_live(
     device: str = "shared",
     live_device: str = "separate",
     progress: bool = False,
+    objective: Objective | str | None = "generic",
 ) -> dict[str, Any]:
     """``heedful bench --live``: :func:`live_vs_sim` on every clip (the oracle, which needs the
     trace, is not run live): the live runtime as ``heedful run`` runs it (module threads at once)
@@ -275,7 +290,7 @@ def bench_live(
         clips[Path(src).stem] = live_vs_sim(
             src, chosen, cache_dir=cache_dir, detector=detector, pose=pose, models_dir=models_dir,
             fps=fps, max_frames=max_frames, device=device, live_device=live_device,
-            progress=progress,
+            progress=progress, objective=objective,
         )  # fmt: skip
         write_json_atomic(out / "live.json", {"tolerance_runs_pct": RUNS_TOLERANCE_PCT, "clips": clips})
         write_bytes_atomic(out / "live.md", markdown(clips).encode())
