@@ -106,3 +106,23 @@ def test_prune_keeps_only_live_tracks() -> None:
     assert len(mem) == 2 and 1 not in mem and 2 in mem and 3 in mem
     mem.prune(np.zeros(0, dtype=np.int64))
     assert len(mem) == 0
+
+
+@pytest.mark.parametrize("horizon", [None, 0.3])
+def test_batched_confidences_equal_the_memo_by_memo_extrapolation(horizon: float | None) -> None:
+    """``estimate_many`` (batched, cached per time) gives ``estimate``'s numbers for every track:
+    never run twice, run twice, run twice at the same time (slope 0)."""
+    rng = np.random.default_rng(0)
+    mem = PoseMemory()
+    box = np.array([10.0, 20.0, 110.0, 220.0])
+    for tid, times in {1: [0.0], 2: [0.0, 0.4], 3: [0.5, 0.5], 4: [0.1, 0.2, 0.6]}.items():
+        for t in times:
+            conf = rng.uniform(0, 1, 17)
+            mem.record(tid, rng.uniform(10, 200, (17, 2)), conf, box, t, np.ones(17), 4.0)
+    for t in (0.6, 0.9, 2.0):
+        ids = [1, 2, 3, 4]
+        xy, conf = mem.estimate_many(ids, np.tile(box, (4, 1)), t, 1e-3, horizon)
+        for row, tid in enumerate(ids):
+            one_xy, one_conf = mem.estimate(tid, box, t, 1e-3, horizon)
+            np.testing.assert_allclose(conf[row], one_conf, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(xy[row], one_xy)

@@ -31,6 +31,20 @@ class PoseMemo:
     found: int = 1  # of which produced at least one keypoint
 
     @property
+    def slope(self) -> np.ndarray:
+        """(k,) confidence change per second between the last two runs (0 without a previous run or
+        when its time is not before the last one's), as :func:`extrapolate_confidence` takes it."""
+        cached = self.__dict__.get("_slope")
+        if cached is None:
+            span = None if self.t_prev is None else self.t_last - self.t_prev
+            if self.conf_prev is None or span is None or not (np.isfinite(span) and span > 0):
+                cached = np.zeros_like(self.conf_last)
+            else:
+                cached = (self.conf_last - np.asarray(self.conf_prev, float)) / span
+            self.__dict__["_slope"] = cached
+        return cached
+
+    @property
     def empty(self) -> bool:
         """The last run found nobody in the crop."""
         return not bool(self.produced.any())
@@ -106,11 +120,13 @@ class PoseMemory:
         todo = [tid for tid in track_ids if tid not in self._conf_at]
         if todo:
             memos = [self._memos[tid] for tid in todo]
-            conf_last = np.stack([m.conf_last for m in memos])
-            conf_prev = np.stack([m.conf_last if m.conf_prev is None else m.conf_prev for m in memos])
-            t_last = np.array([m.t_last for m in memos])
-            t_prev = np.array([np.nan if m.t_prev is None else m.t_prev for m in memos])
-            rows = extrapolate_confidence(conf_last, conf_prev, t_last, t_prev, t, eps, horizon_s)
+            ahead = t - np.array([m.t_last for m in memos])
+            if horizon_s is not None:
+                ahead = np.minimum(ahead, horizon_s)
+            s_hat = (
+                np.stack([m.conf_last for m in memos]) + np.stack([m.slope for m in memos]) * ahead[:, None]
+            )
+            rows = np.minimum(np.maximum(s_hat, eps), 1 - eps)
             self._conf_at.update(zip(todo, rows))
         return np.stack([self._conf_at[tid] for tid in track_ids])
 
