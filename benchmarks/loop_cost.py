@@ -129,6 +129,33 @@ def run_case(n: int, variant: str, frames: int, warmup: int) -> dict:
     }
 
 
+def reference_ms(reps: int = 200) -> float:
+    """Median ms of a fixed reference kernel, the loop's kind of work without heedful: a 640x480 ->
+    320x240 area downscale, a batched 8x8 log-determinant, 60 small numpy operations and 2,000
+    dict operations. The machine's speed drifts (a shared host: every phase of the loop was
+    measured 1.5x slower at one time than at another on the same code), so each run reports it
+    beside the loop's figures; compare loop costs between runs by their ratio to it."""
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    a = rng.normal(size=(20, 8, 8))
+    cov = a @ np.transpose(a, (0, 2, 1)) + 8.0 * np.eye(8)
+    v = rng.normal(size=20)
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA)
+        np.linalg.slogdet(cov)
+        x = v
+        for _ in range(20):
+            x = np.maximum(np.minimum(x * 1.0001 + 0.5, 10.0), -10.0)
+        d = {}
+        for i in range(1000):
+            d[i] = i
+            d.get(i + 1)
+        times.append((time.perf_counter() - t0) * 1000.0)
+    return float(np.median(times))
+
+
 def machine_info() -> dict:
     try:
         load = list(os.getloadavg())
@@ -180,6 +207,9 @@ def markdown(report: dict) -> str:
         "the machine do not inflate. `step`: wall clock around `Pipeline.step` from outside, less module",
         "time (it also holds building the record's track list).",
         "",
+        f"Reference kernel (`reference_ms`: the loop's kind of work without heedful; lower is a faster "
+        f"machine state) {report['reference_ms'][0]:.3f} ms before the cases and {report['reference_ms'][1]:.3f} ms after.",
+        "",
         f"Machine: {m['platform']}, {m['processor']}, {m['cpu_count']} CPUs, Python {m['python']}, "
         f"numpy {m['numpy']}, OpenCV {m['opencv']} ({m['opencv_threads']} threads)"
         + (f", load average {load[0]:.1f} at start." if load else "."),
@@ -200,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         "warmup": args.warmup,
         "repeats": args.repeats,
         "machine": machine_info(),
+        "reference_ms": [reference_ms()],
         "cases": [],
     }
     for variant in VARIANTS:
@@ -211,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{variant:8s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}  p99 {s['p99']:.3f}"
                 f"  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']}, pose crops {case['pose_crops']})"
             )
+    report["reference_ms"].append(reference_ms())
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "loop_cost.json").write_text(json.dumps(report, indent=2) + "\n")
     (args.out / "loop_cost.md").write_text(markdown(report))

@@ -51,7 +51,31 @@ def test_static_scene_nothing_moves() -> None:
     res = a.analyze(img.copy(), boxes)
     assert not res.first
     assert res.patch_cr[0] == 0.0 and not res.moving[0]
-    assert res.bg_cr == 0.0 and res.bg_hist == 0.0 and not res.bg_changed
+    assert res.bg_cr == 0.0 and res.bg_hist is None and not res.bg_changed  # histograms not needed
+    eager = SceneAnalyzer(SceneParams(analysis_width=0, lazy_hist=False))
+    eager.analyze(img, boxes)
+    assert eager.analyze(img.copy(), boxes).bg_hist == 0.0
+
+
+def test_histograms_are_skipped_only_when_they_cannot_fire_the_trigger() -> None:
+    """The hard trigger is bg_cr > threshold AND bg_hist > threshold: lazily or not, the same frames
+    fire; the histogram distance is computed whenever the change ratio passes."""
+    rng = np.random.default_rng(5)
+    lazy, eager = (
+        SceneAnalyzer(SceneParams(analysis_width=0)),
+        SceneAnalyzer(SceneParams(analysis_width=0, lazy_hist=False)),
+    )
+    img = _texture()
+    for k in range(40):
+        frame = img.copy()
+        share = [0.0, 0.005, 0.02, 0.3][k % 4]
+        frame[rng.random(frame.shape[:2]) < share] = rng.integers(0, 255, 3)
+        boxes = np.array([[10, 10, 40, 50]])
+        a, b = lazy.analyze(frame, boxes), eager.analyze(frame, boxes)
+        assert a.bg_changed == b.bg_changed and a.bg_cr == b.bg_cr
+        assert (a.bg_hist is None) == (a.bg_cr <= lazy.params.bg_change_ratio)
+        if a.bg_hist is not None:
+            assert a.bg_hist == pytest.approx(b.bg_hist, abs=1e-12)
 
 
 def test_moving_patch_marked_moving_static_not() -> None:
@@ -211,7 +235,7 @@ def test_background_histograms_on_the_stride_grid_are_exact(stride: int) -> None
         k = int(rng.integers(0, 4))
         corners = np.sort(rng.uniform(-10, max(h, w) + 10, (k, 2, 2)), axis=1)
         boxes = corners.transpose(0, 2, 1).reshape(k, 4)[:, [0, 2, 1, 3]]
-        analyzer = SceneAnalyzer(SceneParams(analysis_width=0, hist_stride=stride))
+        analyzer = SceneAnalyzer(SceneParams(analysis_width=0, hist_stride=stride, lazy_hist=False))
         analyzer.analyze(a, boxes)
         got = analyzer.analyze(b, boxes).bg_hist
         background = np.ones((h, w), bool)

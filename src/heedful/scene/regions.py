@@ -40,6 +40,8 @@ class SceneParams:
     # background histograms count every hist_stride-th pixel of the analysis copy in each direction
     # (a colour distribution needs far fewer pixels than the per-patch change ratios do)
     hist_stride: int = 2
+    # skip the histograms when the background change ratio alone rules the trigger out (bg_hist None)
+    lazy_hist: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.zeta <= 255:
@@ -64,7 +66,7 @@ class SceneAnalysis:
     patch_cr: np.ndarray  # (n,) change ratio of each track's patch
     moving: np.ndarray  # (n,) bool motion status s^i
     bg_cr: float  # change ratio over the background mask
-    bg_hist: float  # chi-square histogram distance over the background mask
+    bg_hist: float | None  # chi-square histogram distance over the background (None: not needed)
     bg_changed: bool  # both above their thresholds: G1 for the detector
     scale: float  # analysis pixels per frame pixel
 
@@ -121,9 +123,16 @@ class SceneAnalyzer:
                 if r2 > r1 and c2 > c1:
                     background[r1:r2, c1:c2] = False
                     top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)
-        bins = p.hist_bins
-        if bottom <= top or not background.any():  # no box, or boxes cover the frame: whole frame
+        whole = bottom <= top or not background.any()  # no box, or boxes cover the frame
+        if whole:
             background[:] = True
+        count = np.count_nonzero(background)
+        bg_cr = float(np.count_nonzero(above & background) / count)
+        if p.lazy_hist and bg_cr <= p.bg_change_ratio:
+            # the trigger is an AND: with this change ratio no histogram distance can fire it
+            return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, None, False, scale)
+        bins = p.hist_bins
+        if whole:  # the whole frame is background
             prev_bg = histogram_counts(prev_sub, bins) if prev_counts is None else prev_counts
             cur_bg = self._prev_counts = histogram_counts(sub, bins)
         elif (bottom - top) * (right - left) <= FOREGROUND_SUBTRACT_MAX * h * w:
@@ -145,8 +154,6 @@ class SceneAnalyzer:
             mask = _subsample(background.view(np.uint8), stride)
             prev_bg = histogram_counts(prev_sub, bins, mask)
             cur_bg = histogram_counts(sub, bins, mask)
-        count = np.count_nonzero(background)
-        bg_cr = float(np.count_nonzero(above & background) / count)
         bg_hist = chi_square(normalize_counts(prev_bg), normalize_counts(cur_bg))
         changed = bg_cr > p.bg_change_ratio and bg_hist > p.bg_hist_distance
         return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale)
