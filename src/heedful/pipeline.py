@@ -380,27 +380,32 @@ class Pipeline:
         tr = self.tracker
         if not len(tr):
             return []
-        ent = kalman.entropy(tr.cov).tolist()
+        ids = tr.ids.tolist()
+        ent = np.round(kalman.entropy(tr.cov), 3).tolist()
         boxes = np.round(tr.xyxy, 2).tolist()
         threshold = float(getattr(self.relevance_model, "threshold", DEFAULT_THRESHOLD))
+        rel = np.array([self.relevance.get(tid, 1.0) for tid in ids], dtype=float)
+        # rounded as arrays, then listed: one numpy call per field, not one round() per track
         return [
             {
                 "id": tid,
                 "xyxy": box,
                 "class": str(name),
                 "class_id": cid,
-                "score": round(score, 4),
-                "relevance": round(float(self.relevance.get(tid, 1.0)), 4),
-                "relevant": bool(self.relevance.get(tid, 1.0) > threshold),
+                "score": score,
+                "relevance": r,
+                "relevant": relevant,
                 "observed": observed,
-                "entropy": round(e, 3),
+                "entropy": e,
             }
-            for tid, box, name, cid, score, observed, e in zip(
-                tr.ids.tolist(),
+            for tid, box, name, cid, score, r, relevant, observed, e in zip(
+                ids,
                 boxes,
                 tr.class_name,
                 tr.class_id.tolist(),
-                tr.score.tolist(),
+                np.round(tr.score, 4).tolist(),
+                np.round(rel, 4).tolist(),
+                (rel > threshold).tolist(),
                 tr.observed.tolist(),
                 ent,
             )  # fmt: skip
