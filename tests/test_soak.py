@@ -188,9 +188,11 @@ def test_one_hour_stream_runs_in_bounded_memory(tmp_path: Path) -> None:
     assert max(s["pending"] for s in probe.samples) <= 3
     assert max(s["relevance"] for s in probe.samples) <= 6
     assert max(s["repairs"] for s in probe.samples) == 0
-    # no leaked files or threads
+    # no leaked files or threads (from the second sample on, as for the files: at frame 0 a thread
+    # of an earlier test in the same process may still be finishing)
     assert len({s["files"] for s in probe.samples[1:]}) == 1, [s["files"] for s in probe.samples]
-    assert max(s["threads"] for s in probe.samples) - probe.samples[1]["threads"] <= 0
+    threads = [s["threads"] for s in probe.samples[1:]]
+    assert max(threads) - threads[0] <= 0, threads
     # tracks were born and died all along: two people per period
     assert end["next_id"] > 2 * SECONDS / PERIOD_S
     people = check_log(tmp_path / "frames.jsonl", frames)
