@@ -187,7 +187,7 @@ class HeedfulPolicy(Policy):
         for row, tid in enumerate(ids.tolist()):
             memo = pipe.memory.get(tid)
             if memo is not None and not memo.empty:
-                scale[row] = float(memo.conf_last.sum()) / ref
+                scale[row] = memo.confidence_sum / ref
         return scale
 
     def _stale(self, ctx: FrameContext, ids: np.ndarray) -> np.ndarray:

@@ -77,8 +77,9 @@ class SceneAnalyzer:
     def __init__(self, params: SceneParams | None = None) -> None:
         self.params = params or SceneParams()
         self._prev: np.ndarray | None = None
-        self._prev_sub: np.ndarray | None = None  # ``_prev`` subsampled for the histograms
-        self._prev_counts: np.ndarray | None = None  # unmasked histogram counts of ``_prev_sub``, if known
+        self._prev_counts: np.ndarray | None = (
+            None  # unmasked histogram counts of ``_prev`` (stride grid), if known
+        )
 
     def _small(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         width = self.params.analysis_width
@@ -102,12 +103,9 @@ class SceneAnalyzer:
         small, scale = self._small(image)
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) * scale
         prev, self._prev = self._prev, small
-        stride = p.hist_stride
-        sub = _subsample(small, stride)
-        prev_sub, self._prev_sub = self._prev_sub, sub
         prev_counts, self._prev_counts = self._prev_counts, None
         n = len(boxes)
-        if prev is None or prev_sub is None or prev.shape != small.shape:
+        if prev is None or prev.shape != small.shape:
             return SceneAnalysis(True, np.zeros(n), np.zeros(n, bool), 1.0, 1.0, True, scale)
         delta = luminance_diff(prev, small)
         above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
@@ -131,7 +129,8 @@ class SceneAnalyzer:
         if p.lazy_hist and bg_cr <= p.bg_change_ratio:
             # the trigger is an AND: with this change ratio no histogram distance can fire it
             return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, None, False, scale)
-        bins = p.hist_bins
+        bins, stride = p.hist_bins, p.hist_stride
+        sub, prev_sub = _subsample(small, stride), _subsample(prev, stride)
         if whole:  # the whole frame is background
             prev_bg = histogram_counts(prev_sub, bins) if prev_counts is None else prev_counts
             cur_bg = self._prev_counts = histogram_counts(sub, bins)

@@ -10,6 +10,7 @@ the per-keypoint sigma of the last run and the box's positional variance at that
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -30,24 +31,25 @@ class PoseMemo:
     runs: int = 1  # pose runs on this track so far
     found: int = 1  # of which produced at least one keypoint
 
-    @property
+    # A memo is replaced, never changed, on each run: what is derived from it is computed once.
+    @cached_property
     def slope(self) -> np.ndarray:
         """(k,) confidence change per second between the last two runs (0 without a previous run or
         when its time is not before the last one's), as :func:`extrapolate_confidence` takes it."""
-        cached = self.__dict__.get("_slope")
-        if cached is None:
-            span = None if self.t_prev is None else self.t_last - self.t_prev
-            if self.conf_prev is None or span is None or not (np.isfinite(span) and span > 0):
-                cached = np.zeros_like(self.conf_last)
-            else:
-                cached = (self.conf_last - np.asarray(self.conf_prev, float)) / span
-            self.__dict__["_slope"] = cached
-        return cached
+        span = None if self.t_prev is None else self.t_last - self.t_prev
+        if self.conf_prev is None or span is None or not (np.isfinite(span) and span > 0):
+            return np.zeros_like(self.conf_last)
+        return (self.conf_last - np.asarray(self.conf_prev, float)) / span
 
-    @property
+    @cached_property
     def empty(self) -> bool:
         """The last run found nobody in the crop."""
         return not bool(self.produced.any())
+
+    @cached_property
+    def confidence_sum(self) -> float:
+        """Summed confidence of the last run: the keypoints it located (prices its next run)."""
+        return float(self.conf_last.sum())
 
     @property
     def success_rate(self) -> float:
