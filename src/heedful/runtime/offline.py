@@ -99,23 +99,36 @@ def run_source(
     modules = ["detector"] + (["pose"] if pipeline.pose is not None else [])
     writer = VideoWriter(out / "annotated.mp4", fps=source.fps or 30.0) if video_out else None
     bar = _progress(source, progress)
-    old_term = signal.getsignal(signal.SIGTERM)
+    stops = (signal.SIGINT, signal.SIGTERM)
+    old_handlers = {sig: signal.getsignal(sig) for sig in stops}
+    # a stop that lands while a line is being written waits for the line and its count, so the
+    # summary's frame count is always the number of lines in frames.jsonl
+    writing: list[bool] = [False]
+    pending: list[int | None] = [None]
 
-    def on_term(signum: int, frame: Any) -> None:
-        raise _Stop("SIGTERM")
+    def on_stop(signum: int, frame: Any) -> None:
+        if writing[0]:
+            pending[0] = signum
+        else:
+            raise _Stop(signum)
 
     try:
-        signal.signal(signal.SIGTERM, on_term)
+        for sig in stops:
+            signal.signal(sig, on_stop)
     except ValueError:  # not in the main thread: leave signals alone
-        old_term = None
+        old_handlers = {}
     written = 0
     try:
         with JsonlWriter(out) as log:
             try:
                 for live in runner.frames(source, max_frames):
                     data = live.to_dict()
+                    writing[0] = True
                     log.write(data)
                     written += 1
+                    writing[0] = False
+                    if pending[0] is not None:
+                        raise _Stop(pending[0])
                     if writer is not None and live.image is not None:
                         writer.write(_annotated(live.image, data, history, modules))
                     live.image = None
@@ -124,16 +137,17 @@ def run_source(
                         bar.update(1 + live.dropped_before)
             except KeyboardInterrupt:
                 runner.stopped_by = "interrupted (Ctrl-C)"
-            except _Stop:
-                runner.stopped_by = "terminated (SIGTERM)"
+            except _Stop as stop:
+                sigint = stop.args[0] == signal.SIGINT
+                runner.stopped_by = "interrupted (Ctrl-C)" if sigint else "terminated (SIGTERM)"
     finally:
         runner.close()
         if bar is not None:
             bar.close()
         if writer is not None:
             writer.close()
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
         summary = _summary(runner, pipeline, source, written, extra_summary or {})
         write_json_atomic(out / "summary.json", summary)
     return summary
