@@ -139,7 +139,8 @@ class HeedfulPolicy(Policy):
         )
         cost = pipe.pose.cost_ms
         lam = self._lams["pose"]
-        price = lam * cost * self._price_scale(ids)  # (n,) nats each person's run must beat
+        run_cost = cost * self._price_scale(ids)  # (n,) ms each person's run is priced at
+        price = lam * run_cost  # (n,) nats each person's run must beat
         if cfg.pose_mode == "frame":
             g1 = bool(new.any() or left or stale.any())
             why = (
@@ -151,7 +152,7 @@ class HeedfulPolicy(Policy):
             rho = float(gains.sum() - price.sum())
             chosen = ids.tolist() if decide(rho, g1) and len(ids) > 0 else []
         else:
-            sel = decide_targets(gains, price / max(lam, 1e-300), lam, new | stale)
+            sel = decide_targets(gains, run_cost, lam, new | stale)
             chosen = ids[sel].tolist()
             g1 = bool(new.any() or stale.any())
             why = "person entered" if new.any() else ("pose stale" if stale.any() else "")
@@ -242,9 +243,7 @@ class HeedfulPolicy(Policy):
             )
             scale = np.sqrt(w[rows] * h[rows])
             wh_now = np.stack([w[rows], h[rows]], axis=1)
-            wh_run = np.array(
-                [wh if (wh := memo.box_wh) is not None else now for memo, now in zip(held, wh_now)]  # type: ignore[union-attr]
-            )
+            wh_run = np.stack([memo.box_wh for memo in held])  # type: ignore[union-attr]
             box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
             held_var[rows] = pose_rewards.held_variance(
                 np.stack([memo.sigma_last for memo in held]),  # type: ignore[union-attr]

@@ -12,6 +12,7 @@ re-timing changes when frames arrive, not what the models see, so it is never re
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -253,8 +254,7 @@ def retimed(trace: Trace, fps: float) -> Trace:
     else:
         t = trace.frame_index.astype(np.float64) / fps
     meta = {**trace.meta, "fps": float(fps), "retimed": {"from_fps": source_fps, "to_fps": float(fps)}}
-    fields = {name: getattr(trace, name) for name in trace.__dataclass_fields__ if not name.startswith("_")}
-    return Trace(**{**fields, "meta": meta, "t": t})
+    return dataclasses.replace(trace, meta=meta, t=t)
 
 
 def cached_trace(

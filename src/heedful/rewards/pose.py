@@ -42,21 +42,49 @@ def extrapolate_confidence(
     Arrays broadcast: ``s_*`` (n, D), times (n,) or scalars.
     """
     s_last = np.asarray(s_last, dtype=np.float64)
-    if s_prev is None or t_prev is None:
-        return np.clip(s_last, eps, 1 - eps)
     lead = s_last.shape[:-1]
-    t_last_a = np.broadcast_to(np.asarray(t_last, dtype=np.float64), lead)
-    t_prev_a = np.broadcast_to(np.asarray(t_prev, dtype=np.float64), lead)
-    ahead = np.broadcast_to(np.asarray(t_now, dtype=np.float64), lead) - t_last_a
-    if horizon_s is not None:
-        ahead = np.minimum(ahead, horizon_s)
-    span = t_last_a - t_prev_a
+    ahead = np.broadcast_to(np.asarray(t_now, dtype=np.float64), lead) - np.broadcast_to(
+        np.asarray(t_last, dtype=np.float64), lead
+    )
+    slope = confidence_slope(s_last, s_prev, t_last, t_prev)
+    return extrapolate_with_slope(s_last, slope, ahead, eps, horizon_s)
+
+
+def confidence_slope(
+    s_last: np.ndarray,
+    s_prev: np.ndarray | None,
+    t_last: np.ndarray | float,
+    t_prev: np.ndarray | float | None,
+) -> np.ndarray:
+    """(..., D) confidence change per second between the last two runs, 0 where there is no
+    previous run or its time is not before the last one's (the slope of :func:`extrapolate_confidence`)."""
+    s_last = np.asarray(s_last, dtype=np.float64)
+    if s_prev is None or t_prev is None:
+        return np.zeros_like(s_last)
+    lead = s_last.shape[:-1]
+    span = np.broadcast_to(np.asarray(t_last, dtype=np.float64), lead) - np.broadcast_to(
+        np.asarray(t_prev, dtype=np.float64), lead
+    )
     ok = np.isfinite(span) & (span > 0)
-    slope = np.where(
+    return np.where(
         ok[..., None], (s_last - np.asarray(s_prev, float)) / np.where(ok, span, 1.0)[..., None], 0.0
     )
-    s_hat = s_last + slope * ahead[..., None]
-    return np.clip(s_hat, eps, 1 - eps)
+
+
+def extrapolate_with_slope(
+    s_last: np.ndarray,
+    slope: np.ndarray,
+    ahead: np.ndarray | float,
+    eps: float = 1e-3,
+    horizon_s: float | None = None,
+) -> np.ndarray:
+    """The line of :func:`extrapolate_confidence` from a known ``slope``: ``ahead`` seconds past
+    the last run (at most ``horizon_s``), clamped to [eps, 1 - eps]."""
+    ahead = np.asarray(ahead, dtype=np.float64)
+    if horizon_s is not None:
+        ahead = np.minimum(ahead, horizon_s)
+    s_hat = np.asarray(s_last, dtype=np.float64) + slope * ahead[..., None]
+    return np.minimum(np.maximum(s_hat, eps), 1 - eps)
 
 
 def sigma_base(layout_sigmas: np.ndarray, box_w: np.ndarray, box_h: np.ndarray) -> np.ndarray:

@@ -77,9 +77,7 @@ class SceneAnalyzer:
     def __init__(self, params: SceneParams | None = None) -> None:
         self.params = params or SceneParams()
         self._prev: np.ndarray | None = None
-        self._prev_counts: np.ndarray | None = (
-            None  # unmasked histogram counts of ``_prev`` (stride grid), if known
-        )
+        self._prev_counts: np.ndarray | None = None  # ``_prev``'s unmasked counts (stride grid)
 
     def _small(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         width = self.params.analysis_width

@@ -14,7 +14,7 @@ from functools import cached_property
 
 import numpy as np
 
-from heedful.rewards.pose import extrapolate_confidence
+from heedful.rewards.pose import confidence_slope, extrapolate_confidence, extrapolate_with_slope
 
 
 @dataclass
@@ -27,19 +27,15 @@ class PoseMemo:
     sigma_last: np.ndarray  # (k,) pixel std of each keypoint at the last run
     box_var_at_run: float  # mean positional variance (px^2) of the track's box at the last run
     produced: np.ndarray  # (k,) bool: keypoints the backend produced at the last run
-    box_wh: np.ndarray | None = None  # (2,) width, height (px) of the box the last run was on
+    box_wh: np.ndarray  # (2,) width, height (px) of the box the last run was on
     runs: int = 1  # pose runs on this track so far
     found: int = 1  # of which produced at least one keypoint
 
     # A memo is replaced, never changed, on each run: what is derived from it is computed once.
     @cached_property
     def slope(self) -> np.ndarray:
-        """(k,) confidence change per second between the last two runs (0 without a previous run or
-        when its time is not before the last one's), as :func:`extrapolate_confidence` takes it."""
-        span = None if self.t_prev is None else self.t_last - self.t_prev
-        if self.conf_prev is None or span is None or not (np.isfinite(span) and span > 0):
-            return np.zeros_like(self.conf_last)
-        return (self.conf_last - np.asarray(self.conf_prev, float)) / span
+        """(k,) confidence change per second between the last two runs (:func:`confidence_slope`)."""
+        return confidence_slope(self.conf_last, self.conf_prev, self.t_last, self.t_prev)
 
     @cached_property
     def empty(self) -> bool:
@@ -122,13 +118,13 @@ class PoseMemory:
         todo = [tid for tid in track_ids if tid not in self._conf_at]
         if todo:
             memos = [self._memos[tid] for tid in todo]
-            ahead = t - np.array([m.t_last for m in memos])
-            if horizon_s is not None:
-                ahead = np.minimum(ahead, horizon_s)
-            s_hat = (
-                np.stack([m.conf_last for m in memos]) + np.stack([m.slope for m in memos]) * ahead[:, None]
+            rows = extrapolate_with_slope(
+                np.stack([m.conf_last for m in memos]),
+                np.stack([m.slope for m in memos]),
+                t - np.array([m.t_last for m in memos]),
+                eps,
+                horizon_s,
             )
-            rows = np.minimum(np.maximum(s_hat, eps), 1 - eps)
             self._conf_at.update(zip(todo, rows))
         return np.stack([self._conf_at[tid] for tid in track_ids])
 
