@@ -18,9 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from heedful.bench.metrics import evaluate
-from heedful.bench.needs import compute_needs
-from heedful.bench.run import replay
+from heedful.bench.run import bench_trace
 from heedful.bench.trace_io import cached_trace
 
 # clip file -> frames traced (the first people enter at frame 61 / the hand at frame 175)
@@ -61,13 +59,11 @@ def run_baseline(clips_dir: str | Path, cache_dir: str | Path, progress: bool = 
     for name, frames in CLIPS.items():
         clip = Path(clips_dir) / name
         trace = cached_trace(cache_dir, clip, DETECTOR, POSE, None, frames, None, progress)
-        needs = compute_needs(trace)
-        figures: dict[str, dict[str, Any]] = {}
-        for policy in POLICIES:
-            sim = replay(trace, policy, needs, costs=COSTS, charge_scheduler=False)
-            metrics = evaluate(sim, trace, needs)
-            figures[policy] = {key: metrics.get(key) for key in TOLERANCES}
-        out["clips"][clip.stem] = figures
+        result, _ = bench_trace(trace, POLICIES, sweeps={}, costs=COSTS, charge_scheduler=False)
+        out["clips"][clip.stem] = {
+            policy: {key: metrics.get(key) for key in TOLERANCES}
+            for policy, metrics in result["policies"].items()
+        }
     return out
 
 

@@ -148,6 +148,7 @@ def bench_trace(
     need_params: NeedParams | None = None,
     progress: Any = None,
     objective: Objective | str | None = "generic",
+    charge_scheduler: bool = True,
 ) -> tuple[dict[str, Any], dict[str, list[SimFrame]]]:
     """Every policy (and every sweep point) on one trace: ``(clip result, frames per policy)``.
     ``objective`` drives heedful's relevance and the reference relevant set."""
@@ -161,7 +162,7 @@ def bench_trace(
     for points in (sweeps if sweeps is not None else SWEEPS).values():
         names += [p for p in points if p not in names]
     for name in names:
-        frames = replay(trace, name, needs, base, device, costs, task)
+        frames = replay(trace, name, needs, base, device, costs, task, charge_scheduler=charge_scheduler)
         metrics = evaluate(frames, trace, needs, relevant=relevant)
         if name in policies:
             results[name] = metrics
