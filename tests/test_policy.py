@@ -109,13 +109,15 @@ def test_each_persons_run_is_priced_by_the_keypoints_it_produces() -> None:
     box = pipe.tracker.xyxy[pipe.person_index()][0]
     xy = memo.rel_xy * (box[2:] - box[:2]) + box[:2]
     pipe.memory.record(int(ids[0]), xy, half, box, frames[0].t, memo.sigma_last, memo.box_var_at_run)
-    scale = policy._price_scale(ids)
+    scale = policy._price_scale(pipe.memory.slots(ids.tolist()))
     assert scale[0] == pytest.approx(half.sum() / ref)
     rec = pipe.step(frames[1])
     per = rec.decisions["pose"].per_target
-    price = pipe.lams["pose"] * pipe.pose.cost_ms * policy._price_scale(ids)
+    price = pipe.lams["pose"] * pipe.pose.cost_ms * policy._price_scale(pipe.memory.slots(ids.tolist()))
     for row, tid in enumerate(ids.tolist()):
         assert per[tid]["reward"] == pytest.approx(per[tid]["gain"] - price[row])
     paper = Pipeline(TruthDetector(scene), TruthPose(scene), Config(variant="paper"))
     paper.step(frames[0])
-    np.testing.assert_array_equal(paper.policy._price_scale(ids), np.ones(len(ids)))
+    np.testing.assert_array_equal(
+        paper.policy._price_scale(paper.memory.slots(ids.tolist())), np.ones(len(ids))
+    )

@@ -34,7 +34,7 @@ from heedful.timebase import TimeBase
 from heedful.tracking import kalman
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
-from heedful.types import Detections, Frame, Poses
+from heedful.types import Detections, Frame, Poses, xywh_center_to_xyxy
 
 
 @dataclass
@@ -166,8 +166,10 @@ class Pipeline:
         """The policy's current lambda per module (nats per ms)."""
         return self.policy.lams
 
-    def relevance_of(self, ids: np.ndarray) -> np.ndarray:
-        return np.array([self.relevance.get(int(i), 1.0) for i in ids], dtype=float)
+    def relevance_of(self, ids: np.ndarray | list[int]) -> np.ndarray:
+        """Relevance of the tracks ``ids`` (1 for a track the relevance model has not scored)."""
+        get = self.relevance.get
+        return np.array([get(i, 1.0) for i in (ids.tolist() if isinstance(ids, np.ndarray) else ids)], float)
 
     def person_index(self) -> np.ndarray:
         """Tracker rows of the people."""
@@ -323,34 +325,35 @@ class Pipeline:
 
     # -- helpers ---------------------------------------------------------------------------------
     def _carried_poses(self, ctx: FrameContext) -> Poses:
+        """Every person's pose on this frame: fresh where the pose module ran on them here, else
+        their memo carried with the current box (estimated); people never posed have none."""
         assert self.pose is not None
         tr, pp, layout = self.tracker, self.config.pose, self.pose.layout
-        xyxy = tr.xyxy  # computed once: the property converts every track's state
-        row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
-        person_ids = tr.ids[self.person_index()].tolist()
+        rows = self.person_index()
+        person_ids = tr.ids[rows].tolist()
         fresh = ctx.fresh
-        carried = [tid for tid in person_ids if tid not in fresh and tid in self.memory]
-        carried_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        if carried:  # poses of the people not run on, carried with their boxes in one batch
-            c_xy, c_conf = self.memory.estimate_many(
-                carried,
-                xyxy[[row_of[tid] for tid in carried]],
-                ctx.t,
-                pp.confidence_eps,
-                self.config.horizon_s,
-            )
-            carried_poses = {tid: (c_xy[i], c_conf[i]) for i, tid in enumerate(carried)}
-        ids = [tid for tid in person_ids if tid in fresh or tid in carried_poses]
-        if not ids:
+        slots = self.memory.slots(person_ids)
+        is_fresh = (
+            np.array([tid in fresh for tid in person_ids], dtype=bool) if fresh else np.zeros(len(rows), bool)
+        )
+        keep = is_fresh | (slots >= 0)
+        if not keep.any():
             self._last_poses = {}
             return Poses.empty(layout)
-        pairs = [fresh[tid] if tid in fresh else carried_poses[tid] for tid in ids]
-        xy = np.stack([p[0] for p in pairs])
-        conf = np.stack([p[1] for p in pairs])
-        est = np.array([tid not in fresh for tid in ids])
-        boxes = xyxy[[row_of[tid] for tid in ids]]
-        poses = Poses(xy, conf, layout, boxes, np.array(ids), est)
-        self._last_poses = {tid: (poses.xy[i], poses.confidence[i]) for i, tid in enumerate(ids)}
+        rows, slots, is_fresh = rows[keep], slots[keep], is_fresh[keep]
+        ids = [tid for tid, kept in zip(person_ids, keep.tolist()) if kept]
+        boxes = xywh_center_to_xyxy(tr.mean[rows, :4])
+        carried = np.flatnonzero(~is_fresh)
+        k = layout.num_keypoints
+        xy, conf = np.empty((len(ids), k, 2)), np.empty((len(ids), k))
+        if len(carried):  # poses of the people not run on, carried with their boxes in one batch
+            xy[carried], conf[carried] = self.memory.carry(
+                slots[carried], boxes[carried], ctx.t, pp.confidence_eps, self.config.horizon_s
+            )
+        for row in np.flatnonzero(is_fresh).tolist():
+            xy[row], conf[row] = fresh[ids[row]]
+        poses = Poses(xy, conf, layout, boxes, np.array(ids), ~is_fresh)
+        self._last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
         return poses
 
     def _charged_ms(self, ctx: FrameContext) -> dict[str, float]:

@@ -130,16 +130,22 @@ class HeedfulPolicy(Policy):
         cfg, tr = pipe.config, pipe.tracker
         idx = pipe.person_index()
         ids = tr.ids[idx]
-        persons = set(ids.tolist())
-        gains = self.pose_gains(ctx, idx)
-        new = np.array([int(i) not in pipe.memory and int(i) not in pipe.pose_pending for i in ids], bool)
-        stale = self._stale(ctx, ids)
+        id_list = ids.tolist()
+        persons = set(id_list)
+        slots = pipe.memory.slots(id_list)  # -1: never posed
+        gains = self.pose_gains(ctx, idx, slots)
+        pending = pipe.pose_pending
+        running = (
+            np.array([tid in pending for tid in id_list], dtype=bool) if pending else np.zeros(len(ids), bool)
+        )
+        new = (slots < 0) & ~running
+        stale = self._stale(ctx, slots, running)
         left = bool(self._persons_at_last_pose - persons) and any(
             tid in self._persons_at_last_pose for tid in ctx.died
         )
         cost = pipe.pose.cost_ms
         lam = self._lams["pose"]
-        run_cost = cost * self._price_scale(ids)  # (n,) ms each person's run is priced at
+        run_cost = cost * self._price_scale(slots)  # (n,) ms each person's run is priced at
         price = lam * run_cost  # (n,) nats each person's run must beat
         if cfg.pose_mode == "frame":
             g1 = bool(new.any() or left or stale.any())
@@ -174,38 +180,33 @@ class HeedfulPolicy(Policy):
         gain = float(gains.sum())
         return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
 
-    def _price_scale(self, ids: np.ndarray) -> np.ndarray:
+    def _price_scale(self, slots: np.ndarray) -> np.ndarray:
         """heedful: each person's run priced by the keypoints it is expected to produce (the summed
         confidence of that person's last run) over those the pose lambda was priced for, so that
         ``worth`` means nats per produced keypoint for every person, whether the backend finds a
         whole body with face and hands or the body alone. 1 in the paper variant, with a
-        configured lambda, and for people never posed (or whose last run found nobody)."""
-        scale = np.ones(len(ids))
+        configured lambda, and for people never posed (or whose last run found nobody).
+        ``slots``: the people's rows in the pose memory's table (-1: never posed)."""
         ref = self._kp_ref
-        pipe = self.pipe
-        if ref is None or ref <= 0 or pipe.config.variant != "heedful":
-            return scale
-        for row, tid in enumerate(ids.tolist()):
-            memo = pipe.memory.get(tid)
-            if memo is not None and not memo.empty:
-                scale[row] = memo.confidence_sum / ref
-        return scale
+        table = self.pipe.memory.table
+        if ref is None or ref <= 0 or self.pipe.config.variant != "heedful" or table is None:
+            return np.ones(len(slots))
+        have = (slots >= 0) & ~table.empty[slots]
+        return np.where(have, table.confidence_sum[slots] / ref, 1.0)
 
-    def _stale(self, ctx: FrameContext, ids: np.ndarray) -> np.ndarray:
+    def _stale(self, ctx: FrameContext, slots: np.ndarray, running: np.ndarray) -> np.ndarray:
         """heedful's staleness trigger: people whose last pose run is older than ``pose.max_age_s``
-        (docs/rewards.md); never in the paper variant."""
+        (docs/rewards.md) and not running now; never in the paper variant."""
         pipe = self.pipe
         limit = pipe.config.pose.max_age_s
-        if pipe.config.variant != "heedful" or limit is None:
-            return np.zeros(len(ids), dtype=bool)
-        ages = []
-        for tid in ids.tolist():
-            memo = pipe.memory.get(tid)
-            ages.append(memo is not None and tid not in pipe.pose_pending and ctx.t - memo.t_last > limit)
-        return np.array(ages, dtype=bool)
+        table = pipe.memory.table
+        if pipe.config.variant != "heedful" or limit is None or table is None:
+            return np.zeros(len(slots), dtype=bool)
+        return (slots >= 0) & ~running & (ctx.t - table.t_last[slots] > limit)
 
-    def pose_gains(self, ctx: FrameContext, idx: np.ndarray) -> np.ndarray:
-        """Per-person pose gain (nats) of the people at tracker rows ``idx``, this policy's variant."""
+    def pose_gains(self, ctx: FrameContext, idx: np.ndarray, slots: np.ndarray | None = None) -> np.ndarray:
+        """Per-person pose gain (nats) of the people at tracker rows ``idx``, this policy's variant
+        (``slots``: their rows in the pose memory's table, looked up when not given)."""
         pipe = self.pipe
         assert pipe.pose is not None
         cfg, tr, pp, t = pipe.config, pipe.tracker, pipe.config.pose, ctx.t
@@ -214,42 +215,44 @@ class HeedfulPolicy(Policy):
             return np.zeros(0)
         layout = pipe.pose.layout
         k = layout.num_keypoints
+        person_ids = tr.ids[idx].tolist()
+        if slots is None:
+            slots = pipe.memory.slots(person_ids)
         mean, prior = tr.mean[idx], tr.prior_cov[idx]
         w, h = np.maximum(mean[:, 2], 1.0), np.maximum(mean[:, 3], 1.0)
         sw, sh = np.sqrt(prior[:, 2, 2]), np.sqrt(prior[:, 3, 3])
-        person_ids = tr.ids[idx].tolist()
-        rel = pipe.relevance_of(tr.ids[idx])
+        rel = pipe.relevance_of(person_ids)
         default_produced = getattr(pipe.pose, "produced_mask", None)
         produced = np.ones((n, k), bool) if default_produced is None else np.tile(default_produced, (n, 1))
         s_hat = np.full((n, k), pp.prior_confidence)
         held_var = np.full((n, k), np.inf)
-        # the people posed before: their memos, batched (one array op per term, not per person)
-        memos = [pipe.memory.get(tid) for tid in person_ids]
-        # expected gain = P(the run finds the person) x information (docs/rewards.md)
-        success = np.array([1.0 if m is None else m.success_rate for m in memos])
-        # a person whose last run found nobody is as unknown as one never posed
-        have = [row for row, memo in enumerate(memos) if memo is not None and not memo.empty]
-        if have:
-            rows = np.array(have)
-            held = [memos[row] for row in have]
-            produced[rows] = np.stack([memo.produced for memo in held])  # type: ignore[union-attr]
-            s_hat[rows] = pipe.memory.extrapolated_confidence(
-                [person_ids[row] for row in have], t, pp.confidence_eps, cfg.horizon_s
-            )
-            t_last = np.array([memo.t_last for memo in held])  # type: ignore[union-attr]
-            tau = np.maximum(t - t_last, 0.0)
+        success = np.ones(n)  # expected gain = P(the run finds the person) x information (docs/rewards.md)
+        table = pipe.memory.table
+        # the people posed before, batched from the memory's table (one index per field); a person
+        # whose last run found nobody is as unknown as one never posed
+        known = slots >= 0
+        if table is not None and known.any():
+            success = np.where(known, table.success_rate[slots], 1.0)
+            rows = np.flatnonzero(known & ~table.empty[slots])
+            s = slots[rows]
+            produced[rows] = table.produced[s]
+            s_hat[rows] = pipe.memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
+            tau = np.maximum(t - table.t_last[s], 0.0)
+            moving = ctx.moving
             drift = np.array(
-                [pp.drift_moving if ctx.moving.get(person_ids[row], True) else pp.drift_still for row in have]
+                [
+                    pp.drift_moving if moving.get(person_ids[row], True) else pp.drift_still
+                    for row in rows.tolist()
+                ]
             )
-            scale = np.sqrt(w[rows] * h[rows])
-            wh_now = np.stack([w[rows], h[rows]], axis=1)
-            wh_run = np.stack([memo.box_wh for memo in held])  # type: ignore[union-attr]
+            w_r, h_r = w[rows], h[rows]
+            d_w, d_h = w_r - table.box_wh[s, 0], h_r - table.box_wh[s, 1]
             box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
             held_var[rows] = pose_rewards.held_variance(
-                np.stack([memo.sigma_last for memo in held]),  # type: ignore[union-attr]
-                box_var - np.array([memo.box_var_at_run for memo in held]),  # type: ignore[union-attr]
-                (drift * scale) ** 2 * tau,
-                pose_rewards.reshape_variance(wh_now, wh_run, pp.reshape_var),
+                table.sigma_last[s],
+                box_var - table.box_var_at_run[s],
+                drift * drift * (w_r * h_r) * tau,
+                pose_rewards.reshape_variance(np.stack([d_w, d_h], axis=1), 0.0, pp.reshape_var),
             )
         base = pose_rewards.sigma_base(layout.sigma_array, w, h)
         box_ent = pose_rewards.box_entropy(w, h, sw, sh)

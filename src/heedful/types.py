@@ -155,13 +155,10 @@ class Poses:
             self.estimated = np.zeros(n, dtype=bool)
         self.estimated = np.asarray(self.estimated, dtype=bool).reshape(-1)
         _check_shape("Poses.estimated", self.estimated, (n,))
-        if not np.all(np.isfinite(self.xy)):
+        if not np.isfinite(self.xy).all():
             raise ValueError("Poses.xy contains NaN or infinite values")
-        if (
-            not np.all(np.isfinite(self.confidence))
-            or np.any(self.confidence < 0)
-            or np.any(self.confidence > 1)
-        ):
+        # min and max carry a NaN through and fail both comparisons, so this also rejects NaN and inf
+        if self.confidence.size and not (self.confidence.min() >= 0 and self.confidence.max() <= 1):
             raise ValueError("Poses.confidence must be finite and within [0, 1]")
 
     @classmethod

@@ -350,3 +350,40 @@ def test_gain_solve_of_a_diagonal_system_is_a_division() -> None:
     s = np.eye(4) * rng.uniform(1e-3, 1e3, (6, 1, 4))
     b = rng.normal(size=(6, 4, 8))
     np.testing.assert_allclose(kalman._spd_solve(s, b), np.linalg.solve(s, b), rtol=1e-12)
+
+
+def _run_filter(steps: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    z = np.column_stack([rng.uniform(0, 600, 6), rng.uniform(0, 400, 6), rng.uniform(5, 200, (6, 2))])
+    mean, cov = kalman.initiate(z, P)
+    out = []
+    for i in range(steps):
+        dt = float(rng.uniform(0.005, 0.5))
+        mean, cov = kalman.predict(mean, cov, dt, P, rng.uniform(0.1, 4.0, 6), rng.uniform(0.0, 1.0, 6))
+        out += [mean, cov, kalman.entropy(cov)]
+        if i % 2:
+            mean, cov = kalman.update(mean, cov, z + rng.normal(0, 3, z.shape), P)
+            out += [mean, cov, kalman.entropy(cov)]
+    return out
+
+
+def test_block_path_matches_the_general_matrix_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The filter's 2x2-block fast path (module docstring) gives the general path's numbers."""
+    fast = _run_filter(12, seed=3)
+    monkeypatch.setattr(kalman, "_blocks", lambda cov: None)  # every step on the matrix path
+    general = _run_filter(12, seed=3)
+    for a, b in zip(fast, general, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-9)
+
+
+def test_block_structure_is_detected_and_kept() -> None:
+    mean, cov = kalman.initiate(Z, P)
+    assert kalman._blocks(cov) is not None
+    mean, cov = kalman.update(*kalman.predict(mean, cov, 0.2, P), Z + 1.0, P)
+    assert kalman._blocks(cov) is not None
+    assert cov[0, 0, 4] > 0 and cov[0, 0, 1] == 0.0  # position-velocity correlated, coordinates not
+    mixed = cov.copy()
+    mixed[0, 0, 1] = mixed[0, 1, 0] = 0.1  # a correlation between coordinates: the general path
+    assert kalman._blocks(mixed) is None
+    _, general = kalman.predict(mean, mixed, 0.1, P)
+    assert general[0, 0, 1] == pytest.approx(0.1)  # kept: x and y stay correlated through F P F^T

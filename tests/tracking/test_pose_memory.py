@@ -126,3 +126,47 @@ def test_batched_confidences_equal_the_memo_by_memo_extrapolation(horizon: float
             one_xy, one_conf = mem.estimate(tid, box, t, 1e-3, horizon)
             np.testing.assert_allclose(conf[row], one_conf, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(xy[row], one_xy)
+
+
+def test_table_rows_hold_each_memo_through_growth_and_reuse() -> None:
+    """The packed table (one slot per track) grows past its first capacity, reuses the slots of
+    pruned tracks, and every slot holds its track's memo."""
+    rng = np.random.default_rng(2)
+    mem = PoseMemory()
+    for tid in range(1, 21):  # 20 tracks: the table grows from 8 slots
+        mem.record(tid, rng.uniform(0, 50, (3, 2)), rng.uniform(0, 1, 3), BOX, 0.1 * tid, SIGMA, float(tid))
+    mem.prune(np.arange(1, 21, 2))  # the odd ids live
+    for tid in (30, 31, 32):  # new tracks take the freed slots
+        mem.record(tid, XY, CONF, BOX, 5.0, SIGMA, 1.0)
+    table = mem.table
+    assert table is not None and len(table) == 32
+    ids = [*range(1, 21, 2), 30, 31, 32]
+    slots = mem.slots(ids)
+    assert len(set(slots.tolist())) == len(ids) and mem.slots([2, 99]).tolist() == [-1, -1]
+    for tid, slot in zip(ids, slots.tolist()):
+        memo = mem.get(tid)
+        assert memo is not None
+        np.testing.assert_array_equal(table.rel_xy[slot], memo.rel_xy)
+        np.testing.assert_array_equal(table.slope[slot], memo.slope)
+        assert table.t_last[slot] == memo.t_last and table.box_var_at_run[slot] == memo.box_var_at_run
+        assert table.confidence_sum[slot] == memo.confidence_sum and table.empty[slot] == memo.empty
+        assert table.success_rate[slot] == memo.success_rate
+
+
+def test_a_second_keypoint_count_is_refused_by_name() -> None:
+    mem = _memory()
+    with pytest.raises(ValueError, match="5 keypoints recorded into a memory of 3-keypoint poses"):
+        mem.record(8, np.zeros((5, 2)), np.ones(5) * 0.5, BOX, 0.0, np.ones(5), 1.0)
+
+
+def test_batched_reads_of_an_unknown_track_name_it() -> None:
+    with pytest.raises(KeyError, match=r"no pose memo for track\(s\) \[5\]"):
+        _memory().estimate_many([7, 5], np.tile(BOX, (2, 1)), 1.0, EPS)
+
+
+def test_a_new_run_refreshes_the_cached_confidences() -> None:
+    mem = _memory()
+    before = mem.extrapolated_confidence([7], 1.0, EPS)
+    mem.record(7, XY, np.array([0.2, 0.2, 0.2]), BOX, t=1.0, sigma=SIGMA, box_var=2.5)
+    np.testing.assert_allclose(mem.extrapolated_confidence([7], 1.0, EPS), [[0.2, 0.2, 0.2]])
+    assert not np.allclose(before, [[0.2, 0.2, 0.2]])

@@ -13,6 +13,14 @@ the covariance of a linear-Gaussian filter never depends on the measured velocit
 this a fast box and a still box would grow uncertain at the same rate.
 
 Arrays: ``mean`` (n, 8), ``cov`` (n, 8, 8); 1-D state vectors per track, never column vectors.
+
+Every noise of the filter is diagonal and ``H`` selects positions, so a covariance that starts
+diagonal (:func:`initiate`) stays *block-structured*: each coordinate's position and velocity
+correlate with each other and with nothing else, four independent 2x2 blocks. :func:`predict`,
+:func:`update` and :func:`entropy` detect that structure and then work on the blocks' three
+distinct entries as (n, 4) arrays (elementwise products, no batched matrix algebra: a fraction
+of the time); any other covariance takes the general matrix path. Both give the same numbers
+(tests/tracking/test_kalman.py checks them against each other).
 """
 
 from __future__ import annotations
@@ -22,6 +30,14 @@ from dataclasses import dataclass
 import numpy as np
 
 H = np.hstack([np.eye(4), np.zeros((4, 4))])  # measurement matrix: state -> (cx, cy, w, h)
+
+# flat (8 x 8 -> 64) indices of the 2x2 blocks' entries: position-position, position-velocity,
+# velocity-position and velocity-velocity of each coordinate, and of every entry outside them
+_C = np.arange(4)
+_PP, _PV, _VP, _VV = 9 * _C, 8 * _C + _C + 4, 8 * (_C + 4) + _C, 9 * (_C + 4)
+_BLOCKS = np.concatenate([_PP, _PV, _VP, _VV])
+_GATHER = np.concatenate([np.setdiff1d(np.arange(64), _BLOCKS), _PV, _VP, _PP, _VV])
+_WHWH = np.array([0, 1, 0, 1])  # (w, h) -> (w, h, w, h)
 
 
 @dataclass(frozen=True)
@@ -78,15 +94,27 @@ def process_noise(
     mean: np.ndarray, dt: float, p: KalmanParams, noise_scale: np.ndarray | None = None
 ) -> np.ndarray:
     """(n, 8, 8) process noise for a step of ``dt`` s, scaled per track by ``noise_scale``."""
-    w, h = _sizes(mean, p)
-    wp, wv = p.std_weight_position, p.std_weight_velocity
-    per_s = 1.0 / p.ref_dt
-    wh = np.stack([w, h, w, h], axis=1)
-    var = (wh[:, None, :] * np.array([wp, wv * per_s])[None, :, None]).reshape(-1, 8) ** 2
+    qp, qv = _process_variances(mean, dt, p, noise_scale)
+    return _diagonal(np.concatenate([qp, qv], axis=1))
+
+
+def _process_variances(
+    mean: np.ndarray, dt: float, p: KalmanParams, noise_scale: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The diagonal of :func:`process_noise`: (n, 4) position and (n, 4) velocity variances."""
+    wh2 = _squared_sizes(mean, p)
     scale: float | np.ndarray = dt / p.ref_dt
     if noise_scale is not None:
         scale = scale * np.asarray(noise_scale, float)[:, None]
-    return _diagonal(var * scale)
+    wp, wv = p.std_weight_position, p.std_weight_velocity * (1.0 / p.ref_dt)
+    wh2 = wh2 * scale
+    return wh2 * (wp * wp), wh2 * (wv * wv)
+
+
+def _squared_sizes(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
+    """(n, 4) squared (w, h, w, h) of each track, floored as :func:`_sizes` floors them."""
+    wh = np.maximum(np.abs(mean[:, 2:4]), p.min_size)
+    return (wh * wh)[:, _WHWH]
 
 
 def measurement_noise(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
@@ -114,12 +142,24 @@ def predict(
     velocity that no detection gave, shrinking uncertainty while nothing is observed."""
     if not dt > 0:
         raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
-    q = process_noise(mean, dt, p, noise_scale)
-    f = transition(dt)
-    new_cov = _symmetrize(f @ cov @ f.T + q)
-    if velocity_damping is None:
-        return mean @ f.T, new_cov
-    damp = np.clip(np.asarray(velocity_damping, dtype=np.float64), 0.0, 1.0)
+    blocks = _blocks(cov)
+    if blocks is not None:
+        pp, pv, vv = blocks
+        qp, qv = _process_variances(mean, dt, p, noise_scale)
+        # F P F^T + Q per 2x2 block, F = [[1, dt], [0, 1]], in the order the matrix product sums
+        new_cov = _from_blocks(
+            ((pp + dt * pv) + dt * (pv + dt * vv) + qp) * (1.0 + RIDGE),
+            pv + dt * vv,
+            (vv + qv) * (1.0 + RIDGE),
+        )
+        if velocity_damping is None:
+            return np.concatenate([mean[:, :4] + dt * mean[:, 4:], mean[:, 4:]], axis=1), new_cov
+    else:
+        f = transition(dt)
+        new_cov = _symmetrize(f @ cov @ f.T + process_noise(mean, dt, p, noise_scale))
+        if velocity_damping is None:
+            return mean @ f.T, new_cov
+    damp = np.minimum(np.maximum(np.asarray(velocity_damping, dtype=np.float64), 0.0), 1.0)
     # positions move by the average velocity over the step, then the velocity is damped
     v = mean[:, 4:]
     v_end = v * damp[:, None]
@@ -138,6 +178,21 @@ def update(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Posterior (mean, cov) of each track given its (n, 4) measurement; Joseph form for stability."""
     z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
+    blocks = _blocks(cov)
+    if blocks is not None:
+        pp, pv, vv = blocks
+        r = _squared_sizes(mean, p) * p.std_weight_position**2  # R's diagonal
+        s_inv = 1.0 / (pp + r)  # S^-1: S = H P H^T + R is diagonal
+        kp, kv = pp * s_inv, pv * s_inv  # the gain's two rows per block: P H^T S^-1
+        innovation = z - mean[:, :4]
+        new_mean = np.concatenate([mean[:, :4] + kp * innovation, mean[:, 4:] + kv * innovation], axis=1)
+        # Joseph form per block, (I - K H) P (I - K H)^T + K R K^T, written out
+        a = 1.0 - kp
+        return new_mean, _from_blocks(
+            (a * a * pp + kp * kp * r) * (1.0 + RIDGE),
+            a * (pv - kv * pp) + kp * kv * r,
+            (kv * kv * pp - 2.0 * kv * pv + vv + kv * kv * r) * (1.0 + RIDGE),
+        )
     z_pred, hph, r = project(mean, cov, p)
     s = hph + r
     pht = cov[:, :, :4]  # P H^T, (n, 8, 4)
@@ -155,6 +210,22 @@ def entropy(cov: np.ndarray) -> np.ndarray:
     d = cov.shape[-1]
     _, logdet = np.linalg.slogdet(cov)
     return 0.5 * (d * np.log(2 * np.pi * np.e) + logdet)
+
+
+def _blocks(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(pp, pv, vv), each (n, 4), of a block-structured symmetric (n, 8, 8) ``cov`` (module
+    docstring); None for any other covariance (the general path handles it)."""
+    g = cov.reshape(len(cov), 64).take(_GATHER, axis=1)  # one gather: outside, pv, vp, pp, vv
+    if g[:, :48].any() or (g[:, 48:52] != g[:, 52:56]).any():
+        return None
+    return g[:, 56:60], g[:, 48:52], g[:, 60:64]
+
+
+def _from_blocks(pp: np.ndarray, pv: np.ndarray, vv: np.ndarray) -> np.ndarray:
+    """The (n, 8, 8) covariance of the blocks' entries (the inverse of :func:`_blocks`)."""
+    out = np.zeros((len(pp), 64))
+    out[:, _BLOCKS] = np.concatenate([pp, pv, pv, vv], axis=1)
+    return out.reshape(-1, 8, 8)
 
 
 def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
