@@ -93,3 +93,12 @@ def test_center_conversions_round_trip() -> None:
     xyxy = np.array([[10.0, 20.0, 50.0, 100.0]])
     np.testing.assert_array_equal(xyxy_to_xywh_center(xyxy), [[30.0, 60.0, 40.0, 80.0]])
     np.testing.assert_array_equal(xywh_center_to_xyxy(xyxy_to_xywh_center(xyxy)), xyxy)
+
+
+def test_center_to_corners_is_the_exact_subtraction_and_addition() -> None:
+    rng = np.random.default_rng(0)
+    xywh = np.concatenate([rng.uniform(-1e4, 1e4, (500, 2)), rng.uniform(0, 1e3, (500, 2))], axis=1)
+    half = xywh[:, 2:] / 2
+    expected = np.concatenate([xywh[:, :2] - half, xywh[:, :2] + half], axis=1)
+    np.testing.assert_array_equal(xywh_center_to_xyxy(xywh), expected)
+    np.testing.assert_array_equal(xywh_center_to_xyxy(xywh[:, None, :][:, 0]), expected)  # strided input

@@ -154,6 +154,7 @@ class Pipeline:
         self.relevance: dict[int, float] = {}
         self.pose_pending: set[int] = set()  # people whose pose run is in flight
         self._last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._people: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
         self.policy = policy or HeedfulPolicy()
         self.policy.bind(self)
         # every run of a module goes through its guard (modules/guard.py)
@@ -172,8 +173,12 @@ class Pipeline:
         return np.array([get(i, 1.0) for i in (ids.tolist() if isinstance(ids, np.ndarray) else ids)], float)
 
     def person_index(self) -> np.ndarray:
-        """Tracker rows of the people."""
-        return np.flatnonzero(self.tracker.class_name == self.config.pose.person_class)
+        """Tracker rows of the people (several phases ask each frame: computed once per set of
+        tracks; the tracker replaces its ``class_name`` array whenever tracks come or go)."""
+        names = self.tracker.class_name
+        if self._people[0] is not names:
+            self._people = (names, np.flatnonzero(names == self.config.pose.person_class))
+        return self._people[1]
 
     # -- synchronous loop ---------------------------------------------------------------------
     def step(self, frame: Frame) -> FrameRecord:

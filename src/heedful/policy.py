@@ -219,7 +219,8 @@ class HeedfulPolicy(Policy):
         if slots is None:
             slots = pipe.memory.slots(person_ids)
         mean, prior = tr.mean[idx], tr.prior_cov[idx]
-        w, h = np.maximum(mean[:, 2], 1.0), np.maximum(mean[:, 3], 1.0)
+        wh = np.maximum(mean[:, 2:4], 1.0)
+        w, h = wh[:, 0], wh[:, 1]
         sw, sh = np.sqrt(prior[:, 2, 2]), np.sqrt(prior[:, 3, 3])
         rel = pipe.relevance_of(person_ids)
         default_produced = getattr(pipe.pose, "produced_mask", None)
@@ -245,14 +246,12 @@ class HeedfulPolicy(Policy):
                     for row in rows.tolist()
                 ]
             )
-            w_r, h_r = w[rows], h[rows]
-            d_w, d_h = w_r - table.box_wh[s, 0], h_r - table.box_wh[s, 1]
             box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
             held_var[rows] = pose_rewards.held_variance(
                 table.sigma_last[s],
                 box_var - table.box_var_at_run[s],
-                drift * drift * (w_r * h_r) * tau,
-                pose_rewards.reshape_variance(np.stack([d_w, d_h], axis=1), 0.0, pp.reshape_var),
+                drift * drift * (w[rows] * h[rows]) * tau,
+                pose_rewards.reshape_variance(wh[rows], table.box_wh[s], pp.reshape_var),
             )
         base = pose_rewards.sigma_base(layout.sigma_array, w, h)
         box_ent = pose_rewards.box_entropy(w, h, sw, sh)

@@ -229,8 +229,12 @@ def xyxy_to_xywh_center(xyxy: np.ndarray) -> np.ndarray:
     return np.concatenate([xyxy[:, :2] + wh / 2, wh], axis=1)
 
 
+# (cx, cy, w, h) @ _CENTER_TO_CORNERS = (cx - w/2, cy - h/2, cx + w/2, cy + h/2); every product
+# is exact (by 0, 1 or 1/2) and each output sums one nonzero pair, so the one matrix product gives
+# the subtraction's and the addition's numbers bit for bit (for finite boxes), in one numpy call
+_CENTER_TO_CORNERS = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [-0.5, 0, 0.5, 0], [0, -0.5, 0, 0.5]], float)
+
+
 def xywh_center_to_xyxy(xywh: np.ndarray) -> np.ndarray:
-    """(cx, cy, w, h) -> ``xyxy``."""
-    xywh = np.asarray(xywh, dtype=np.float64).reshape(-1, 4)
-    half = xywh[:, 2:] / 2
-    return np.concatenate([xywh[:, :2] - half, xywh[:, :2] + half], axis=1)
+    """(cx, cy, w, h) -> ``xyxy`` (finite boxes)."""
+    return np.asarray(xywh, dtype=np.float64).reshape(-1, 4) @ _CENTER_TO_CORNERS

@@ -43,11 +43,21 @@ def changed_box_ratios(above: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     if not len(boxes):
         return np.zeros(0)
-    h, w = above.shape
-    integral = cv2.integral(above.view(np.uint8))
-    # floor the top-left corner, ceil the bottom-right one, clamp into the frame: one array op each
+    return corner_change_ratios(above, box_corners(boxes, *above.shape))
+
+
+def box_corners(boxes: np.ndarray, h: int, w: int) -> np.ndarray:
+    """(4, n) integer pixel bounds x1, y1, x2, y2 of (n, 4) ``xyxy`` boxes in an (h, w) image:
+    the top-left corner floored, the bottom-right one ceiled, both clamped into the image (a
+    negative end would index from the far side)."""
     corners = np.concatenate([np.floor(boxes[:, :2]), np.ceil(boxes[:, 2:])], axis=1)
-    x1, y1, x2, y2 = np.minimum(np.maximum(corners, 0), [w, h, w, h]).astype(int).T
+    return np.minimum(np.maximum(corners, 0), [w, h, w, h]).astype(int).T
+
+
+def corner_change_ratios(above: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """CR of each box given by :func:`box_corners` in the bool map ``above``, via an integral image."""
+    x1, y1, x2, y2 = corners
+    integral = cv2.integral(above.view(np.uint8))
     area = (x2 - x1) * (y2 - y1)
     count = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
     return np.where(area > 0, count / np.maximum(area, 1), 0.0)

@@ -17,8 +17,9 @@ import cv2
 import numpy as np
 
 from heedful.scene.change import (
-    changed_box_ratios,
+    box_corners,
     chi_square,
+    corner_change_ratios,
     histogram_counts,
     luminance_diff,
     normalize_counts,
@@ -107,15 +108,15 @@ class SceneAnalyzer:
             return SceneAnalysis(True, np.zeros(n), np.zeros(n, bool), 1.0, 1.0, True, scale)
         delta = luminance_diff(prev, small)
         above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
-        cr = changed_box_ratios(above, boxes)
         background = np.ones(delta.shape, dtype=bool)
         h, w = delta.shape
         top, bottom, left, right = h, 0, w, 0  # bounding rectangle of the boxes (the foreground)
+        cr = np.zeros(0)
         if n:
-            # clamp both ends into the frame: a negative end would index from the far side
-            corners = np.concatenate([np.floor(boxes[:, :2]), np.ceil(boxes[:, 2:])], axis=1)
-            x1, y1, x2, y2 = np.minimum(np.maximum(corners, 0), [w, h, w, h]).astype(int).T
-            for r1, r2, c1, c2 in zip(y1.tolist(), y2.tolist(), x1.tolist(), x2.tolist()):
+            corners = box_corners(boxes, h, w)
+            cr = corner_change_ratios(above, corners)
+            x1, y1, x2, y2 = corners.tolist()
+            for r1, r2, c1, c2 in zip(y1, y2, x1, x2):
                 if r2 > r1 and c2 > c1:
                     background[r1:r2, c1:c2] = False
                     top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)
