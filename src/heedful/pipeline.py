@@ -109,7 +109,7 @@ class DetectorJob:
 
     index: int
     t: float
-    snapshot: dict[str, np.ndarray]
+    snapshot: dict[str, np.ndarray] | None  # None: fused on the frame it was started on (no late result)
 
 
 @dataclass
@@ -187,7 +187,7 @@ class Pipeline:
         det = self.policy.detector(ctx)
         ctx.decisions["detector"] = det
         if det.run and self.guards["detector"].ready(ctx.t):
-            job = self.detector_job(ctx)
+            job = self.detector_job(ctx, late=False)  # fused below, on this frame
             t_run = self.clock()
             attempt = self.guards["detector"].call(ctx.t, frame)
             ctx.module_ms["detector"] = (self.clock() - t_run) * 1000.0
@@ -225,13 +225,15 @@ class Pipeline:
         ctx.died = self.tracker.drop_outside((frame.height, frame.width))
         return ctx
 
-    def detector_job(self, ctx: FrameContext) -> DetectorJob:
-        """Start the detector on this frame (the tracks are kept to fuse a late result)."""
+    def detector_job(self, ctx: FrameContext, late: bool = True) -> DetectorJob:
+        """Start the detector on this frame. ``late``: its result may arrive on a later frame, so
+        the tracks are kept as they are now to fuse it at this frame's time (``False`` for a run
+        fused before the frame closes, as :meth:`step`'s)."""
         hook = getattr(self.policy, "detector_submitted", None)
         if hook is not None:
             hook()
         ctx.charged_ms["detector"] = ctx.charged_ms.get("detector", 0.0) + self.detector.cost_ms
-        return DetectorJob(ctx.frame.index, ctx.t, self.tracker.snapshot())
+        return DetectorJob(ctx.frame.index, ctx.t, self.tracker.snapshot() if late else None)
 
     def apply_detections(self, ctx: FrameContext, job: DetectorJob, detections: Detections) -> None:
         """Fuse a detector result computed on ``job``'s frame: at that frame's time, then
@@ -239,6 +241,11 @@ class Pipeline:
         tr, size = self.tracker, (ctx.frame.height, ctx.frame.width)
         late = ctx.t - job.t
         if late > 0:
+            if job.snapshot is None:
+                raise ValueError(
+                    f"detector result of frame {job.index} arrived at t={ctx.t} (started at t={job.t}) but its "
+                    "job kept no snapshot of the tracks: start a run that may land late with detector_job(ctx, late=True)"
+                )
             tr.restore(job.snapshot)
         result = tr.update(detections, job.t, size)
         if late > 0:

@@ -147,37 +147,37 @@ class HeedfulPolicy(Policy):
         lam = self._lams["pose"]
         run_cost = cost * self._price_scale(slots)  # (n,) ms each person's run is priced at
         price = lam * run_cost  # (n,) nats each person's run must beat
+        any_new, any_stale = bool(new.any()), bool(stale.any())
         if cfg.pose_mode == "frame":
-            g1 = bool(new.any() or left or stale.any())
+            g1 = any_new or left or any_stale
             why = (
                 "person entered"
-                if new.any()
-                else ("person left" if left else ("pose stale" if stale.any() else ""))
+                if any_new
+                else ("person left" if left else ("pose stale" if any_stale else ""))
             )
             total_cost = cost * len(ids)
             rho = float(gains.sum() - price.sum())
-            chosen = ids.tolist() if decide(rho, g1) and len(ids) > 0 else []
+            run = np.full(len(ids), decide(rho, g1) and len(ids) > 0)
         else:
-            sel = decide_targets(gains, run_cost, lam, new | stale)
-            chosen = ids[sel].tolist()
-            g1 = bool(new.any() or stale.any())
-            why = "person entered" if new.any() else ("pose stale" if stale.any() else "")
-            total_cost = cost * max(len(chosen), 1)
+            run = decide_targets(gains, run_cost, lam, new | stale)
+            g1 = any_new or any_stale
+            why = "person entered" if any_new else ("pose stale" if any_stale else "")
             # the frame's reward: the summed reward of the people chosen, else the best one's
             per_reward = gains - price
-            rho = float(per_reward[sel].sum()) if chosen else float(per_reward.max(initial=-lam * cost))
+            rho = float(per_reward[run].sum()) if run.any() else float(per_reward.max(initial=-lam * cost))
+        chosen = ids[run].tolist()
+        if cfg.pose_mode != "frame":
+            total_cost = cost * max(len(chosen), 1)
+        g_list = gains.tolist()
         per = {
-            int(tid): {
-                "gain": float(g),
-                "reward": float(g - pr),
-                "g1": bool(n or st),
-                "run": int(tid) in chosen,
-            }
-            for tid, g, pr, n, st in zip(ids, gains, price, new, stale)
+            tid: {"gain": g, "reward": g - pr, "g1": n or st, "run": r}
+            for tid, g, pr, n, st, r in zip(
+                id_list, g_list, price.tolist(), new.tolist(), stale.tolist(), run.tolist()
+            )
         }
         if chosen:
             self._persons_at_last_pose = persons
-        gain = float(gains.sum())
+        gain = float(sum(g_list))
         return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
 
     def _price_scale(self, slots: np.ndarray) -> np.ndarray:
@@ -218,13 +218,17 @@ class HeedfulPolicy(Policy):
         person_ids = tr.ids[idx].tolist()
         if slots is None:
             slots = pipe.memory.slots(person_ids)
-        mean, prior = tr.mean[idx], tr.prior_cov[idx]
-        wh = np.maximum(mean[:, 2:4], 1.0)
+        wh = np.maximum(tr.mean[idx, 2:4], 1.0)
         w, h = wh[:, 0], wh[:, 1]
-        sw, sh = np.sqrt(prior[:, 2, 2]), np.sqrt(prior[:, 3, 3])
+        swh = np.sqrt(tr.prior_cov[idx[:, None], [2, 3], [2, 3]])  # prior std of w, h
+        sw, sh = swh[:, 0], swh[:, 1]
         rel = pipe.relevance_of(person_ids)
         default_produced = getattr(pipe.pose, "produced_mask", None)
-        produced = np.ones((n, k), bool) if default_produced is None else np.tile(default_produced, (n, 1))
+        produced = (
+            np.ones((n, k), bool)
+            if default_produced is None
+            else np.repeat(default_produced[None], n, axis=0)
+        )
         s_hat = np.full((n, k), pp.prior_confidence)
         held_var = np.full((n, k), np.inf)
         success = np.ones(n)  # expected gain = P(the run finds the person) x information (docs/rewards.md)

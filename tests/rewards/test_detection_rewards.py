@@ -215,3 +215,15 @@ def test_discovery_gain_is_a_product() -> None:
     assert d.discovery_gain(3.0, 20.0, 1.0) == pytest.approx(60.0)  # expected arrivals may exceed 1
     assert d.discovery_gain(0.0, 20.0, 1.0) == 0.0
     assert d.discovery_gain(-1.0, 20.0, 1.0) == 0.0  # never negative
+
+
+def test_logdet_of_diagonal_batches_equals_slogdet() -> None:
+    from heedful.rewards.detection import _logdet
+
+    rng = np.random.default_rng(4)
+    diagonal = np.eye(4) * rng.uniform(1e-3, 1e4, (7, 1, 4))
+    np.testing.assert_allclose(_logdet(diagonal), np.linalg.slogdet(diagonal)[1], rtol=1e-12)
+    a = rng.normal(size=(7, 4, 4))
+    full = a @ np.transpose(a, (0, 2, 1)) + np.eye(4)  # not diagonal: the general path
+    np.testing.assert_allclose(_logdet(full), np.linalg.slogdet(full)[1], rtol=1e-12)
+    np.testing.assert_allclose(_logdet(full[0]), np.linalg.slogdet(full[0])[1], rtol=1e-12)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heedful.scene.change import chi_square, histograms
+from heedful.scene.change import chi_square, histograms, luminance_diff
 from heedful.scene.regions import SceneAnalyzer, SceneParams
 
 H, W = 120, 160
@@ -251,3 +251,33 @@ def test_background_histograms_on_the_stride_grid_are_exact(stride: int) -> None
             histograms(a[grid], 32, background[grid]), histograms(b[grid], 32, background[grid])
         )
         assert got == pytest.approx(want, abs=1e-12)
+
+
+def test_change_ratios_equal_a_direct_masked_count() -> None:
+    """Each box's CR (Eq. 2) and the background's CR equal direct counts over the box and over a
+    full-frame background mask, whatever the boxes (overlapping, outside, covering the frame)."""
+    rng = np.random.default_rng(7)
+    for _ in range(80):
+        h, w = (int(v) for v in rng.integers(10, 80, 2))
+        a = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+        b = a.copy()
+        b[rng.random((h, w)) < rng.uniform(0, 0.6)] = rng.integers(0, 255, 3)
+        k = int(rng.integers(0, 6))
+        corners = np.sort(rng.uniform(-15, max(h, w) + 15, (k, 2, 2)), axis=1)
+        boxes = corners.transpose(0, 2, 1).reshape(k, 4)[:, [0, 2, 1, 3]]
+        analyzer = SceneAnalyzer(SceneParams(analysis_width=0))
+        analyzer.analyze(a, boxes)
+        got = analyzer.analyze(b, boxes)
+        above = luminance_diff(a, b) > SceneParams().zeta
+        background = np.ones((h, w), bool)
+        want_cr = []
+        for x1, y1, x2, y2 in boxes:
+            r1, r2 = int(min(h, max(0, np.floor(y1)))), int(min(h, max(0, np.ceil(y2))))
+            c1, c2 = int(min(w, max(0, np.floor(x1)))), int(min(w, max(0, np.ceil(x2))))
+            patch = above[r1:r2, c1:c2]
+            want_cr.append(patch.mean() if patch.size else 0.0)
+            background[r1:r2, c1:c2] = False
+        if not background.any():
+            background[:] = True
+        np.testing.assert_allclose(got.patch_cr, want_cr, rtol=1e-12, atol=0)
+        assert got.bg_cr == pytest.approx(above[background].mean(), rel=1e-12, abs=0)

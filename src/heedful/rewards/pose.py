@@ -62,10 +62,10 @@ def confidence_slope(
     if s_prev is None or t_prev is None:
         return np.zeros_like(s_last)
     if np.ndim(t_last) == 0 and np.ndim(t_prev) == 0:  # one pair of runs (a pose memo): no broadcasting
-        span = float(t_last) - float(t_prev)  # type: ignore[arg-type]
-        if not (np.isfinite(span) and span > 0):
+        step = float(t_last) - float(t_prev)  # type: ignore[arg-type]
+        if not (np.isfinite(step) and step > 0):
             return np.zeros_like(s_last)
-        return (s_last - np.asarray(s_prev, float)) / span
+        return (s_last - np.asarray(s_prev, float)) / step
     lead = s_last.shape[:-1]
     span = np.broadcast_to(np.asarray(t_last, dtype=np.float64), lead) - np.broadcast_to(
         np.asarray(t_prev, dtype=np.float64), lead

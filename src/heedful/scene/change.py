@@ -34,7 +34,7 @@ def change_ratio(delta_l: np.ndarray, zeta: float, mask: np.ndarray | None = Non
 
 
 def box_change_ratios(delta_l: np.ndarray, boxes: np.ndarray, zeta: float) -> np.ndarray:
-    """CR of each ``xyxy`` box (in ``delta_l`` pixels) via an integral image: O(1) per box."""
+    """CR of each ``xyxy`` box (in ``delta_l`` pixels), 0 for a box with no pixel in the frame."""
     return changed_box_ratios(delta_l > zeta, boxes)
 
 
@@ -55,12 +55,14 @@ def box_corners(boxes: np.ndarray, h: int, w: int) -> np.ndarray:
 
 
 def corner_change_ratios(above: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """CR of each box given by :func:`box_corners` in the bool map ``above``, via an integral image."""
-    x1, y1, x2, y2 = corners
-    integral = cv2.integral(above.view(np.uint8))
-    area = (x2 - x1) * (y2 - y1)
-    count = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
-    return np.where(area > 0, count / np.maximum(area, 1), 0.0)
+    """CR of each box given by :func:`box_corners` in the bool map ``above``: the changed share
+    of its pixels, counted on its slice (a few boxes a frame: cheaper than an integral image)."""
+    x1, y1, x2, y2 = corners.tolist()
+    cr = np.zeros(len(x1))
+    for i, (r1, r2, c1, c2) in enumerate(zip(y1, y2, x1, x2)):
+        if r2 > r1 and c2 > c1:
+            cr[i] = np.count_nonzero(above[r1:r2, c1:c2]) / ((r2 - r1) * (c2 - c1))
+    return cr
 
 
 def histograms(image: np.ndarray, bins: int = 32, mask: np.ndarray | None = None) -> np.ndarray:

@@ -108,23 +108,33 @@ class SceneAnalyzer:
             return SceneAnalysis(True, np.zeros(n), np.zeros(n, bool), 1.0, 1.0, True, scale)
         delta = luminance_diff(prev, small)
         above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
-        background = np.ones(delta.shape, dtype=bool)
-        h, w = delta.shape
+        h, w = above.shape
+        # each box's change ratio by counting its slice (Eq. 2); the foreground (the union of the
+        # boxes) is painted only inside its bounding rectangle, so that the background's change
+        # ratio is the frame's changed pixels less the foreground's, without a full-frame mask
+        cr = np.zeros(n)
         top, bottom, left, right = h, 0, w, 0  # bounding rectangle of the boxes (the foreground)
-        cr = np.zeros(0)
+        inside: list[tuple[int, int, int, int]] = []
         if n:
             corners = box_corners(boxes, h, w)
             cr = corner_change_ratios(above, corners)
             x1, y1, x2, y2 = corners.tolist()
             for r1, r2, c1, c2 in zip(y1, y2, x1, x2):
                 if r2 > r1 and c2 > c1:
-                    background[r1:r2, c1:c2] = False
+                    inside.append((r1, r2, c1, c2))
                     top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)
-        whole = bottom <= top or not background.any()  # no box, or boxes cover the frame
+        fg = np.zeros((max(bottom - top, 0), max(right - left, 0)), dtype=bool)  # rectangle-local
+        for r1, r2, c1, c2 in inside:
+            fg[r1 - top : r2 - top, c1 - left : c2 - left] = True
+        fg_count = np.count_nonzero(fg)
+        whole = not inside or fg_count == h * w  # no box, or boxes cover the frame
+        changed_px = np.count_nonzero(above)
         if whole:
-            background[:] = True
-        count = np.count_nonzero(background)
-        bg_cr = float(np.count_nonzero(above & background) / count)
+            bg_cr = changed_px / (h * w)
+        else:
+            fg_changed = np.count_nonzero(above[top:bottom, left:right] & fg)
+            bg_cr = (changed_px - fg_changed) / (h * w - fg_count)
+        bg_cr = float(bg_cr)
         if p.lazy_hist and bg_cr <= p.bg_change_ratio:
             # the trigger is an AND: with this change ratio no histogram distance can fire it
             return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, None, False, scale)
@@ -143,12 +153,15 @@ class SceneAnalyzer:
             sh, sw = sub.shape[:2]
             t0, b0 = min(-(-top // stride), sh), min(-(-bottom // stride), sh)
             l0, r0 = min(-(-left // stride), sw), min(-(-right // stride), sw)
-            fg = _subsample(background.view(np.uint8), stride)[t0:b0, l0:r0] ^ 1
             prev_bg, cur_bg = prev_counts, cur_counts
             if b0 > t0 and r0 > l0:
-                prev_bg = prev_counts - histogram_counts(prev_sub[t0:b0, l0:r0], bins, fg)
-                cur_bg = cur_counts - histogram_counts(sub[t0:b0, l0:r0], bins, fg)
+                fg_grid = fg[t0 * stride - top :: stride, l0 * stride - left :: stride][: b0 - t0, : r0 - l0]
+                mask = np.ascontiguousarray(fg_grid).view(np.uint8)
+                prev_bg = prev_counts - histogram_counts(prev_sub[t0:b0, l0:r0], bins, mask)
+                cur_bg = cur_counts - histogram_counts(sub[t0:b0, l0:r0], bins, mask)
         else:
+            background = np.ones((h, w), dtype=bool)
+            background[top:bottom, left:right] = ~fg
             mask = _subsample(background.view(np.uint8), stride)
             prev_bg = histogram_counts(prev_sub, bins, mask)
             cur_bg = histogram_counts(sub, bins, mask)

@@ -113,7 +113,7 @@ class Tracker:
                 self.hits[rows] += 1
                 self.last_update_t[rows] = t
                 self.observed[rows] = True
-            matched = [(int(self.ids[r]), int(c)) for r, c in zip(rows, cols)]
+            matched = list(zip(self.ids[rows].tolist(), cols.tolist()))
         else:
             rows = cols = np.zeros(0, dtype=np.int64)
         unmatched_tracks = np.ones(n, dtype=bool)
