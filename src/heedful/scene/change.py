@@ -13,20 +13,32 @@ import cv2
 import numpy as np
 
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
-_LUMA_ROW = LUMA.reshape(1, 3)
 
 
 def luminance_diff(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
-    """(H, W) grey difference of the absolute RGB difference of two uint8 frames (Eq. 1)."""
+    """(H, W) uint8 grey difference of the absolute RGB difference of two uint8 frames (Eq. 1).
+
+    Computed as OpenCV computes grey from RGB (``cvtColor`` of ``absdiff``): the weights Y to four
+    decimals in 14-bit fixed point, the result rounded to the nearest of the 256 grey levels that
+    the frames themselves have. A float result would be finer than the data only in the
+    threshold's last half level, at three times the cost (docs/scene-analysis.md)."""
     if prev.shape != cur.shape:
         raise ValueError(f"frames to difference differ in shape: {prev.shape} vs {cur.shape}")
     diff = cv2.absdiff(np.ascontiguousarray(cur), np.ascontiguousarray(prev))
-    return cv2.transform(diff.astype(np.float32), _LUMA_ROW).reshape(diff.shape[:2])
+    return cv2.cvtColor(diff, cv2.COLOR_RGB2GRAY)
+
+
+def changed(delta_l: np.ndarray, zeta: float) -> np.ndarray:
+    """Delta L > zeta (Eq. 2's test) per pixel. On integer grey levels ``g > zeta`` is
+    ``g > floor(zeta)``, compared in the array's own type (no float copy of the frame)."""
+    if np.issubdtype(delta_l.dtype, np.integer):
+        return delta_l > int(np.floor(zeta))
+    return delta_l > zeta
 
 
 def change_ratio(delta_l: np.ndarray, zeta: float, mask: np.ndarray | None = None) -> float:
     """CR: share of (masked) pixels whose luminance difference exceeds ``zeta`` (Eq. 2); 0 if empty."""
-    above = delta_l > zeta
+    above = changed(delta_l, zeta)
     if mask is None:
         return float(above.mean()) if above.size else 0.0
     count = int(mask.sum())
@@ -35,7 +47,7 @@ def change_ratio(delta_l: np.ndarray, zeta: float, mask: np.ndarray | None = Non
 
 def box_change_ratios(delta_l: np.ndarray, boxes: np.ndarray, zeta: float) -> np.ndarray:
     """CR of each ``xyxy`` box (in ``delta_l`` pixels), 0 for a box with no pixel in the frame."""
-    return changed_box_ratios(delta_l > zeta, boxes)
+    return changed_box_ratios(changed(delta_l, zeta), boxes)
 
 
 def changed_box_ratios(above: np.ndarray, boxes: np.ndarray) -> np.ndarray:
