@@ -267,7 +267,7 @@ class Pipeline:
         row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
         rows = np.array([row_of[tid] for tid in targets], dtype=int)
         sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
-        box_var = 0.5 * (tr.cov[rows, 0, 0] + tr.cov[rows, 1, 1])
+        box_var = tr.blocks[rows, 0, 0:2].mean(axis=1)  # positional variance of cx, cy
         self.pose_pending.update(targets)
         ctx.targets = list(targets)
         ctx.charged_ms["pose"] = ctx.charged_ms.get("pose", 0.0) + self.pose.cost_ms * len(targets)
@@ -396,7 +396,7 @@ class Pipeline:
         if not len(tr):
             return []
         ids = tr.ids.tolist()
-        ent = np.round(kalman.entropy(tr.cov), 3).tolist()
+        ent = np.round(kalman.entropy_blocks(tr.blocks), 3).tolist()
         boxes = np.round(tr.xyxy, 2).tolist()
         threshold = float(getattr(self.relevance_model, "threshold", DEFAULT_THRESHOLD))
         rel = np.array([self.relevance.get(tid, 1.0) for tid in ids], dtype=float)

@@ -89,7 +89,7 @@ class HeedfulPolicy(Policy):
             (True, "first frame") if analysis.first else (bool(analysis.bg_changed), "background change")
         )
         rel = pipe.relevance_of(tr.ids)
-        _, hph, r = kalman.project(tr.mean, tr.prior_cov, cfg.tracker.kalman)
+        _, hph, r = kalman.project_blocks(tr.mean, tr.prior_blocks, cfg.tracker.kalman)
         terms: dict[str, float] = {}
         if cfg.variant == "paper":
             terms["tracks"] = float(det_rewards.gain_paper(hph, r, rel).sum())
@@ -220,7 +220,7 @@ class HeedfulPolicy(Policy):
             slots = pipe.memory.slots(person_ids)
         wh = np.maximum(tr.mean[idx, 2:4], 1.0)
         w, h = wh[:, 0], wh[:, 1]
-        swh = np.sqrt(tr.prior_cov[idx[:, None], [2, 3], [2, 3]])  # prior std of w, h
+        swh = np.sqrt(tr.prior_blocks[idx, 0, 2:4])  # prior std of w, h
         sw, sh = swh[:, 0], swh[:, 1]
         rel = pipe.relevance_of(person_ids)
         default_produced = getattr(pipe.pose, "produced_mask", None)
@@ -250,7 +250,7 @@ class HeedfulPolicy(Policy):
                     for row in rows.tolist()
                 ]
             )
-            box_var = 0.5 * (tr.cov[idx[rows], 0, 0] + tr.cov[idx[rows], 1, 1])
+            box_var = tr.blocks[idx[rows], 0, 0:2].mean(axis=1)  # positional variance of cx, cy
             held_var[rows] = pose_rewards.held_variance(
                 table.sigma_last[s],
                 box_var - table.box_var_at_run[s],

@@ -211,14 +211,17 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Pairwise IoU of ``xyxy`` boxes: (n, 4) x (m, 4) -> (n, m)."""
     a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    # np.maximum, not np.clip: the same numbers at a fraction of the call overhead (hot path)
-    wh = np.maximum(rb - lt, 0.0)
-    inter = wh[..., 0] * wh[..., 1]
-    size_a, size_b = np.maximum(a[:, 2:] - a[:, :2], 0.0), np.maximum(b[:, 2:] - b[:, :2], 0.0)
-    area_a, area_b = size_a[:, 0] * size_a[:, 1], size_b[:, 0] * size_b[:, 1]
-    union = area_a[:, None] + area_b[None, :] - inter
+    # columns of a against rows of b, broadcast to (n, m); np.maximum, not np.clip (hot path)
+    ax1, ay1, ax2, ay2 = a[:, 0:1], a[:, 1:2], a[:, 2:3], a[:, 3:4]
+    bx1, by1, bx2, by2 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    inter = np.maximum(np.minimum(ax2, bx2) - np.maximum(ax1, bx1), 0.0) * np.maximum(
+        np.minimum(ay2, by2) - np.maximum(ay1, by1), 0.0
+    )
+    union = (
+        np.maximum(ax2 - ax1, 0.0) * np.maximum(ay2 - ay1, 0.0)
+        + np.maximum(bx2 - bx1, 0.0) * np.maximum(by2 - by1, 0.0)
+        - inter
+    )
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 

@@ -356,7 +356,7 @@ def _run_filter(steps: int, seed: int) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     z = np.column_stack([rng.uniform(0, 600, 6), rng.uniform(0, 400, 6), rng.uniform(5, 200, (6, 2))])
     mean, cov = kalman.initiate(z, P)
-    out = []
+    out = [kalman.entropy(cov)]
     for i in range(steps):
         dt = float(rng.uniform(0.005, 0.5))
         mean, cov = kalman.predict(mean, cov, dt, P, rng.uniform(0.1, 4.0, 6), rng.uniform(0.0, 1.0, 6))
@@ -370,7 +370,7 @@ def _run_filter(steps: int, seed: int) -> list[np.ndarray]:
 def test_block_path_matches_the_general_matrix_path(monkeypatch: pytest.MonkeyPatch) -> None:
     """The filter's 2x2-block fast path (module docstring) gives the general path's numbers."""
     fast = _run_filter(12, seed=3)
-    monkeypatch.setattr(kalman, "_blocks", lambda cov: None)  # every step on the matrix path
+    monkeypatch.setattr(kalman, "cov_to_blocks", lambda cov: None)  # every step on the matrix path
     general = _run_filter(12, seed=3)
     for a, b in zip(fast, general, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-9)
@@ -378,12 +378,28 @@ def test_block_path_matches_the_general_matrix_path(monkeypatch: pytest.MonkeyPa
 
 def test_block_structure_is_detected_and_kept() -> None:
     mean, cov = kalman.initiate(Z, P)
-    assert kalman._blocks(cov) is not None
+    assert kalman.cov_to_blocks(cov) is not None
     mean, cov = kalman.update(*kalman.predict(mean, cov, 0.2, P), Z + 1.0, P)
-    assert kalman._blocks(cov) is not None
+    assert kalman.cov_to_blocks(cov) is not None
     assert cov[0, 0, 4] > 0 and cov[0, 0, 1] == 0.0  # position-velocity correlated, coordinates not
     mixed = cov.copy()
     mixed[0, 0, 1] = mixed[0, 1, 0] = 0.1  # a correlation between coordinates: the general path
-    assert kalman._blocks(mixed) is None
+    assert kalman.cov_to_blocks(mixed) is None
     _, general = kalman.predict(mean, mixed, 0.1, P)
     assert general[0, 0, 1] == pytest.approx(0.1)  # kept: x and y stay correlated through F P F^T
+
+
+def test_block_form_round_trips_and_gives_the_entropy() -> None:
+    rng = np.random.default_rng(5)
+    z = np.column_stack([rng.uniform(0, 600, 4), rng.uniform(0, 400, 4), rng.uniform(5, 200, (4, 2))])
+    mean, blocks = kalman.initiate_blocks(z, P)
+    _, cov = kalman.initiate(z, P)
+    np.testing.assert_array_equal(kalman.blocks_to_cov(blocks), cov)
+    mean, blocks = kalman.update_blocks(*kalman.predict_blocks(mean, blocks, 0.3, P), z + 2.0, P)
+    cov = kalman.blocks_to_cov(blocks)
+    np.testing.assert_array_equal(kalman.cov_to_blocks(cov), blocks)
+    np.testing.assert_allclose(kalman.entropy_blocks(blocks), kalman.entropy(cov), rtol=1e-12)
+    _, hph, r = kalman.project_blocks(mean, blocks, P)
+    _, hph_full, r_full = kalman.project(mean, cov, P)
+    np.testing.assert_array_equal(hph, hph_full)
+    np.testing.assert_array_equal(r, r_full)

@@ -16,11 +16,13 @@ Arrays: ``mean`` (n, 8), ``cov`` (n, 8, 8); 1-D state vectors per track, never c
 
 Every noise of the filter is diagonal and ``H`` selects positions, so a covariance that starts
 diagonal (:func:`initiate`) stays *block-structured*: each coordinate's position and velocity
-correlate with each other and with nothing else, four independent 2x2 blocks. :func:`predict`,
-:func:`update` and :func:`entropy` detect that structure and then work on the blocks' three
-distinct entries as (n, 4) arrays (elementwise products, no batched matrix algebra: a fraction
-of the time); any other covariance takes the general matrix path. Both give the same numbers
-(tests/tracking/test_kalman.py checks them against each other).
+correlate with each other and with nothing else, four independent 2x2 blocks. The *block form*
+keeps only their distinct entries, an (n, 3, 4) array: position variances, position-velocity
+covariances and velocity variances of (cx, cy, w, h). The tracker holds its covariances in that
+form (:func:`predict_blocks`, :func:`update_blocks`, :func:`entropy_blocks`: elementwise
+products, no batched matrix algebra); :func:`predict` and :func:`update` take full (n, 8, 8)
+covariances, use the block form when the structure holds and the general matrix path otherwise.
+Both give the same numbers (tests/tracking/test_kalman.py checks them against each other).
 """
 
 from __future__ import annotations
@@ -142,29 +144,44 @@ def predict(
     velocity that no detection gave, shrinking uncertainty while nothing is observed."""
     if not dt > 0:
         raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
-    blocks = _blocks(cov)
+    blocks = cov_to_blocks(cov)
     if blocks is not None:
-        pp, pv, vv = blocks
-        qp, qv = _process_variances(mean, dt, p, noise_scale)
-        # F P F^T + Q per 2x2 block, F = [[1, dt], [0, 1]], in the order the matrix product sums
-        new_cov = _from_blocks(
-            ((pp + dt * pv) + dt * (pv + dt * vv) + qp) * (1.0 + RIDGE),
-            pv + dt * vv,
-            (vv + qv) * (1.0 + RIDGE),
-        )
-        if velocity_damping is None:
-            return np.concatenate([mean[:, :4] + dt * mean[:, 4:], mean[:, 4:]], axis=1), new_cov
-    else:
-        f = transition(dt)
-        new_cov = _symmetrize(f @ cov @ f.T + process_noise(mean, dt, p, noise_scale))
-        if velocity_damping is None:
-            return mean @ f.T, new_cov
+        new_mean, new_blocks = predict_blocks(mean, blocks, dt, p, noise_scale, velocity_damping)
+        return new_mean, blocks_to_cov(new_blocks)
+    f = transition(dt)
+    new_cov = _symmetrize(f @ cov @ f.T + process_noise(mean, dt, p, noise_scale))
+    return _advance_mean(mean, dt, velocity_damping), new_cov
+
+
+def predict_blocks(
+    mean: np.ndarray,
+    blocks: np.ndarray,
+    dt: float,
+    p: KalmanParams,
+    noise_scale: np.ndarray | None = None,
+    velocity_damping: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`predict` on covariances in block form (module docstring)."""
+    if not dt > 0:
+        raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
+    pp, pv, vv = blocks[:, 0], blocks[:, 1], blocks[:, 2]
+    qp, qv = _process_variances(mean, dt, p, noise_scale)
+    out = np.empty_like(blocks)
+    # F P F^T + Q per 2x2 block, F = [[1, dt], [0, 1]], in the order the matrix product sums
+    out[:, 0] = ((pp + dt * pv) + dt * (pv + dt * vv) + qp) * (1.0 + RIDGE)
+    out[:, 1] = pv + dt * vv
+    out[:, 2] = (vv + qv) * (1.0 + RIDGE)
+    return _advance_mean(mean, dt, velocity_damping), out
+
+
+def _advance_mean(mean: np.ndarray, dt: float, velocity_damping: np.ndarray | None) -> np.ndarray:
+    if velocity_damping is None:
+        return np.concatenate([mean[:, :4] + dt * mean[:, 4:], mean[:, 4:]], axis=1)
     damp = np.minimum(np.maximum(np.asarray(velocity_damping, dtype=np.float64), 0.0), 1.0)
     # positions move by the average velocity over the step, then the velocity is damped
     v = mean[:, 4:]
     v_end = v * damp[:, None]
-    new_mean = np.concatenate([mean[:, :4] + 0.5 * (v + v_end) * dt, v_end], axis=1)
-    return new_mean, new_cov
+    return np.concatenate([mean[:, :4] + 0.5 * (v + v_end) * dt, v_end], axis=1)
 
 
 def project(mean: np.ndarray, cov: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -178,21 +195,10 @@ def update(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Posterior (mean, cov) of each track given its (n, 4) measurement; Joseph form for stability."""
     z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
-    blocks = _blocks(cov)
+    blocks = cov_to_blocks(cov)
     if blocks is not None:
-        pp, pv, vv = blocks
-        r = _squared_sizes(mean, p) * p.std_weight_position**2  # R's diagonal
-        s_inv = 1.0 / (pp + r)  # S^-1: S = H P H^T + R is diagonal
-        kp, kv = pp * s_inv, pv * s_inv  # the gain's two rows per block: P H^T S^-1
-        innovation = z - mean[:, :4]
-        new_mean = np.concatenate([mean[:, :4] + kp * innovation, mean[:, 4:] + kv * innovation], axis=1)
-        # Joseph form per block, (I - K H) P (I - K H)^T + K R K^T, written out
-        a = 1.0 - kp
-        return new_mean, _from_blocks(
-            (a * a * pp + kp * kp * r) * (1.0 + RIDGE),
-            a * (pv - kv * pp) + kp * kv * r,
-            (kv * kv * pp - 2.0 * kv * pv + vv + kv * kv * r) * (1.0 + RIDGE),
-        )
+        new_mean, new_blocks = update_blocks(mean, blocks, z, p)
+        return new_mean, blocks_to_cov(new_blocks)
     z_pred, hph, r = project(mean, cov, p)
     s = hph + r
     pht = cov[:, :, :4]  # P H^T, (n, 8, 4)
@@ -205,6 +211,41 @@ def update(
     return new_mean, _symmetrize(new_cov)
 
 
+def update_blocks(
+    mean: np.ndarray, blocks: np.ndarray, measurement: np.ndarray, p: KalmanParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`update` on covariances in block form (module docstring)."""
+    z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
+    pp, pv, vv = blocks[:, 0], blocks[:, 1], blocks[:, 2]
+    r = _squared_sizes(mean, p) * p.std_weight_position**2  # R's diagonal
+    s_inv = 1.0 / (pp + r)  # S^-1: S = H P H^T + R is diagonal
+    kp, kv = pp * s_inv, pv * s_inv  # the gain's two rows per block: P H^T S^-1
+    innovation = z - mean[:, :4]
+    new_mean = np.concatenate([mean[:, :4] + kp * innovation, mean[:, 4:] + kv * innovation], axis=1)
+    # Joseph form per block, (I - K H) P (I - K H)^T + K R K^T, written out
+    a = 1.0 - kp
+    out = np.empty_like(blocks)
+    out[:, 0] = (a * a * pp + kp * kp * r) * (1.0 + RIDGE)
+    out[:, 1] = a * (pv - kv * pp) + kp * kv * r
+    out[:, 2] = (kv * kv * pp - 2.0 * kv * pv + vv + kv * kv * r) * (1.0 + RIDGE)
+    return new_mean, out
+
+
+def project_blocks(
+    mean: np.ndarray, blocks: np.ndarray, p: KalmanParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`project` for covariances in block form: ``H P H^T`` is the diagonal of the
+    position variances."""
+    return mean[:, :4], _diagonal(blocks[:, 0]), measurement_noise(mean, p)
+
+
+def entropy_blocks(blocks: np.ndarray) -> np.ndarray:
+    """:func:`entropy` of covariances in block form: det P is the product of the 2x2 blocks'
+    determinants pp vv - pv^2."""
+    det = blocks[:, 0] * blocks[:, 2] - blocks[:, 1] ** 2
+    return 0.5 * (8 * np.log(2 * np.pi * np.e) + np.log(det).sum(axis=1))
+
+
 def entropy(cov: np.ndarray) -> np.ndarray:
     """Differential entropy in nats of each Gaussian: 1/2 log((2 pi e)^d det P)."""
     d = cov.shape[-1]
@@ -212,20 +253,28 @@ def entropy(cov: np.ndarray) -> np.ndarray:
     return 0.5 * (d * np.log(2 * np.pi * np.e) + logdet)
 
 
-def _blocks(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """(pp, pv, vv), each (n, 4), of a block-structured symmetric (n, 8, 8) ``cov`` (module
+def cov_to_blocks(cov: np.ndarray) -> np.ndarray | None:
+    """The (n, 3, 4) block form of block-structured symmetric (n, 8, 8) covariances (module
     docstring); None for any other covariance (the general path handles it)."""
     g = cov.reshape(len(cov), 64).take(_GATHER, axis=1)  # one gather: outside, pv, vp, pp, vv
     if g[:, :48].any() or (g[:, 48:52] != g[:, 52:56]).any():
         return None
-    return g[:, 56:60], g[:, 48:52], g[:, 60:64]
+    return g[:, [*range(56, 60), *range(48, 52), *range(60, 64)]].reshape(-1, 3, 4)
 
 
-def _from_blocks(pp: np.ndarray, pv: np.ndarray, vv: np.ndarray) -> np.ndarray:
-    """The (n, 8, 8) covariance of the blocks' entries (the inverse of :func:`_blocks`)."""
-    out = np.zeros((len(pp), 64))
+def blocks_to_cov(blocks: np.ndarray) -> np.ndarray:
+    """The (n, 8, 8) covariances of (n, 3, 4) blocks (the inverse of :func:`cov_to_blocks`)."""
+    out = np.zeros((len(blocks), 64))
+    pp, pv, vv = blocks[:, 0], blocks[:, 1], blocks[:, 2]
     out[:, _BLOCKS] = np.concatenate([pp, pv, pv, vv], axis=1)
     return out.reshape(-1, 8, 8)
+
+
+def initiate_blocks(measurement: np.ndarray, p: KalmanParams) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`initiate` with the (diagonal) covariances in block form."""
+    mean, cov = initiate(measurement, p)
+    diag = np.diagonal(cov, axis1=1, axis2=2)
+    return mean, np.stack([diag[:, :4], np.zeros_like(diag[:, :4]), diag[:, 4:]], axis=1)
 
 
 def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:

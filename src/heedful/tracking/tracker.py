@@ -47,15 +47,17 @@ class UpdateResult:
 
 
 class Tracker:
-    """Tracks as parallel arrays; prior (``prior_cov``) and posterior (``cov``) kept side by side."""
+    """Tracks as parallel arrays; prior and posterior covariances kept side by side, in the
+    filter's (n, 3, 4) block form (``prior_blocks``, ``blocks``; kalman.py), with the full
+    (n, 8, 8) matrices as ``prior_cov`` and ``cov`` (built on each access)."""
 
     def __init__(self, params: TrackerParams | None = None) -> None:
         self.params = params or TrackerParams()
         self._next_id = 1
         self.ids = np.zeros(0, dtype=np.int64)
         self.mean = np.zeros((0, 8))
-        self.cov = np.zeros((0, 8, 8))
-        self.prior_cov = np.zeros((0, 8, 8))
+        self.blocks = np.zeros((0, 3, 4))
+        self.prior_blocks = np.zeros((0, 3, 4))
         self.class_id = np.zeros(0, dtype=np.int64)
         self.class_name = np.zeros(0, dtype=object)
         self.score = np.zeros(0)
@@ -67,6 +69,16 @@ class Tracker:
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    @property
+    def cov(self) -> np.ndarray:
+        """(n, 8, 8) posterior covariances (a new array: write through ``blocks``)."""
+        return kalman.blocks_to_cov(self.blocks)
+
+    @property
+    def prior_cov(self) -> np.ndarray:
+        """(n, 8, 8) prior covariances of the last prediction (a new array)."""
+        return kalman.blocks_to_cov(self.prior_blocks)
 
     @property
     def xyxy(self) -> np.ndarray:
@@ -85,10 +97,10 @@ class Tracker:
         self.observed[:] = False
         if not len(self):
             return
-        self.mean, self.cov = kalman.predict(
-            self.mean, self.cov, dt, self.params.kalman, noise_scale, velocity_damping
+        self.mean, self.blocks = kalman.predict_blocks(
+            self.mean, self.blocks, dt, self.params.kalman, noise_scale, velocity_damping
         )
-        self.prior_cov = self.cov.copy()
+        self.prior_blocks = self.blocks.copy()
 
     def update(
         self, detections: Detections, t: float, image_size: tuple[int, int] | None = None
@@ -107,7 +119,9 @@ class Tracker:
             rows, cols = rows[keep], cols[keep]
             if len(rows):
                 z = xyxy_to_xywh_center(detections.xyxy[cols])
-                self.mean[rows], self.cov[rows] = kalman.update(self.mean[rows], self.cov[rows], z, p.kalman)
+                self.mean[rows], self.blocks[rows] = kalman.update_blocks(
+                    self.mean[rows], self.blocks[rows], z, p.kalman
+                )
                 self.score[rows] = detections.score[cols]
                 self.misses[rows] = 0
                 self.hits[rows] += 1
@@ -146,14 +160,14 @@ class Tracker:
         return (b[:, 2] <= 0) | (b[:, 3] <= 0) | (b[:, 0] >= w) | (b[:, 1] >= h)
 
     def _birth(self, det: Detections, t: float) -> list[int]:
-        mean, cov = kalman.initiate(xyxy_to_xywh_center(det.xyxy), self.params.kalman)
+        mean, blocks = kalman.initiate_blocks(xyxy_to_xywh_center(det.xyxy), self.params.kalman)
         ids = np.arange(self._next_id, self._next_id + len(det))
         self._next_id += len(det)
         k = len(det)
         self.ids = np.concatenate([self.ids, ids])
         self.mean = np.concatenate([self.mean, mean])
-        self.cov = np.concatenate([self.cov, cov])
-        self.prior_cov = np.concatenate([self.prior_cov, cov])
+        self.blocks = np.concatenate([self.blocks, blocks])
+        self.prior_blocks = np.concatenate([self.prior_blocks, blocks])
         self.class_id = np.concatenate([self.class_id, det.class_id])
         self.class_name = np.concatenate([self.class_name, det.class_name])
         self.score = np.concatenate([self.score, det.score])
@@ -165,7 +179,7 @@ class Tracker:
         return [int(i) for i in ids]
 
     _FIELDS = (
-        "ids", "mean", "cov", "prior_cov", "class_id", "class_name", "score", "misses", "hits",
+        "ids", "mean", "blocks", "prior_blocks", "class_id", "class_name", "score", "misses", "hits",
         "born_t", "last_update_t", "observed",
     )  # fmt: skip
 
