@@ -267,7 +267,8 @@ class Pipeline:
         row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
         rows = np.array([row_of[tid] for tid in targets], dtype=int)
         sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
-        box_var = tr.blocks[rows, 0, 0:2].mean(axis=1)  # positional variance of cx, cy
+        pos = tr.blocks[rows, 0]  # position variances
+        box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
         self.pose_pending.update(targets)
         ctx.targets = list(targets)
         ctx.charged_ms["pose"] = ctx.charged_ms.get("pose", 0.0) + self.pose.cost_ms * len(targets)

@@ -250,7 +250,8 @@ class HeedfulPolicy(Policy):
                     for row in rows.tolist()
                 ]
             )
-            box_var = tr.blocks[idx[rows], 0, 0:2].mean(axis=1)  # positional variance of cx, cy
+            pos = tr.blocks[idx[rows], 0]  # position variances
+            box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
             held_var[rows] = pose_rewards.held_variance(
                 table.sigma_last[s],
                 box_var - table.box_var_at_run[s],
