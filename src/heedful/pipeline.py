@@ -286,13 +286,14 @@ class Pipeline:
             sigmas = pose_rewards.keypoint_sigma(s, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
         else:
             sigmas = pose_rewards.keypoint_sigma(s, base)
-        for i, tid in enumerate(job.targets):
-            if tid not in live:
-                continue
-            conf = out.confidence[i]
-            self.memory.record(tid, out.xy[i], conf, job.boxes[i], job.t, sigmas[i], float(job.box_var[i]))
-            if job.t == ctx.t:
-                ctx.fresh[tid] = (out.xy[i], conf)
+        rows = [i for i, tid in enumerate(job.targets) if tid in live]
+        ids = [job.targets[i] for i in rows]
+        self.memory.record_many(
+            ids, out.xy[rows], out.confidence[rows], job.boxes[rows], job.t, sigmas[rows], job.box_var[rows]
+        )
+        if job.t == ctx.t:
+            for i, tid in zip(rows, ids):
+                ctx.fresh[tid] = (out.xy[i], out.confidence[i])
         hook = getattr(self.policy, "pose_completed", None)
         if hook is not None:
             hook(float(out.confidence.sum(axis=1).max(initial=0.0)))

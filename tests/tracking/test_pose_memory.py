@@ -145,12 +145,45 @@ def test_table_rows_hold_each_memo_through_growth_and_reuse() -> None:
     assert len(set(slots.tolist())) == len(ids) and mem.slots([2, 99]).tolist() == [-1, -1]
     for tid, slot in zip(ids, slots.tolist()):
         memo = mem.get(tid)
-        assert memo is not None
+        assert memo is not None and memo.runs == 1 and memo.t_prev is None
         np.testing.assert_array_equal(table.rel_xy[slot], memo.rel_xy)
-        np.testing.assert_array_equal(table.slope[slot], memo.slope)
-        assert table.t_last[slot] == memo.t_last and table.box_var_at_run[slot] == memo.box_var_at_run
-        assert table.confidence_sum[slot] == memo.confidence_sum and table.empty[slot] == memo.empty
-        assert table.success_rate[slot] == memo.success_rate
+        assert table.t_last[slot] == memo.t_last == mem.last_run_time(tid)
+        assert table.box_var_at_run[slot] == memo.box_var_at_run
+    memo = mem.get(31)
+    assert memo is not None and memo.box_var_at_run == 1.0 and memo.t_last == 5.0
+    np.testing.assert_allclose(memo.rel_xy, [[0, 0], [0.5, 0.5], [1, 1]])  # not a pruned track's
+    assert mem.last_run_time(2) is None
+
+
+def test_a_batched_run_equals_runs_recorded_one_by_one() -> None:
+    rng = np.random.default_rng(3)
+    one, many = PoseMemory(), PoseMemory()
+    for t in (0.0, 0.4, 1.0):
+        ids = [4, 9, 2]
+        xy, conf = rng.uniform(0, 90, (3, 3, 2)), rng.uniform(0, 1, (3, 3))
+        conf[1] = 0.0 if t == 0.4 else conf[1]  # a run that found nobody
+        boxes = np.array([BOX, BOX + 5, BOX * 2])
+        sigma, var = rng.uniform(1, 5, (3, 3)), rng.uniform(0, 9, 3)
+        for i, tid in enumerate(ids):
+            one.record(tid, xy[i], conf[i], boxes[i], t, sigma[i], float(var[i]))
+        many.record_many(ids, xy, conf, boxes, t, sigma, var)
+    for tid in (4, 9, 2):
+        a, b = one.get(tid), many.get(tid)
+        assert a is not None and b is not None
+        for name in ("rel_xy", "conf_last", "conf_prev", "sigma_last", "produced", "box_wh", "slope"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12)
+        assert (a.t_last, a.t_prev, a.runs, a.found, a.empty) == (
+            b.t_last,
+            b.t_prev,
+            b.runs,
+            b.found,
+            b.empty,
+        )
+        assert a.success_rate == b.success_rate and a.confidence_sum == pytest.approx(b.confidence_sum)
+    memo = one.get(9)
+    assert memo is not None and memo.runs == 3 and memo.found == 2 and memo.success_rate == 3 / 5
+    with pytest.raises(ValueError, match="recorded twice"):
+        many.record_many([4, 4], xy[:2], conf[:2], boxes[:2], 2.0, sigma[:2], var[:2])
 
 
 def test_a_second_keypoint_count_is_refused_by_name() -> None:

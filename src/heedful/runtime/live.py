@@ -337,9 +337,9 @@ class LiveRunner:
         pose_age: dict[int, float] = {}
         if pipe.pose is not None:
             for tid in pipe.tracker.ids[pipe.person_index()].tolist():
-                memo = pipe.memory.get(tid)
-                if memo is not None:
-                    seen = self._arrival_at.get(memo.t_last, arrival - (record.t - memo.t_last))
+                t_last = pipe.memory.last_run_time(tid)
+                if t_last is not None:
+                    seen = self._arrival_at.get(t_last, arrival - (record.t - t_last))
                     pose_age[tid] = (ready - seen) * 1000.0
         if frame.index % 256 == 0:
             self._prune()
@@ -358,6 +358,6 @@ class LiveRunner:
     def _prune(self) -> None:
         """Forget the arrival of frames no output in use comes from."""
         pipe = self.pipe
-        keep = {m.t_last for tid in pipe.tracker.ids.tolist() if (m := pipe.memory.get(tid)) is not None}
+        keep = {t for tid in pipe.tracker.ids.tolist() if (t := pipe.memory.last_run_time(tid)) is not None}
         keep |= set(list(self._arrival_at)[-8:])  # runs possibly in flight
         self._arrival_at = {t: a for t, a in self._arrival_at.items() if t in keep}

@@ -149,9 +149,9 @@ class StreamSimulator:
         pose_age = {}
         if pipe.pose is not None:
             for tid in pipe.tracker.ids[pipe.person_index()].tolist():
-                memo = pipe.memory.get(tid)
-                if memo is not None:
-                    pose_age[tid] = (now - memo.t_last) * 1000.0
+                t_last = pipe.memory.last_run_time(tid)
+                if t_last is not None:
+                    pose_age[tid] = (now - t_last) * 1000.0
         return SimFrame(
             frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
             pose_age,

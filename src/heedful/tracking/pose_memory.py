@@ -6,79 +6,66 @@ confidences are extrapolated from the last two runs (paper Eq. "s_hat"); such po
 ``estimated``. The memory also keeps what the pose rewards need: the times of the last two runs,
 the per-keypoint sigma of the last run and the box's positional variance at that time.
 
-Each track's run is a :class:`PoseMemo` (:meth:`PoseMemory.get`); the same numbers are also packed
-into a :class:`MemoTable`, one row (a *slot*) per track, so that the per-frame readers (the pose
-rewards, the carried poses) gather every person's fields with one array index per field instead
-of listing and stacking memos person by person.
+The memory is a :class:`MemoTable`, one row (a *slot*) per track: a pose run's results are
+written for all its people at once, and the per-frame readers (the pose rewards, the carried
+poses) gather every person's fields with one array index per field (:meth:`PoseMemory.slots`).
+:meth:`PoseMemory.get` returns one track's row as a :class:`PoseMemo`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
 from heedful.rewards.pose import confidence_slope, extrapolate_confidence, extrapolate_with_slope
 
 
-@dataclass
+@dataclass(frozen=True)
 class PoseMemo:
+    """One track's last pose run, as the memory holds it (a copy of its table row)."""
+
     rel_xy: np.ndarray  # (k, 2) keypoints in box-normalised coordinates of the run's box
     conf_last: np.ndarray  # (k,)
-    conf_prev: np.ndarray | None
+    conf_prev: np.ndarray | None  # (k,) of the run before, None after the first
     t_last: float
     t_prev: float | None
     sigma_last: np.ndarray  # (k,) pixel std of each keypoint at the last run
     box_var_at_run: float  # mean positional variance (px^2) of the track's box at the last run
     produced: np.ndarray  # (k,) bool: keypoints the backend produced at the last run
     box_wh: np.ndarray  # (2,) width, height (px) of the box the last run was on
-    runs: int = 1  # pose runs on this track so far
-    found: int = 1  # of which produced at least one keypoint
-
-    # A memo is replaced, never changed, on each run: what is derived from it is computed once.
-    @cached_property
-    def slope(self) -> np.ndarray:
-        """(k,) confidence change per second between the last two runs (:func:`confidence_slope`)."""
-        return confidence_slope(self.conf_last, self.conf_prev, self.t_last, self.t_prev)
-
-    @cached_property
-    def empty(self) -> bool:
-        """The last run found nobody in the crop."""
-        return not bool(self.produced.any())
-
-    @cached_property
-    def confidence_sum(self) -> float:
-        """Summed confidence of the last run: the keypoints it located (prices its next run)."""
-        return float(self.conf_last.sum())
-
-    @property
-    def success_rate(self) -> float:
-        """Laplace estimate of the chance that the next run finds the person: (found + 1) / (runs + 2)."""
-        return (self.found + 1.0) / (self.runs + 2.0)
+    runs: int  # pose runs on this track so far
+    found: int  # of which produced at least one keypoint
+    slope: np.ndarray  # (k,) confidence change per second between the last two runs
+    empty: bool  # the last run found nobody in the crop
+    confidence_sum: float  # summed confidence of the last run: the keypoints it located
+    success_rate: float  # Laplace estimate (found + 1) / (runs + 2) that the next run finds the person
 
 
 class MemoTable:
-    """The memos' per-frame fields as arrays, one row per slot (rows of freed slots are stale and
-    never read). Index every field with :meth:`PoseMemory.slots`."""
+    """The memos as arrays, one row per slot (rows of freed slots are stale and never read)."""
 
     def __init__(self, capacity: int, k: int) -> None:
         self.k = k
         self.rel_xy = np.zeros((capacity, k, 2))
         self.conf_last = np.zeros((capacity, k))
+        self.conf_prev = np.zeros((capacity, k))
+        self.t_last = np.zeros(capacity)
+        self.t_prev = np.full(capacity, np.nan)  # NaN: no previous run
         self.slope = np.zeros((capacity, k))
         self.produced = np.zeros((capacity, k), dtype=bool)
         self.sigma_last = np.ones((capacity, k))
-        self.t_last = np.zeros(capacity)
         self.box_var_at_run = np.zeros(capacity)
         self.box_wh = np.ones((capacity, 2))
+        self.runs = np.zeros(capacity, dtype=np.int64)
+        self.found = np.zeros(capacity, dtype=np.int64)
         self.confidence_sum = np.zeros(capacity)
         self.success_rate = np.ones(capacity)
         self.empty = np.ones(capacity, dtype=bool)
 
     _FIELDS = (
-        "rel_xy", "conf_last", "slope", "produced", "sigma_last", "t_last", "box_var_at_run", "box_wh",
-        "confidence_sum", "success_rate", "empty",
+        "rel_xy", "conf_last", "conf_prev", "t_last", "t_prev", "slope", "produced", "sigma_last",
+        "box_var_at_run", "box_wh", "runs", "found", "confidence_sum", "success_rate", "empty",
     )  # fmt: skip
 
     def __len__(self) -> int:
@@ -91,40 +78,52 @@ class MemoTable:
             getattr(bigger, name)[: len(self)] = getattr(self, name)
         return bigger
 
-    def write(self, slot: int, memo: PoseMemo) -> None:
-        self.rel_xy[slot] = memo.rel_xy
-        self.conf_last[slot] = memo.conf_last
-        self.slope[slot] = memo.slope
-        self.produced[slot] = memo.produced
-        self.sigma_last[slot] = memo.sigma_last
-        self.t_last[slot] = memo.t_last
-        self.box_var_at_run[slot] = memo.box_var_at_run
-        self.box_wh[slot] = memo.box_wh
-        self.confidence_sum[slot] = memo.confidence_sum
-        self.success_rate[slot] = memo.success_rate
-        self.empty[slot] = memo.empty
+    def memo(self, slot: int) -> PoseMemo:
+        has_prev = bool(np.isfinite(self.t_prev[slot]))
+        return PoseMemo(
+            rel_xy=self.rel_xy[slot].copy(),
+            conf_last=self.conf_last[slot].copy(),
+            conf_prev=self.conf_prev[slot].copy() if has_prev else None,
+            t_last=float(self.t_last[slot]),
+            t_prev=float(self.t_prev[slot]) if has_prev else None,
+            sigma_last=self.sigma_last[slot].copy(),
+            box_var_at_run=float(self.box_var_at_run[slot]),
+            produced=self.produced[slot].copy(),
+            box_wh=self.box_wh[slot].copy(),
+            runs=int(self.runs[slot]),
+            found=int(self.found[slot]),
+            slope=self.slope[slot].copy(),
+            empty=bool(self.empty[slot]),
+            confidence_sum=float(self.confidence_sum[slot]),
+            success_rate=float(self.success_rate[slot]),
+        )
 
 
 class PoseMemory:
     """Per-track pose memos; bounded by the live tracks (call :meth:`prune`)."""
 
     def __init__(self) -> None:
-        self._memos: dict[int, PoseMemo] = {}
         self._slot: dict[int, int] = {}
         self._free: list[int] = []
         self.table: MemoTable | None = None  # created by the first run (its keypoint count)
-        self._version = 0  # counts records: the cached confidences below are of one version
+        self._version = 0  # counts runs recorded: the cached confidences below are of one version
         self._conf_key: tuple[float, float, float | None, int] | None = None
         self._conf_all = np.zeros((0, 0))
 
     def __contains__(self, track_id: int) -> bool:
-        return track_id in self._memos
+        return track_id in self._slot
 
     def __len__(self) -> int:
-        return len(self._memos)
+        return len(self._slot)
 
     def get(self, track_id: int) -> PoseMemo | None:
-        return self._memos.get(track_id)
+        slot = self._slot.get(track_id)
+        return None if slot is None or self.table is None else self.table.memo(slot)
+
+    def last_run_time(self, track_id: int) -> float | None:
+        """Time of the track's last pose run (None: never posed)."""
+        slot = self._slot.get(track_id)
+        return None if slot is None or self.table is None else float(self.table.t_last[slot])
 
     def slots(self, track_ids: list[int]) -> np.ndarray:
         """(n,) table row of each track's memo, -1 where the track has none."""
@@ -135,29 +134,52 @@ class PoseMemory:
         self, track_id: int, xy: np.ndarray, conf: np.ndarray, box: np.ndarray, t: float, sigma: np.ndarray,
         box_var: float,
     ) -> None:  # fmt: skip
-        x1, y1, x2, y2 = np.asarray(box, float)
-        size = np.array([max(x2 - x1, 1e-6), max(y2 - y1, 1e-6)])
-        rel = (np.asarray(xy, float) - [x1, y1]) / size
-        old = self._memos.get(track_id)
-        conf = np.asarray(conf, float)
-        memo = PoseMemo(
-            rel_xy=rel,
-            conf_last=conf.copy(),
-            conf_prev=None if old is None else old.conf_last,
-            t_last=float(t),
-            t_prev=None if old is None else old.t_last,
-            sigma_last=np.asarray(sigma, float).copy(),
-            box_var_at_run=float(box_var),
-            produced=conf > 0,
-            box_wh=size,
-            runs=1 if old is None else old.runs + 1,
-            found=int(np.any(conf > 0)) + (0 if old is None else old.found),
-        )
-        self._memos[track_id] = memo
-        self._table_for(len(conf))
-        slot = self._slot_of(track_id)  # may grow the table: write to the table after
-        assert self.table is not None
-        self.table.write(slot, memo)
+        """One person's pose run at time ``t`` on ``box`` (xyxy): (k, 2) keypoints, (k,)
+        confidences and sigmas, the box's positional variance then."""
+        self.record_many(
+            [track_id], np.asarray(xy, float)[None], np.asarray(conf, float)[None], np.asarray(box, float)[None],
+            t, np.asarray(sigma, float)[None], np.array([box_var], float),
+        )  # fmt: skip
+
+    def record_many(
+        self, track_ids: list[int], xy: np.ndarray, conf: np.ndarray, boxes: np.ndarray, t: float,
+        sigma: np.ndarray, box_var: np.ndarray,
+    ) -> None:  # fmt: skip
+        """A pose run at time ``t`` on the (distinct) ``track_ids``: (m, k, 2) keypoints, (m, k)
+        confidences and sigmas, (m, 4) xyxy boxes and (m,) positional variances."""
+        if not track_ids:
+            return
+        conf = np.asarray(conf, dtype=np.float64)
+        if len(set(track_ids)) != len(track_ids):
+            raise ValueError(f"one pose run recorded twice for a track: {track_ids}")
+        self._table_for(conf.shape[1])
+        had = np.array([tid in self._slot for tid in track_ids], dtype=bool)
+        slots = np.array([self._slot_of(tid) for tid in track_ids], dtype=np.int64)
+        table = self.table  # after the slots: _slot_of may have grown it
+        assert table is not None
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        size = np.maximum(boxes[:, 2:] - boxes[:, :2], 1e-6)
+        t_prev = np.where(had, table.t_last[slots], np.nan)
+        conf_prev = table.conf_last[slots]
+        table.conf_prev[slots] = conf_prev
+        table.t_prev[slots] = t_prev
+        table.slope[slots] = confidence_slope(conf, conf_prev, np.full(len(slots), float(t)), t_prev)
+        table.rel_xy[slots] = (np.asarray(xy, dtype=np.float64) - boxes[:, None, :2]) / size[:, None, :]
+        table.conf_last[slots] = conf
+        table.t_last[slots] = t
+        produced = conf > 0
+        table.produced[slots] = produced
+        table.sigma_last[slots] = sigma
+        table.box_var_at_run[slots] = box_var
+        table.box_wh[slots] = size
+        found_now = produced.any(axis=1)
+        runs = np.where(had, table.runs[slots] + 1, 1)
+        found = np.where(had, table.found[slots], 0) + found_now
+        table.runs[slots] = runs
+        table.found[slots] = found
+        table.success_rate[slots] = (found + 1.0) / (runs + 2.0)
+        table.empty[slots] = ~found_now
+        table.confidence_sum[slots] = conf.sum(axis=1)
         self._version += 1
 
     def _table_for(self, k: int) -> MemoTable:
@@ -186,8 +208,11 @@ class PoseMemory:
     def estimate(
         self, track_id: int, box: np.ndarray, t: float, eps: float, horizon_s: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Keypoints carried with ``box`` (xyxy) and confidences extrapolated to time ``t``."""
-        memo = self._memos[track_id]
+        """Keypoints carried with ``box`` (xyxy) and confidences extrapolated to time ``t``, from
+        the memo by the paper's formula (:func:`extrapolate_confidence`); :meth:`carry` batches it."""
+        memo = self.get(track_id)
+        if memo is None:
+            raise KeyError(f"no pose memo for track {track_id}")
         x1, y1, x2, y2 = np.asarray(box, float)
         xy = memo.rel_xy * [x2 - x1, y2 - y1] + [x1, y1]
         conf = extrapolate_confidence(
@@ -244,9 +269,8 @@ class PoseMemory:
         return self.slots(track_ids)
 
     def prune(self, live_ids: np.ndarray) -> None:
-        if len(self._memos) <= len(live_ids) and not self._memos.keys() - set(live_ids.tolist()):
+        if len(self._slot) <= len(live_ids) and not self._slot.keys() - set(live_ids.tolist()):
             return
         live = set(int(i) for i in live_ids)
-        for tid in [k for k in self._memos if k not in live]:
-            del self._memos[tid]
+        for tid in [k for k in self._slot if k not in live]:
             self._free.append(self._slot.pop(tid))
