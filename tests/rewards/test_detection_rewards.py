@@ -227,3 +227,13 @@ def test_logdet_of_diagonal_batches_equals_slogdet() -> None:
     full = a @ np.transpose(a, (0, 2, 1)) + np.eye(4)  # not diagonal: the general path
     np.testing.assert_allclose(_logdet(full), np.linalg.slogdet(full)[1], rtol=1e-12)
     np.testing.assert_allclose(_logdet(full[0]), np.linalg.slogdet(full[0])[1], rtol=1e-12)
+
+
+def test_gains_of_diagonals_equal_the_gains_of_the_matrices() -> None:
+    rng = np.random.default_rng(6)
+    hph_d, r_d, rel = rng.uniform(0.1, 50, (5, 4)), rng.uniform(0.5, 9, (5, 4)), rng.uniform(0, 1, 5)
+    hph, r = hph_d[:, :, None] * np.eye(4), r_d[:, :, None] * np.eye(4)
+    np.testing.assert_allclose(
+        d.gain_mutual_information(hph_d, r_d, rel), d.gain_mutual_information(hph, r, rel)
+    )
+    np.testing.assert_allclose(d.gain_paper(hph_d, r_d, rel), d.gain_paper(hph, r, rel))

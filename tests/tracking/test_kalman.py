@@ -399,7 +399,7 @@ def test_block_form_round_trips_and_gives_the_entropy() -> None:
     cov = kalman.blocks_to_cov(blocks)
     np.testing.assert_array_equal(kalman.cov_to_blocks(cov), blocks)
     np.testing.assert_allclose(kalman.entropy_blocks(blocks), kalman.entropy(cov), rtol=1e-12)
-    _, hph, r = kalman.project_blocks(mean, blocks, P)
+    _, hph, r = kalman.project_blocks(mean, blocks, P)  # diagonals
     _, hph_full, r_full = kalman.project(mean, cov, P)
-    np.testing.assert_array_equal(hph, hph_full)
-    np.testing.assert_array_equal(r, r_full)
+    np.testing.assert_array_equal(hph[:, :, None] * np.eye(4), hph_full)
+    np.testing.assert_allclose(r[:, :, None] * np.eye(4), r_full, rtol=1e-15)

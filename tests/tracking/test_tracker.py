@@ -223,3 +223,21 @@ def test_noise_scale_per_track() -> None:
 def test_params_validation(kwargs: dict, field: str) -> None:
     with pytest.raises(ValueError, match=f"TrackerParams.{field}"):
         TrackerParams(**kwargs)
+
+
+def test_assignment_without_the_solver_matches_it_where_objects_are_apart() -> None:
+    """Whenever no row or column overlaps twice, the pairs kept (IoU above any threshold > 0)
+    are the solver's; elsewhere the solver runs."""
+    from scipy.optimize import linear_sum_assignment
+
+    from heedful.tracking.tracker import _assign
+
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        n, m = (int(v) for v in rng.integers(1, 8, 2))
+        iou = np.where(rng.random((n, m)) < 0.25, rng.uniform(0.01, 1, (n, m)), 0.0)
+        rows, cols = _assign(iou)
+        r, c = linear_sum_assignment(1.0 - iou)
+        got = {(i, j) for i, j in zip(rows.tolist(), cols.tolist()) if iou[i, j] > 0}
+        want = {(i, j) for i, j in zip(r.tolist(), c.tolist()) if iou[i, j] > 0}
+        assert got == want

@@ -3,6 +3,7 @@
 All functions are pure; they take the Kalman prior projected into measurement space
 (``hph`` = H P_prior H^T, (n, 4, 4)), the detector's measurement noise ``r`` (n, 4, 4) and each
 track's relevance, and return one gain per track so that per-target selection can use them.
+Diagonal ``hph`` and ``r`` (the filter's, kalman.py) may be given as their (n, 4) diagonals.
 
 - ``gain_paper``: the paper's G2 (IV-A): 1/2 r log(det(H P H^T) / det(R)); it can be negative
   right after an update, when the prior is tighter than one measurement.
@@ -32,18 +33,26 @@ def _logdet(m: np.ndarray) -> np.ndarray:
     return np.linalg.slogdet(m)[1]
 
 
+def _batch_logdet(m: np.ndarray) -> np.ndarray:
+    """log det of (n, 4, 4) matrices, or of diagonal ones given as their (n, 4) diagonals."""
+    return np.log(m).sum(axis=1) if m.ndim == 2 else _logdet(m)
+
+
 def gain_paper(hph: np.ndarray, r: np.ndarray, relevance: np.ndarray) -> np.ndarray:
     """Per-track terms of G2^yolo = sum_p 1/2 r_p log(det(H P_p H^T) / det(R)) (paper IV-A)."""
     if not len(hph):
         return np.zeros(0)
-    return 0.5 * np.asarray(relevance, float) * (_logdet(hph) - _logdet(r))
+    return 0.5 * np.asarray(relevance, float) * (_batch_logdet(hph) - _batch_logdet(r))
 
 
 def gain_mutual_information(hph: np.ndarray, r: np.ndarray, relevance: np.ndarray) -> np.ndarray:
     """Per-track r_p [1/2 log det(H P H^T + R) - 1/2 log det(R)] >= 0."""
     if not len(hph):
         return np.zeros(0)
-    gain = 0.5 * (_logdet(hph + r) - _logdet(r))
+    if hph.ndim == 2:  # diagonals: det(I + R^-1 H P H^T) is the product of 1 + hph / r
+        gain = 0.5 * np.log1p(hph / r).sum(axis=1)
+    else:
+        gain = 0.5 * (_logdet(hph + r) - _logdet(r))
     return np.asarray(relevance, float) * np.maximum(gain, 0.0)
 
 

@@ -217,7 +217,7 @@ def update_blocks(
     """:func:`update` on covariances in block form (module docstring)."""
     z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
     pp, pv, vv = blocks[:, 0], blocks[:, 1], blocks[:, 2]
-    r = _squared_sizes(mean, p) * p.std_weight_position**2  # R's diagonal
+    r = _squared_sizes(mean, p) * p.std_weight_position**2  # R's diagonal (as project_blocks)
     s_inv = 1.0 / (pp + r)  # S^-1: S = H P H^T + R is diagonal
     kp, kv = pp * s_inv, pv * s_inv  # the gain's two rows per block: P H^T S^-1
     innovation = z - mean[:, :4]
@@ -234,9 +234,9 @@ def update_blocks(
 def project_blocks(
     mean: np.ndarray, blocks: np.ndarray, p: KalmanParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`project` for covariances in block form: ``H P H^T`` is the diagonal of the
-    position variances."""
-    return mean[:, :4], _diagonal(blocks[:, 0]), measurement_noise(mean, p)
+    """:func:`project` for covariances in block form, with ``H P H^T`` (the position variances)
+    and ``R`` given as their (n, 4) diagonals: both are diagonal."""
+    return mean[:, :4], blocks[:, 0], _squared_sizes(mean, p) * p.std_weight_position**2
 
 
 def entropy_blocks(blocks: np.ndarray) -> np.ndarray:

@@ -114,7 +114,7 @@ class Tracker:
             iou = np.where(same, iou, 0.0)
         matched: list[tuple[int, int]] = []
         if n and m:
-            rows, cols = linear_sum_assignment(1.0 - iou)
+            rows, cols = _assign(iou)
             keep = iou[rows, cols] >= p.match_iou
             rows, cols = rows[keep], cols[keep]
             if len(rows):
@@ -197,3 +197,15 @@ class Tracker:
             return
         for name in self._FIELDS:
             setattr(self, name, getattr(self, name)[mask])
+
+
+def _assign(iou: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the assignment maximising the summed IoU (``linear_sum_assignment``
+    of 1 - IoU). When no track overlaps two detections and no detection two tracks (objects apart,
+    the usual case), every overlapping pair is in the optimum and the rest pair at IoU 0, below
+    any match threshold: the overlapping pairs are returned without the solver."""
+    overlap = iou > 0
+    if (overlap.sum(axis=0) <= 1).all() and (overlap.sum(axis=1) <= 1).all():
+        rows, cols = np.nonzero(overlap)
+        return rows, cols
+    return linear_sum_assignment(1.0 - iou)
