@@ -158,3 +158,20 @@ def test_chi_square_in_unit_interval(seed: int, bins: int) -> None:
     q /= q.sum(axis=1, keepdims=True)
     d = chi_square(p, q)
     assert 0.0 <= d <= 1.0 + 1e-12
+
+
+@pytest.mark.parametrize("count", [1, 3, 12])
+def test_box_change_ratios_count_each_box_few_or_many(count: int) -> None:
+    """Slices (few boxes) and the integral image (many) give the same, brute-force ratios, and an
+    empty or inverted box has ratio 0."""
+    rng = np.random.default_rng(count)
+    delta = rng.uniform(0, 60, (40, 50))
+    corners = np.sort(rng.uniform(-5, 55, (count, 2, 2)), axis=1)
+    boxes = corners.transpose(0, 2, 1).reshape(count, 4)[:, [0, 2, 1, 3]]
+    boxes[0] = [30.0, 30.0, 10.0, 10.0]  # inverted
+    got = box_change_ratios(delta, boxes, 25.0)
+    for (x1, y1, x2, y2), cr in zip(boxes, got):
+        r1, r2 = int(min(40, max(0, np.floor(y1)))), int(min(40, max(0, np.ceil(y2))))
+        c1, c2 = int(min(50, max(0, np.floor(x1)))), int(min(50, max(0, np.ceil(x2))))
+        patch = delta[r1:r2, c1:c2] > 25.0
+        assert cr == pytest.approx(patch.mean() if patch.size else 0.0, abs=1e-12)

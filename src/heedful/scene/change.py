@@ -66,15 +66,23 @@ def box_corners(boxes: np.ndarray, h: int, w: int) -> np.ndarray:
     return np.minimum(np.maximum(corners, 0), [w, h, w, h]).astype(int).T
 
 
+SLICE_COUNT_MAX_BOXES = 6  # up to this many boxes, counting each slice beats an integral image
+
+
 def corner_change_ratios(above: np.ndarray, corners: np.ndarray) -> np.ndarray:
     """CR of each box given by :func:`box_corners` in the bool map ``above``: the changed share
-    of its pixels, counted on its slice (a few boxes a frame: cheaper than an integral image)."""
-    x1, y1, x2, y2 = corners.tolist()
-    cr = np.zeros(len(x1))
-    for i, (r1, r2, c1, c2) in enumerate(zip(y1, y2, x1, x2)):
-        if r2 > r1 and c2 > c1:
-            cr[i] = np.count_nonzero(above[r1:r2, c1:c2]) / ((r2 - r1) * (c2 - c1))
-    return cr
+    of its pixels, 0 for an empty box. A few boxes are counted on their slices; more, in O(1)
+    each from an integral image (the same counts)."""
+    x1, y1, x2, y2 = corners
+    area = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)  # an inverted box is empty
+    if len(area) > SLICE_COUNT_MAX_BOXES:
+        integral = cv2.integral(above.view(np.uint8))
+        count = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
+    else:
+        count = np.array(
+            [np.count_nonzero(above[r1:r2, c1:c2]) for r1, r2, c1, c2 in zip(*corners[[1, 3, 0, 2]].tolist())]
+        )
+    return np.where(area > 0, count / np.maximum(area, 1), 0.0)
 
 
 def histograms(image: np.ndarray, bins: int = 32, mask: np.ndarray | None = None) -> np.ndarray:
