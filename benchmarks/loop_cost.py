@@ -9,7 +9,8 @@ moving actors (half of them people) and the truth modules (:class:`TruthDetector
 analysis, tracker predict and update, relevance, rewards, selector, pose carrying, budgets).
 ``step_ms`` is the same measured from outside ``step`` (it also holds building the record's
 track list). Frames are rendered before they are timed. The loop is single-threaded Python and
-numpy; OpenCV's own threads are left at their default.
+numpy; OpenCV's own threads are left at their default. Every case runs twice: with the modules
+on the guard's thread (the default) and in the loop's own thread (``guard.timeout_s: null``).
 
 Writes ``<out>/loop_cost.json`` (per case: mean, p50, p99 ms per frame, plus machine info) and
 ``<out>/loop_cost.md`` (a table). Target: mean < 2 ms, p99 < 5 ms per frame.
@@ -29,6 +30,7 @@ import cv2
 import numpy as np
 
 from heedful.config import Config
+from heedful.modules.guard import GuardParams
 from heedful.pipeline import Pipeline
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 from heedful.types import Frame
@@ -37,6 +39,13 @@ TARGET_MEAN_MS = 2.0
 TARGET_P99_MS = 5.0
 TRACK_COUNTS = (1, 5, 20)
 VARIANTS = ("heedful", "paper")
+# where the modules run: on the guard's thread, with a deadline (the default), or in the loop's
+# own thread (``guard.timeout_s: null``: no hang protection, no thread handoff)
+MODULE_THREADS = ("guard", "loop")
+
+
+def config(variant: str, modules: str) -> Config:
+    return Config(variant=variant, guard=GuardParams() if modules == "guard" else GuardParams(timeout_s=None))
 
 
 def scene_with(n: int, seed: int = 0) -> SyntheticScene:
@@ -67,13 +76,13 @@ def scene_with(n: int, seed: int = 0) -> SyntheticScene:
     return SyntheticScene(640, 480, 30.0, actors)
 
 
-def cpu_pass(n: int, variant: str, frames: int, warmup: int) -> np.ndarray:
+def cpu_pass(n: int, variant: str, modules: str, frames: int, warmup: int) -> np.ndarray:
     """``scheduler_ms`` again with the pipeline clocked by this thread's CPU time
     (:func:`time.thread_time`): the work the loop does, insensitive to other processes taking the
     CPU (OpenCV's worker threads are not counted)."""
     scene = scene_with(n)
     pipeline = Pipeline(
-        TruthDetector(scene), TruthPose(scene), Config(variant=variant), clock=time.thread_time
+        TruthDetector(scene), TruthPose(scene), config(variant, modules), clock=time.thread_time
     )
     out = []
     for i in range(warmup + frames):
@@ -83,9 +92,9 @@ def cpu_pass(n: int, variant: str, frames: int, warmup: int) -> np.ndarray:
     return np.array(out)
 
 
-def run_case(n: int, variant: str, frames: int, warmup: int) -> dict:
+def run_case(n: int, variant: str, modules: str, frames: int, warmup: int) -> dict:
     scene = scene_with(n)
-    pipeline = Pipeline(TruthDetector(scene), TruthPose(scene), Config(variant=variant))
+    pipeline = Pipeline(TruthDetector(scene), TruthPose(scene), config(variant, modules))
     total = warmup + frames
     images = [scene.render(i / scene.fps) for i in range(total)]
     sched, step, tracks, det_runs, pose_crops = [], [], [], 0, 0
@@ -102,10 +111,11 @@ def run_case(n: int, variant: str, frames: int, warmup: int) -> dict:
         det_runs += "detector" in record.ran
         pose_crops += len(record.pose_targets)
     s, o = np.array(sched), np.array(step)
-    c = cpu_pass(n, variant, frames, warmup)
+    c = cpu_pass(n, variant, modules, frames, warmup)
     return {
         "tracks": n,
         "variant": variant,
+        "modules": modules,
         "frames": frames,
         "mean_tracks": float(np.mean(tracks)),
         "detector_runs": det_runs,
@@ -188,14 +198,14 @@ def markdown(report: dict) -> str:
         f"frames, best of {report['repeats']} runs per case; half the actors are people, all drift slowly.",
         f"Target: mean < {TARGET_MEAN_MS:g} ms, p99 < {TARGET_P99_MS:g} ms.",
         "",
-        "| variant | tracks | mean ms | p50 ms | p99 ms | CPU mean ms | CPU p99 ms | step mean ms | detector runs | pose crops | target met |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| variant | modules on | tracks | mean ms | p50 ms | p99 ms | CPU mean ms | CPU p99 ms | step mean ms | detector runs | pose crops | target met |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for c in report["cases"]:
         s, o, u = c["scheduler_ms"], c["step_ms"], c["scheduler_cpu_ms"]
         ok = s["mean"] < TARGET_MEAN_MS and s["p99"] < TARGET_P99_MS
         lines.append(
-            f"| {c['variant']} | {c['tracks']} | {s['mean']:.3f} | {s['p50']:.3f} | {s['p99']:.3f} | "
+            f"| {c['variant']} | {c['modules']} thread | {c['tracks']} | {s['mean']:.3f} | {s['p50']:.3f} | {s['p99']:.3f} | "
             f"{u['mean']:.3f} | {u['p99']:.3f} | {o['mean']:.3f} | {c['detector_runs']} | {c['pose_crops']} | "
             f"{'yes' if ok else 'no'} |"
         )
@@ -206,6 +216,15 @@ def markdown(report: dict) -> str:
         "pipeline clocked by the main thread's CPU time (`time.thread_time`), which other processes on",
         "the machine do not inflate. `step`: wall clock around `Pipeline.step` from outside, less module",
         "time (it also holds building the record's track list).",
+        "",
+        "modules on: `guard` thread is the default (each module call runs on the guard's thread, with a",
+        "deadline: docs/reliability.md); `loop` thread is `guard.timeout_s: null` (called in the loop's",
+        "thread, no hang protection). The loop does the same work in both; the difference is what a wait",
+        "costs: while a module runs on another thread the loop's thread sleeps, and on this shared",
+        "virtual machine a sleeping CPU loses its caches (and may be lent to another tenant), so the",
+        "loop's own work after each call runs slower. The truth modules here take a fraction of a",
+        "millisecond, which makes that cost stand out; behind a real model the loop's caches are",
+        "overwritten by the inference on either thread.",
         "",
         f"Reference kernel (`reference_ms`: the loop's kind of work without heedful; lower is a faster "
         f"machine state) {report['reference_ms'][0]:.3f} ms before the cases and {report['reference_ms'][1]:.3f} ms after.",
@@ -234,25 +253,31 @@ def main(argv: list[str] | None = None) -> int:
         "cases": [],
     }
     for variant in VARIANTS:
-        for n in TRACK_COUNTS:
-            case = best_of([run_case(n, variant, args.frames, args.warmup) for _ in range(args.repeats)])
-            report["cases"].append(case)
-            s = case["scheduler_ms"]
-            print(
-                f"{variant:8s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}  p99 {s['p99']:.3f}"
-                f"  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']}, pose crops {case['pose_crops']})"
-            )
+        for modules in MODULE_THREADS:
+            for n in TRACK_COUNTS:
+                runs = [run_case(n, variant, modules, args.frames, args.warmup) for _ in range(args.repeats)]
+                case = best_of(runs)
+                report["cases"].append(case)
+                s = case["scheduler_ms"]
+                print(
+                    f"{variant:8s} {modules:5s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}"
+                    f"  p99 {s['p99']:.3f}  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']},"
+                    f" pose crops {case['pose_crops']})"
+                )
     report["reference_ms"].append(reference_ms())
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "loop_cost.json").write_text(json.dumps(report, indent=2) + "\n")
     (args.out / "loop_cost.md").write_text(markdown(report))
-    met = all(
-        c["scheduler_ms"]["mean"] < TARGET_MEAN_MS and c["scheduler_ms"]["p99"] < TARGET_P99_MS
-        for c in report["cases"]
-    )
-    print(
-        f"target {'met' if met else 'missed'}; wrote {args.out / 'loop_cost.json'} and {args.out / 'loop_cost.md'}"
-    )
+    met = {
+        modules: all(
+            c["scheduler_ms"]["mean"] < TARGET_MEAN_MS and c["scheduler_ms"]["p99"] < TARGET_P99_MS
+            for c in report["cases"]
+            if c["modules"] == modules
+        )
+        for modules in MODULE_THREADS
+    }
+    verdict = ", ".join(f"modules on the {m} thread: {'met' if ok else 'missed'}" for m, ok in met.items())
+    print(f"target {verdict}; wrote {args.out / 'loop_cost.json'} and {args.out / 'loop_cost.md'}")
     return 0
 
 
