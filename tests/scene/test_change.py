@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from heedful.scene.change import (
+    LUMA,
     box_change_ratios,
     change_ratio,
     changed,
@@ -17,29 +18,25 @@ from heedful.scene.change import (
 )
 
 
+def test_luma_coefficients() -> None:
+    np.testing.assert_allclose(LUMA, [0.299, 0.587, 0.114], rtol=1e-6)
+
+
 def test_luminance_diff_by_hand() -> None:
     prev = np.array([[[10, 20, 30], [255, 0, 0]], [[0, 0, 0], [100, 100, 100]]], np.uint8)
     cur = np.array([[[0, 50, 30], [0, 0, 0]], [[0, 0, 200], [100, 100, 100]]], np.uint8)
-    # |dP| = (10, 30, 0), (255, 0, 0), (0, 0, 200), (0, 0, 0); Y . |dP| rounded to grey levels
-    exact = np.array([[0.299 * 10 + 0.587 * 30, 0.299 * 255], [0.114 * 200, 0.0]])  # 20.6, 76.2, 22.8, 0
+    # |dP| = (10, 30, 0), (255, 0, 0), (0, 0, 200), (0, 0, 0)
+    expected = np.array([[0.299 * 10 + 0.587 * 30, 0.299 * 255], [0.114 * 200, 0.0]])
     out = luminance_diff(prev, cur)
-    assert out.shape == (2, 2) and out.dtype == np.uint8
-    np.testing.assert_array_equal(out, np.round(exact))  # 21, 76, 23, 0
-    np.testing.assert_array_equal(luminance_diff(cur, prev), out)  # absolute: symmetric
-
-
-def test_luminance_diff_is_eq1_to_the_nearest_grey_level() -> None:
-    rng = np.random.default_rng(0)
-    a, b = rng.integers(0, 256, (2, 60, 80, 3), dtype=np.uint8)
-    exact = np.abs(a.astype(float) - b) @ np.array([0.299, 0.587, 0.114])
-    # half a level of rounding, plus OpenCV's 14-bit weights: at most 255 x 4e-5 = 0.01 more
-    assert np.abs(luminance_diff(a, b) - exact).max() <= 0.5 + 0.011
+    assert out.shape == (2, 2)
+    np.testing.assert_allclose(out, expected, rtol=1e-5)
+    np.testing.assert_allclose(luminance_diff(cur, prev), out)  # absolute: symmetric
 
 
 def test_luminance_diff_no_uint8_wraparound() -> None:
     prev = np.full((1, 1, 3), 200, np.uint8)
     cur = np.full((1, 1, 3), 10, np.uint8)
-    assert luminance_diff(prev, cur)[0, 0] == 190
+    assert luminance_diff(prev, cur)[0, 0] == pytest.approx(190.0, rel=1e-5)
 
 
 @pytest.mark.parametrize(

@@ -15,17 +15,19 @@ import numpy as np
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
 
-def luminance_diff(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 grey difference of the absolute RGB difference of two uint8 frames (Eq. 1).
+_LUMA_ROW = LUMA.reshape(1, 3)
 
-    Computed as OpenCV computes grey from RGB (``cvtColor`` of ``absdiff``): the weights Y to four
-    decimals in 14-bit fixed point, the result rounded to the nearest of the 256 grey levels that
-    the frames themselves have. A float result would be finer than the data only in the
-    threshold's last half level, at three times the cost (docs/scene-analysis.md)."""
+
+def luminance_diff(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    """(H, W) float32 grey difference of the absolute RGB difference of two uint8 frames (Eq. 1).
+
+    In floating point, not OpenCV's 8-bit grey conversion: rounding Delta L to grey levels moves
+    the threshold test by half a level, which was measured to cost heedful a detector activation
+    on a shared clip (docs/scene-analysis.md)."""
     if prev.shape != cur.shape:
         raise ValueError(f"frames to difference differ in shape: {prev.shape} vs {cur.shape}")
     diff = cv2.absdiff(np.ascontiguousarray(cur), np.ascontiguousarray(prev))
-    return cv2.cvtColor(diff, cv2.COLOR_RGB2GRAY)
+    return cv2.transform(diff.astype(np.float32), _LUMA_ROW).reshape(diff.shape[:2])
 
 
 def changed(delta_l: np.ndarray, zeta: float) -> np.ndarray:
