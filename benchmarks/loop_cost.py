@@ -92,6 +92,50 @@ def cpu_pass(n: int, variant: str, modules: str, frames: int, warmup: int) -> np
     return np.array(out)
 
 
+PHASES = {  # what the loop's time goes to: (owner attribute of the pipeline, method) -> label
+    ("scene", "analyze"): "scene analysis",
+    ("tracker", "predict"): "tracker predict",
+    ("policy", "detector"): "detector decision",
+    ("", "apply_detections"): "tracker update",
+    ("policy", "pose"): "pose decision",
+    ("", "apply_poses"): "pose memory",
+    ("", "_carried_poses"): "carried poses",
+}
+
+
+def phase_pass(n: int, variant: str, modules: str, frames: int, warmup: int) -> dict[str, float]:
+    """Mean ms per frame inside each of :data:`PHASES` (timed by wrapping the pipeline's methods,
+    in a pass of its own so that the wrappers do not touch the figures of the table), and the rest
+    of ``scheduler_ms`` as "other"."""
+    scene = scene_with(n)
+    pipeline = Pipeline(TruthDetector(scene), TruthPose(scene), config(variant, modules))
+    spent = dict.fromkeys(PHASES.values(), 0.0)
+
+    def timed(fn, label):  # type: ignore[no-untyped-def]
+        def call(*args, **kwargs):  # type: ignore[no-untyped-def]
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                if counting:
+                    spent[label] += (time.perf_counter() - t0) * 1000.0
+
+        return call
+
+    for (owner, name), label in PHASES.items():
+        obj = getattr(pipeline, owner) if owner else pipeline
+        setattr(obj, name, timed(getattr(obj, name), label))
+    counting, total = False, 0.0
+    images = [scene.render(i / scene.fps) for i in range(warmup + frames)]  # as run_case: before timing
+    for i, image in enumerate(images):
+        counting = i >= warmup
+        record = pipeline.step(Frame(i, i / scene.fps, image, "synthetic"))
+        total += record.scheduler_ms if counting else 0.0
+    out = {label: ms / frames for label, ms in spent.items()}
+    out["other"] = total / frames - sum(out.values())
+    return out
+
+
 def run_case(n: int, variant: str, modules: str, frames: int, warmup: int) -> dict:
     scene = scene_with(n)
     pipeline = Pipeline(TruthDetector(scene), TruthPose(scene), config(variant, modules))
@@ -209,6 +253,19 @@ def markdown(report: dict) -> str:
             f"{u['mean']:.3f} | {u['p99']:.3f} | {o['mean']:.3f} | {c['detector_runs']} | {c['pose_crops']} | "
             f"{'yes' if ok else 'no'} |"
         )
+    phases = report.get("phases", {})
+    if phases:
+        labels = list(next(iter(phases.values())))
+        lines += [
+            "",
+            "Where the time goes (ms per frame, modules on the guard thread, "
+            f"{max(TRACK_COUNTS)} tracks; a separate pass with the phases timed):",
+            "",
+            "| variant | " + " | ".join(labels) + " |",
+            "|---|" + "---:|" * len(labels),
+        ]
+        for variant, ms in phases.items():
+            lines.append(f"| {variant} | " + " | ".join(f"{ms[k]:.3f}" for k in labels) + " |")
     load = m["load_average_at_start"]
     lines += [
         "",
@@ -264,6 +321,10 @@ def main(argv: list[str] | None = None) -> int:
                     f"  p99 {s['p99']:.3f}  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']},"
                     f" pose crops {case['pose_crops']})"
                 )
+    report["phases"] = {
+        variant: phase_pass(max(TRACK_COUNTS), variant, "guard", args.frames, args.warmup)
+        for variant in VARIANTS
+    }
     report["reference_ms"].append(reference_ms())
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "loop_cost.json").write_text(json.dumps(report, indent=2) + "\n")
