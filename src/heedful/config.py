@@ -60,7 +60,9 @@ class MotionNoise:
         moving = np.asarray(moving, dtype=bool)
         gain = np.ones(len(moving))
         if change_ratio is not None and epsilon > 0:
-            gain = np.clip(np.asarray(change_ratio, float) / epsilon, 1.0, self.max_change_gain)
+            gain = np.minimum(
+                np.maximum(np.asarray(change_ratio, float) / epsilon, 1.0), self.max_change_gain
+            )
         noise = np.where(moving, self.moving_scale * gain, self.still_scale)
         damping = np.where(moving, 1.0, np.exp(-dt / self.still_velocity_tau_s))
         return noise, damping

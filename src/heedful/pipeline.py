@@ -219,7 +219,8 @@ class Pipeline:
             self.tracker.predict(dt, *motion)
         else:
             self.tracker.observed[:] = False
-        rel = np.clip(np.asarray(self.relevance_model.relevance(state), float).reshape(-1), 0.0, 1.0)
+        rel = np.asarray(self.relevance_model.relevance(state), float).reshape(-1)
+        rel = np.minimum(np.maximum(rel, 0.0), 1.0)  # np.clip's numbers, without its Python overhead
         self.relevance = dict(zip(prev_ids.tolist(), rel.tolist())) if len(rel) == len(prev_ids) else {}
         ctx = FrameContext(frame, t, dt, analysis, moving, start)
         ctx.died = self.tracker.drop_outside((frame.height, frame.width))
@@ -281,7 +282,7 @@ class Pipeline:
         self.pose_pending.difference_update(job.targets)
         live = set(self.tracker.ids.tolist())
         base = pose_rewards.sigma_base(self.pose.layout.sigma_array, job.sizes[:, 0], job.sizes[:, 1])
-        s = np.clip(out.confidence, pp.confidence_eps, 1 - pp.confidence_eps)
+        s = np.minimum(np.maximum(out.confidence, pp.confidence_eps), 1 - pp.confidence_eps)
         if self.config.variant == "heedful":
             sigmas = pose_rewards.keypoint_sigma(s, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
         else:
