@@ -205,7 +205,8 @@ def _assign(iou: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     the usual case), every overlapping pair is in the optimum and the rest pair at IoU 0, below
     any match threshold: the overlapping pairs are returned without the solver."""
     overlap = iou > 0
-    if (overlap.sum(axis=0) <= 1).all() and (overlap.sum(axis=1) <= 1).all():
+    pairs = np.count_nonzero(overlap)  # no row or column twice: as many rows and columns as pairs
+    if pairs == np.count_nonzero(overlap.any(axis=0)) == np.count_nonzero(overlap.any(axis=1)):
         rows, cols = np.nonzero(overlap)
         return rows, cols
     return linear_sum_assignment(1.0 - iou)
