@@ -17,10 +17,15 @@ if TYPE_CHECKING:
 
 
 def _check_shape(name: str, array: np.ndarray, expected: tuple[int | None, ...]) -> None:
-    ok = array.ndim == len(expected) and all(e is None or e == a for e, a in zip(expected, array.shape))
-    if not ok:
-        want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {tuple(array.shape)}")
+    shape = array.shape
+    if len(shape) == len(expected):
+        for e, a in zip(expected, shape):  # a plain loop: this runs on every container built
+            if e is not None and e != a:
+                break
+        else:
+            return
+    want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
+    raise ValueError(f"{name} must have shape {want}, got {tuple(shape)}")
 
 
 @dataclass(frozen=True)
