@@ -243,7 +243,7 @@ def cmd_profile(args: argparse.Namespace) -> int:
 def cmd_trace(args: argparse.Namespace) -> int:
     import time
 
-    from heedful.bench.trace import record_trace
+    from heedful.bench.trace import TraceInterrupted, record_trace
     from heedful.bench.trace_io import save_trace
     from heedful.io.sources import SourceError
     from heedful.modules.registry import build_detector, build_pose
@@ -266,6 +266,10 @@ def cmd_trace(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             settings=settings,
         )
+    except TraceInterrupted as exc:  # a module raised: keep the frames traced before it
+        out = save_trace(exc.trace, args.out)
+        print(f"heedful: {exc}; saved in {out} (meta.json: truncated, stopped)", file=sys.stderr)
+        return 1
     except (SourceError, ValueError) as exc:
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
@@ -280,6 +284,7 @@ def cmd_trace(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from heedful.bench.command import run_bench
+    from heedful.bench.trace import TraceInterrupted
     from heedful.io.sources import SourceError
 
     try:
@@ -300,6 +305,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
             objective=args.objective,
             live=args.live,
         )
+    except TraceInterrupted as exc:  # nothing cached: a benchmark needs every frame of the clip traced
+        print(f"heedful: tracing for the benchmark stopped: {exc}; no trace cached", file=sys.stderr)
+        return 1
     except (SourceError, FileNotFoundError, ValueError, ImportError) as exc:
         print(f"heedful: {exc}", file=sys.stderr)
         return 2

@@ -310,3 +310,66 @@ def test_retimed_trace_matches_a_retimed_recording() -> None:
         trace_io.retimed(again, 10.0)
     with pytest.raises(ValueError, match="positive number"):
         trace_io.retimed(own, 0.0)
+
+
+@pytest.mark.parametrize("which", ["detector", "pose"])
+def test_a_module_raising_mid_trace_keeps_the_frames_before_it(which: str, tmp_path: Path) -> None:
+    """A raising module stops the trace after the last whole frame; those frames are kept, marked
+    truncated with the reason, and they save and load like any trace."""
+    from heedful.bench.trace import TraceInterrupted
+    from heedful.modules.faults import FaultInjector
+
+    scene = _scene()
+    detector, pose = TruthDetector(scene), TruthPose(scene)
+    if which == "detector":
+        detector = FaultInjector(detector, "raise", calls=[8])  # type: ignore[assignment]
+    else:
+        pose = FaultInjector(pose, "raise", calls=[8])  # type: ignore[assignment]
+    with pytest.raises(
+        TraceInterrupted,
+        match=rf"the {'detector' if which == 'detector' else 'pose module'} raised InjectedFault on frame 7",
+    ) as caught:
+        record_trace(list(scene.frames(2.0)), detector, pose, progress=False)
+    partial = caught.value.trace
+    assert len(partial) == 7 and list(partial.frame_index) == list(range(7))
+    assert partial.meta["truncated"] and "frame 7" in partial.meta["stopped"]
+    whole = record_trace(list(scene.frames(2.0)), TruthDetector(scene), TruthPose(scene), progress=False)
+    np.testing.assert_array_equal(partial.det_xyxy, whole.det_xyxy[: partial.det_offsets[-1]])
+    np.testing.assert_array_equal(partial.pose_xy, whole.pose_xy[: partial.crop_offsets[-1]])
+    loaded = load_trace(save_trace(partial, tmp_path / "partial"))
+    assert len(loaded) == 7 and loaded.meta["stopped"] == partial.meta["stopped"]
+
+
+def test_heedful_trace_saves_the_frames_before_a_module_raised(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import cv2
+
+    from heedful.cli import main
+    from heedful.modules import registry
+    from heedful.modules.faults import FaultInjector
+
+    scene = _scene()
+    clip = tmp_path / "scene.avi"
+    writer = cv2.VideoWriter(
+        str(clip), cv2.VideoWriter_fourcc(*"MJPG"), scene.fps, (scene.width, scene.height)
+    )
+    for frame in scene.frames(2.0):
+        writer.write(cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+    writer.release()
+    monkeypatch.setattr(
+        registry, "build_detector", lambda *a: FaultInjector(TruthDetector(scene), "raise", calls=[12])
+    )
+    monkeypatch.setattr(registry, "build_pose", lambda *a: TruthPose(scene))
+    code = main(["trace", "--source", str(clip), "--out", str(tmp_path / "t"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert (
+        "the detector raised InjectedFault on frame 11" in err and "the 11 frames before it are kept" in err
+    )
+    trace = load_trace(tmp_path / "t")
+    assert (
+        len(trace) == 11
+        and trace.meta["truncated"]
+        and trace.meta["stopped"].startswith("the detector raised")
+    )

@@ -36,6 +36,16 @@ from heedful.layouts import KeypointLayout, get_layout
 from heedful.modules.base import DetectorModule, PoseModule
 from heedful.types import Detections, Frame, Poses, box_iou
 
+
+class TraceInterrupted(RuntimeError):
+    """A module raised while tracing: ``trace`` holds every frame traced before that one (its
+    ``meta["truncated"]`` is true and ``meta["stopped"]`` says why), so nothing done is lost."""
+
+    def __init__(self, message: str, trace: Trace) -> None:
+        super().__init__(message)
+        self.trace = trace
+
+
 TRACE_FORMAT = "heedful-trace"
 TRACE_VERSION = 1
 PERSON = "person"
@@ -238,6 +248,10 @@ def _open(source: Any, fps: float | None) -> tuple[Iterable[Frame], dict[str, An
     return src, info
 
 
+def _raised(module: str, frame: Frame, exc: Exception) -> str:
+    return f"{module} raised {type(exc).__name__} on frame {frame.index} (t={frame.t:.3f} s): {exc}"
+
+
 def record_trace(
     source: str | Path | int | Iterable[Frame],
     detector: DetectorModule,
@@ -272,6 +286,7 @@ def record_trace(
         for name, value in values.items():
             rows[name].append(value)
 
+    stopped: str | None = None
     try:
         for frame in frames:
             if max_frames is not None and len(rows["t"]) >= max_frames:
@@ -279,21 +294,34 @@ def record_trace(
             size = size or (frame.width, frame.height)
             if rows["t"]:
                 tracker.predict(frame.t - rows["t"][-1])
-            d = detector(frame)
-            add(t=frame.t, frame_index=frame.index, det_ms=detector.last_ms, det_xyxy=d.xyxy)
-            add(det_score=d.score, det_class_id=d.class_id, det_class=vocab.indices(d.class_name))
+            # both modules run before anything of the frame is stored: a module that raises stops
+            # the trace after the last whole frame (TraceInterrupted keeps them)
+            try:
+                d = detector(frame)
+            except Exception as exc:
+                stopped = _raised("the detector", frame, exc)
+                break
             tracker.update(d, frame.t, (frame.height, frame.width))
             xyxy = tracker.xyxy
+            people = np.flatnonzero(tracker.class_name == PERSON) if pose is not None else np.zeros(0, int)
+            out: Poses | None = None
+            if pose is not None and len(people):
+                try:
+                    out = pose(frame, xyxy[people], tracker.ids[people])
+                except Exception as exc:
+                    stopped = _raised("the pose module", frame, exc)
+                    break
+            add(t=frame.t, frame_index=frame.index, det_ms=detector.last_ms, det_xyxy=d.xyxy)
+            add(det_score=d.score, det_class_id=d.class_id, det_class=vocab.indices(d.class_name))
             add(track_xyxy=xyxy, track_id=tracker.ids.copy(), track_class_id=tracker.class_id.copy())
             add(track_class=vocab.indices(tracker.class_name), track_score=tracker.score.copy())
             add(track_observed=tracker.observed.copy())
-            people = np.flatnonzero(tracker.class_name == PERSON) if pose is not None else np.zeros(0, int)
-            if pose is not None and len(people):
-                out = pose(frame, xyxy[people], tracker.ids[people])
+            if out is not None:
+                assert pose is not None
                 add(crop_xyxy=out.box, crop_track_id=out.track_id, pose_xy=out.xy, pose_conf=out.confidence)
                 add(crop_ms=np.asarray(pose.last_crop_ms))
             counts["det_offsets"].append(len(d))
-            counts["crop_offsets"].append(len(people))
+            counts["crop_offsets"].append(0 if out is None else len(out))
             counts["track_offsets"].append(len(xyxy))
             bar.update(1)
     finally:
@@ -302,6 +330,8 @@ def record_trace(
         if callable(close):
             close()
     if not rows["t"]:
+        if stopped is not None:
+            raise ValueError(f"nothing traced in {info['path'] or info['name']}: {stopped}")
         raise ValueError(f"no frames to trace in {info['path'] or info['name']}")
     k = pose.layout.num_keypoints if pose is not None else 0
     meta: dict[str, Any] = {
@@ -313,7 +343,8 @@ def record_trace(
         "width": size[0] if size else None,
         "height": size[1] if size else None,
         "fps": fps,
-        "truncated": bool(getattr(frames, "truncated", False)),
+        "truncated": bool(getattr(frames, "truncated", False)) or stopped is not None,
+        "stopped": stopped,  # why tracing ended before the source did (a module raised), else None
         "timestamp_repairs": int(getattr(frames, "repair_count", 0)),
         "detector": {"name": detector.name, "backend": detector.backend},
         "pose": None
@@ -331,4 +362,7 @@ def record_trace(
         name: _flat(rows[name], k_shape.get(name, ()), dtype, per_frame=name in _PER_FRAME)
         for name, dtype in DTYPES.items()
     }
-    return Trace(meta=to_jsonable(meta), **arrays, **{name: _offsets(n) for name, n in counts.items()})
+    trace = Trace(meta=to_jsonable(meta), **arrays, **{name: _offsets(n) for name, n in counts.items()})
+    if stopped is not None:
+        raise TraceInterrupted(f"{stopped}; the {len(rows['t'])} frames before it are kept", trace)
+    return trace
