@@ -130,6 +130,16 @@ class PoseJob:
         return PoseJob(self.index, self.t, targets, self.boxes[rows], self.sizes[rows], self.box_var[rows])
 
 
+@dataclass
+class Launch:
+    """What a frame's decisions asked for and what was started (:meth:`Pipeline.decide_and_start`)."""
+
+    wanted: list[str] = field(default_factory=list)  # modules whose decision was to run
+    started: list[str] = field(default_factory=list)  # of which started on this frame
+    pose_wanted: list[int] = field(default_factory=list)  # the people the pose decision chose
+    pose_started: list[int] = field(default_factory=list)  # those it was started on
+
+
 class Pipeline:
     """Schedules a detector and (optionally) a pose module over a stream of frames."""
 
@@ -184,24 +194,51 @@ class Pipeline:
     def step(self, frame: Frame) -> FrameRecord:
         """Decide, run and integrate every module on ``frame``, one after another."""
         ctx = self.begin(frame)
+
+        def run(name: str, job: DetectorJob | PoseJob) -> None:
+            guard = self.guards[name]
+            t_run = self.clock()
+            if isinstance(job, PoseJob):
+                attempt = guard.call(ctx.t, frame, job.boxes, np.array(job.targets))
+            else:
+                attempt = guard.call(ctx.t, frame)
+            ctx.module_ms[name] = (self.clock() - t_run) * 1000.0
+            self.apply_attempt(ctx, job, attempt)  # fused now: the pose decision sees the detections
+
+        self.decide_and_start(ctx, lambda name: self.guards[name].ready(ctx.t), run, late=False)
+        return self.finish(ctx)
+
+    def decide_and_start(
+        self,
+        ctx: FrameContext,
+        may_start: Callable[[str], bool],
+        start: Callable[[str, DetectorJob | PoseJob], None],
+        late: bool = True,
+    ) -> Launch:
+        """The decisions of one frame, for every driver (:meth:`step`, the simulated clock, the live
+        runtime): the detector's, then the pose module's (after the detector, so that a result
+        ``start`` fuses at once is seen). A module whose decision is to run gets a job and is handed
+        to ``start`` when ``may_start(name)`` allows (its guard is ready, no run of it in flight).
+        ``late``: a detector result may arrive on a later frame (:meth:`detector_job`)."""
+        out = Launch()
         det = self.policy.detector(ctx)
         ctx.decisions["detector"] = det
-        if det.run and self.guards["detector"].ready(ctx.t):
-            job = self.detector_job(ctx, late=False)  # fused below, on this frame
-            t_run = self.clock()
-            attempt = self.guards["detector"].call(ctx.t, frame)
-            ctx.module_ms["detector"] = (self.clock() - t_run) * 1000.0
-            self.apply_attempt(ctx, job, attempt)
+        if det.run:
+            out.wanted.append("detector")
+            if may_start("detector"):
+                start("detector", self.detector_job(ctx, late))
+                out.started.append("detector")
         if self.pose is not None:
             dec, targets = self.policy.pose(ctx)
             ctx.decisions["pose"] = dec
-            if targets and self.guards["pose"].ready(ctx.t):
-                pjob = self.pose_job(ctx, targets)
-                t_run = self.clock()
-                attempt = self.guards["pose"].call(ctx.t, frame, pjob.boxes, np.array(pjob.targets))
-                ctx.module_ms["pose"] = (self.clock() - t_run) * 1000.0
-                self.apply_attempt(ctx, pjob, attempt)
-        return self.finish(ctx)
+            out.pose_wanted = list(targets)
+            if targets:
+                out.wanted.append("pose")
+                if may_start("pose"):
+                    start("pose", self.pose_job(ctx, targets))
+                    out.started.append("pose")
+                    out.pose_started = list(targets)
+        return out
 
     # -- phases ----------------------------------------------------------------------------------
     def begin(self, frame: Frame) -> FrameContext:

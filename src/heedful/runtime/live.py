@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from heedful.io.frame_source import FrameSource
-from heedful.pipeline import FrameContext, Pipeline, PoseJob
+from heedful.pipeline import DetectorJob, FrameContext, Pipeline, PoseJob
 from heedful.runtime.live_stats import LiveFrame, LiveStats, Sample
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
 from heedful.types import Frame
@@ -219,33 +219,19 @@ class LiveRunner:
         run_ms: dict[str, float] = {}  # filled in by the runs started here when they finish
         self._watch(ctx)
         waited = self._collect(ctx, arrived)
-        started: list[str] = []
-        wanted: list[str] = []
-        det = pipe.policy.detector(ctx)
-        ctx.decisions["detector"] = det
-        if det.run:
-            wanted.append("detector")
-            waited += self._make_free("detector", ctx, arrived)
-            if self._free("detector", ctx, arrived) and pipe.guards["detector"].ready(ctx.t):
-                job = pipe.detector_job(ctx)
-                self._submit("detector", job, (frame,), arrival, run_ms, ctx)
-                started.append("detector")
-        pose_started: list[int] = []
-        pose_wanted: list[int] = []
-        if pipe.pose is not None:
-            dec, targets = pipe.policy.pose(ctx)
-            ctx.decisions["pose"] = dec
-            pose_wanted = list(targets)
-            if targets:
-                wanted.append("pose")
-                waited += self._make_free("pose", ctx, arrived)
-                if self._free("pose", ctx, arrived) and pipe.guards["pose"].ready(ctx.t):
-                    pjob = pipe.pose_job(ctx, targets)
-                    self._submit(
-                        "pose", pjob, (frame, pjob.boxes, np.array(pjob.targets)), arrival, run_ms, ctx
-                    )
-                    started.append("pose")
-                    pose_started = list(targets)
+
+        def may_start(name: str) -> bool:
+            nonlocal waited
+            waited += self._make_free(name, ctx, arrived)
+            return self._free(name, ctx, arrived) and pipe.guards[name].ready(ctx.t)
+
+        def start(name: str, job: DetectorJob | PoseJob) -> None:
+            args = (frame, job.boxes, np.array(job.targets)) if isinstance(job, PoseJob) else (frame,)
+            self._submit(name, job, args, arrival, run_ms, ctx)
+
+        launch = pipe.decide_and_start(ctx, may_start, start)
+        started, wanted = launch.started, launch.wanted
+        pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
         waited += self._collect(ctx, arrived)
         record = pipe.finish(ctx)
         ready = self.clock()

@@ -100,48 +100,34 @@ class StreamSimulator:
         ctx = pipe.begin(frame)
         now = ctx.t
         arrived = self._deliver(ctx, now)
-        started: list[str] = []
-        wanted: list[str] = []
         run_ms: dict[str, float] = {}
 
-        det = pipe.policy.detector(ctx)
-        ctx.decisions["detector"] = det
-        if det.run:
-            wanted.append("detector")
-            if "detector" not in self._flight:
-                job = pipe.detector_job(ctx)
-                call0 = time.perf_counter()
+        def start(name: str, job: DetectorJob | PoseJob) -> None:
+            nonlocal arrived
+            call0 = time.perf_counter()
+            if isinstance(job, PoseJob):
+                assert pipe.pose is not None
+                result: Any = pipe.pose(frame, job.boxes, np.array(job.targets))
+            else:
                 result = pipe.detector(frame)
-                ctx.module_ms["detector"] = (
-                    time.perf_counter() - call0
-                ) * 1000.0  # the lookup, not the model
+            ctx.module_ms[name] = (time.perf_counter() - call0) * 1000.0  # the lookup, not the model
+            if isinstance(job, PoseJob):
+                assert pipe.pose is not None
+                ms = (
+                    self.pose_ms(frame.index, job.boxes)
+                    if self.pose_ms
+                    else pipe.pose.cost_ms * len(job.targets)
+                )
+            else:
                 ms = self.detector_ms(frame.index)
-                self._start("detector", job, result, ms, now, wall0)
-                started.append("detector")
-                run_ms["detector"] = ms
+            self._start(name, job, result, ms, now, wall0)
+            run_ms[name] = ms
+            if name == "detector":
                 arrived += self._deliver(ctx, now)  # offline: fused before the pose decision
-        pose_started: list[int] = []
-        pose_wanted: list[int] = []
-        if pipe.pose is not None:
-            dec, targets = pipe.policy.pose(ctx)
-            ctx.decisions["pose"] = dec
-            pose_wanted = list(targets)
-            if targets:
-                wanted.append("pose")
-                if "pose" not in self._flight:
-                    pjob = pipe.pose_job(ctx, targets)
-                    call0 = time.perf_counter()
-                    out = pipe.pose(frame, pjob.boxes, np.array(pjob.targets))
-                    ctx.module_ms["pose"] = (time.perf_counter() - call0) * 1000.0
-                    ms = (
-                        self.pose_ms(frame.index, pjob.boxes)
-                        if self.pose_ms
-                        else pipe.pose.cost_ms * len(targets)
-                    )
-                    self._start("pose", pjob, out, ms, now, wall0)
-                    started.append("pose")
-                    pose_started = list(targets)
-                    run_ms["pose"] = ms
+
+        launch = pipe.decide_and_start(ctx, lambda name: name not in self._flight, start)
+        started, wanted = launch.started, launch.wanted
+        pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
         arrived += self._deliver(ctx, now)  # offline pose runs
         record = pipe.finish(ctx)
         sched_ms = record.scheduler_ms
