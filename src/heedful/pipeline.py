@@ -7,11 +7,12 @@ pose run on the selected people -> carried poses for the rest -> budget update -
 :class:`FrameRecord` saying what ran and why.
 
 The phases are public so that a streaming driver (the simulated clock of the benchmark, the live
-runtime) can run modules asynchronously: :meth:`begin`, then for each module a decision, a job
-(:meth:`detector_job`, :meth:`pose_job`) and, when its result arrives, possibly frames later,
-:meth:`apply_detections` / :meth:`apply_poses`, which fuse it at the time of the frame it was
-computed on; :meth:`finish` closes the frame. :meth:`step` is all of it, synchronously. Who
-decides is a :class:`~heedful.policy.Policy` (heedful's by default).
+runtime) can run modules asynchronously: :meth:`begin`, then :meth:`decide_and_start` (each
+module's decision and, for those to run, a job, :meth:`detector_job` / :meth:`pose_job`, handed to
+the driver's start) and, when a result arrives, possibly frames later, :meth:`apply_detections` /
+:meth:`apply_poses`, which fuse it at the time of the frame it was computed on; :meth:`finish`
+closes the frame. :meth:`step` is all of it, synchronously. Who decides is a
+:class:`~heedful.policy.Policy` (heedful's by default).
 """
 
 from __future__ import annotations
