@@ -343,20 +343,16 @@ def test_a_module_raising_mid_trace_keeps_the_frames_before_it(which: str, tmp_p
 def test_heedful_trace_saves_the_frames_before_a_module_raised(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import cv2
-
     from heedful.cli import main
+    from heedful.io.sinks import VideoWriter
     from heedful.modules import registry
     from heedful.modules.faults import FaultInjector
 
     scene = _scene()
     clip = tmp_path / "scene.avi"
-    writer = cv2.VideoWriter(
-        str(clip), cv2.VideoWriter_fourcc(*"MJPG"), scene.fps, (scene.width, scene.height)
-    )
-    for frame in scene.frames(2.0):
-        writer.write(cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
-    writer.release()
+    with VideoWriter(clip, scene.fps) as writer:
+        for frame in scene.frames(2.0):
+            writer.write(frame.image)
     monkeypatch.setattr(
         registry, "build_detector", lambda *a: FaultInjector(TruthDetector(scene), "raise", calls=[12])
     )

@@ -11,7 +11,6 @@ from heedful.scene.change import (
     LUMA,
     box_change_ratios,
     change_ratio,
-    changed,
     chi_square,
     histograms,
     luminance_diff,
@@ -43,10 +42,12 @@ def test_luminance_diff_no_uint8_wraparound() -> None:
     ("zeta", "level", "expected"),
     [(25, 25, False), (25, 26, True), (25.5, 25, False), (25.5, 26, True), (0, 0, False), (0, 1, True)],
 )
-def test_changed_on_grey_levels_is_strictly_greater(zeta: float, level: int, expected: bool) -> None:
+def test_change_is_strictly_greater_on_integer_and_float_differences(
+    zeta: float, level: int, expected: bool
+) -> None:
     grey = np.full((1, 1), level, np.uint8)
-    assert changed(grey, zeta)[0, 0] == expected
-    assert changed(grey.astype(float), zeta)[0, 0] == expected  # the same test on a float difference
+    assert change_ratio(grey, zeta) == float(expected)
+    assert change_ratio(grey.astype(float), zeta) == float(expected)  # the same test on a float difference
 
 
 def test_luminance_diff_shape_mismatch() -> None:

@@ -20,16 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-_OFF_DIAGONAL_4 = np.flatnonzero(~np.eye(4, dtype=bool))
-
 
 def _logdet(m: np.ndarray) -> np.ndarray:
-    """log det of each matrix of ``m`` (n, 4, 4) or of one (4, 4) matrix; a batch of diagonal
-    matrices (the filter's usual H P H^T and R, kalman.py) is summed logs of the diagonal."""
-    if m.ndim == 3 and m.shape[1:] == (4, 4) and not m.reshape(len(m), 16)[:, _OFF_DIAGONAL_4].any():
-        diagonal = m.reshape(len(m), 16)[:, ::5]
-        if (diagonal > 0).all():
-            return np.log(diagonal).sum(axis=1)
     return np.linalg.slogdet(m)[1]
 
 

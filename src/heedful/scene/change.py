@@ -30,17 +30,9 @@ def luminance_diff(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
     return cv2.transform(diff.astype(np.float32), _LUMA_ROW).reshape(diff.shape[:2])
 
 
-def changed(delta_l: np.ndarray, zeta: float) -> np.ndarray:
-    """Delta L > zeta (Eq. 2's test) per pixel. On integer grey levels ``g > zeta`` is
-    ``g > floor(zeta)``, compared in the array's own type (no float copy of the frame)."""
-    if np.issubdtype(delta_l.dtype, np.integer):
-        return delta_l > int(np.floor(zeta))
-    return delta_l > zeta
-
-
 def change_ratio(delta_l: np.ndarray, zeta: float, mask: np.ndarray | None = None) -> float:
     """CR: share of (masked) pixels whose luminance difference exceeds ``zeta`` (Eq. 2); 0 if empty."""
-    above = changed(delta_l, zeta)
+    above = delta_l > zeta
     if mask is None:
         return float(above.mean()) if above.size else 0.0
     count = int(mask.sum())
@@ -49,7 +41,7 @@ def change_ratio(delta_l: np.ndarray, zeta: float, mask: np.ndarray | None = Non
 
 def box_change_ratios(delta_l: np.ndarray, boxes: np.ndarray, zeta: float) -> np.ndarray:
     """CR of each ``xyxy`` box (in ``delta_l`` pixels), 0 for a box with no pixel in the frame."""
-    return changed_box_ratios(changed(delta_l, zeta), boxes)
+    return changed_box_ratios(delta_l > zeta, boxes)
 
 
 def changed_box_ratios(above: np.ndarray, boxes: np.ndarray) -> np.ndarray:

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from heedful.scene import change
 from heedful.scene.change import (
     box_corners,
     chi_square,
@@ -108,7 +107,7 @@ class SceneAnalyzer:
         if prev is None or prev.shape != small.shape:
             return SceneAnalysis(True, np.zeros(n), np.zeros(n, bool), 1.0, 1.0, True, scale)
         delta = luminance_diff(prev, small)
-        above = change.changed(delta, p.zeta)  # thresholded once for the patches and the background
+        above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
         h, w = above.shape
         # each box's change ratio by counting its slice (Eq. 2); the foreground (the union of the
         # boxes) is painted only inside its bounding rectangle, so that the background's change
