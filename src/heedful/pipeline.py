@@ -35,7 +35,7 @@ from heedful.timebase import TimeBase
 from heedful.tracking import kalman
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
-from heedful.types import Detections, Frame, Poses, xywh_center_to_xyxy
+from heedful.types import Detections, Frame, Poses
 
 
 @dataclass
@@ -395,7 +395,7 @@ class Pipeline:
             return Poses.empty(layout)
         rows, slots, is_fresh = rows[keep], slots[keep], is_fresh[keep]
         ids = [tid for tid, kept in zip(person_ids, keep.tolist()) if kept]
-        boxes = xywh_center_to_xyxy(tr.mean[rows, :4])
+        boxes = tr.xyxy[rows]
         carried = np.flatnonzero(~is_fresh)
         k = layout.num_keypoints
         xy, conf = np.empty((len(ids), k, 2)), np.empty((len(ids), k))
@@ -405,7 +405,7 @@ class Pipeline:
             )
         for row in np.flatnonzero(is_fresh).tolist():
             xy[row], conf[row] = fresh[ids[row]]
-        poses = Poses(xy, conf, layout, boxes, np.array(ids), ~is_fresh)
+        poses = Poses.of_checked(xy, conf, layout, boxes, np.array(ids, dtype=np.int64), ~is_fresh)
         self._last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
         return poses
 
@@ -437,8 +437,8 @@ class Pipeline:
         if not len(tr):
             return []
         ids = tr.ids.tolist()
-        ent = np.round(kalman.entropy_blocks(tr.blocks), 3).tolist()
-        boxes = np.round(tr.xyxy, 2).tolist()
+        ent = kalman.entropy_blocks(tr.blocks).round(3).tolist()
+        boxes = tr.xyxy.round(2).tolist()
         threshold = float(getattr(self.relevance_model, "threshold", DEFAULT_THRESHOLD))
         rel = np.array([self.relevance.get(tid, 1.0) for tid in ids], dtype=float)
         # rounded as arrays, then listed: one numpy call per field, not one round() per track
@@ -459,8 +459,8 @@ class Pipeline:
                 boxes,
                 tr.class_name,
                 tr.class_id.tolist(),
-                np.round(tr.score, 4).tolist(),
-                np.round(rel, 4).tolist(),
+                tr.score.round(4).tolist(),
+                rel.round(4).tolist(),
                 (rel > threshold).tolist(),
                 tr.observed.tolist(),
                 ent,

@@ -223,26 +223,25 @@ class HeedfulPolicy(Policy):
         swh = np.sqrt(tr.prior_blocks[idx, 0, 2:4])  # prior std of w, h
         sw, sh = swh[:, 0], swh[:, 1]
         rel = pipe.relevance_of(person_ids)
-        default_produced = getattr(pipe.pose, "produced_mask", None)
-        produced = (
-            np.ones((n, k), bool)
-            if default_produced is None
-            else np.repeat(default_produced[None], n, axis=0)
-        )
-        s_hat = np.full((n, k), pp.prior_confidence)
-        held_var = np.full((n, k), np.inf)
-        success = np.ones(n)  # expected gain = P(the run finds the person) x information (docs/rewards.md)
         table = pipe.memory.table
         # the people posed before, batched from the memory's table (one index per field); a person
         # whose last run found nobody is as unknown as one never posed
         known = slots >= 0
-        if table is not None and known.any():
-            success = np.where(known, table.success_rate[slots], 1.0)
-            rows = np.flatnonzero(known & ~table.empty[slots])
+        rows = np.flatnonzero(known & ~table.empty[slots]) if table is not None else np.zeros(0, np.int64)
+        if len(rows) < n:  # someone is unknown: priors first, the known rows written over them
+            default_produced = getattr(pipe.pose, "produced_mask", None)
+            produced = (
+                np.ones((n, k), bool)
+                if default_produced is None
+                else np.repeat(default_produced[None], n, axis=0)
+            )
+            s_hat = np.full((n, k), pp.prior_confidence)
+            held_var = np.full((n, k), np.inf)
+        # expected gain = P(the run finds the person) x information (docs/rewards.md)
+        success = np.where(known, table.success_rate[slots], 1.0) if table is not None else np.ones(n)
+        if len(rows):
+            assert table is not None
             s = slots[rows]
-            produced[rows] = table.produced[s]
-            s_hat[rows] = pipe.memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
-            tau = np.maximum(t - table.t_last[s], 0.0)
             moving = ctx.moving
             drift = np.array(
                 [
@@ -252,12 +251,18 @@ class HeedfulPolicy(Policy):
             )
             pos = tr.blocks[idx[rows], 0]  # position variances
             box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
-            held_var[rows] = pose_rewards.held_variance(
+            wh_rows = wh[rows]
+            held = pose_rewards.held_variance(
                 table.sigma_last[s],
                 box_var - table.box_var_at_run[s],
-                drift * drift * (w[rows] * h[rows]) * tau,
-                pose_rewards.reshape_variance(wh[rows], table.box_wh[s], pp.reshape_var),
+                drift * drift * (wh_rows[:, 0] * wh_rows[:, 1]) * np.maximum(t - table.t_last[s], 0.0),
+                pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
             )
+            conf = pipe.memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
+            if len(rows) == n:  # everyone known (the usual frame): the batches are the arrays
+                produced, s_hat, held_var = table.produced[s], conf, held
+            else:
+                produced[rows], s_hat[rows], held_var[rows] = table.produced[s], conf, held
         base = pose_rewards.sigma_base(layout.sigma_array, w, h)
         box_ent = pose_rewards.box_entropy(w, h, sw, sh)
         if cfg.variant == "paper":

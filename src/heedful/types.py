@@ -171,6 +171,19 @@ class Poses:
         k = layout.num_keypoints
         return cls(np.zeros((0, k, 2)), np.zeros((0, k)), layout)
 
+    @classmethod
+    def of_checked(
+        cls, xy: np.ndarray, confidence: np.ndarray, layout: KeypointLayout, box: np.ndarray,
+        track_id: np.ndarray, estimated: np.ndarray,
+    ) -> Poses:  # fmt: skip
+        """Poses from arrays that already are what the constructor would make of them (float64
+        (n, k, 2) / (n, k) / (n, 4), int64 and bool (n,)) and hold checked values: the loop's poses
+        of a frame, each row a validated run or a carry of one; the checks are not repeated."""
+        poses = cls.__new__(cls)
+        poses.xy, poses.confidence, poses.layout = xy, confidence, layout
+        poses.box, poses.track_id, poses.estimated = box, track_id, estimated
+        return poses
+
     def __len__(self) -> int:
         return len(self.xy)
 
@@ -217,17 +230,14 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
     # columns of a against rows of b, broadcast to (n, m); np.maximum, not np.clip (hot path)
-    ax1, ay1, ax2, ay2 = a[:, 0:1], a[:, 1:2], a[:, 2:3], a[:, 3:4]
-    bx1, by1, bx2, by2 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    inter = np.maximum(np.minimum(ax2, bx2) - np.maximum(ax1, bx1), 0.0) * np.maximum(
-        np.minimum(ay2, by2) - np.maximum(ay1, by1), 0.0
-    )
-    union = (
-        np.maximum(ax2 - ax1, 0.0) * np.maximum(ay2 - ay1, 0.0)
-        + np.maximum(bx2 - bx1, 0.0) * np.maximum(by2 - by1, 0.0)
-        - inter
-    )
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+    ax1, ay1, ax2, ay2 = a.T[:, :, None]
+    bx1, by1, bx2, by2 = b.T
+    inter = np.maximum(np.minimum(ax2, bx2) - np.maximum(ax1, bx1), 0.0)
+    inter *= np.maximum(np.minimum(ay2, by2) - np.maximum(ay1, by1), 0.0)
+    size_a, size_b = np.maximum(a[:, 2:] - a[:, :2], 0.0), np.maximum(b[:, 2:] - b[:, :2], 0.0)
+    union = (size_a[:, 0] * size_a[:, 1])[:, None] + size_b[:, 0] * size_b[:, 1] - inter
+    # the union is 0 only where both boxes are empty, and so is their intersection: 0 / 1e-12
+    return np.divide(inter, np.maximum(union, 1e-12, out=union), out=inter)
 
 
 def xyxy_to_xywh_center(xyxy: np.ndarray) -> np.ndarray:

@@ -95,7 +95,7 @@ def extrapolate_with_slope(
 def sigma_base(layout_sigmas: np.ndarray, box_w: np.ndarray, box_h: np.ndarray) -> np.ndarray:
     """(n, D) base pixel std 2 k_d sqrt(w h) of each keypoint (COCO OKS's per-keypoint spread)."""
     scale = np.sqrt(np.maximum(np.asarray(box_w, float) * np.asarray(box_h, float), 1.0))
-    return 2.0 * np.asarray(layout_sigmas, float)[None, :] * scale[:, None]
+    return np.multiply.outer(scale, 2.0 * np.asarray(layout_sigmas, float))
 
 
 def keypoint_sigma(
@@ -104,10 +104,11 @@ def keypoint_sigma(
     """sigma_d = -sigma_base_d log(s_hat_d) (paper), optionally floored (heedful) at
     max(``floor_px``, ``floor_fraction`` sigma_base_d): no model locates a keypoint better than a
     fraction of the human annotators' own spread, whatever confidence it reports."""
-    base = np.asarray(base, float)
-    sigma = -base * np.log(np.asarray(s_hat, float))
+    # base (> 0) times the larger factor is the larger product: one product, floored once
+    spread = -np.log(np.asarray(s_hat, float))
     if floor_fraction > 0:
-        sigma = np.maximum(sigma, floor_fraction * base)
+        spread = np.maximum(spread, floor_fraction)
+    sigma = np.asarray(base, float) * spread
     return np.maximum(sigma, floor_px) if floor_px > 0 else sigma
 
 
@@ -153,7 +154,8 @@ def held_variance(
         + np.maximum(np.asarray(drift_var, float), 0.0)
         + np.maximum(np.asarray(reshape_var, float), 0.0)
     )
-    return np.asarray(sigma_at_run, float) ** 2 + grow[:, None]
+    sigma = np.asarray(sigma_at_run, float)
+    return sigma * sigma + grow[:, None]
 
 
 def reshape_variance(wh_now: np.ndarray, wh_at_run: np.ndarray, weight: float = 1.0 / 3.0) -> np.ndarray:
@@ -179,9 +181,11 @@ def gain_heedful(
     H_held_d = log(2 pi e) + log var_held_d (2-D isotropic Gaussian), capped by the uniform-in-box
     entropy H_box; H_after_d = log(2 pi e) + 2 log sigma_d is the paper's per-keypoint H_pose.
     """
-    produced = np.asarray(produced, bool)
-    held = LOG_2PI_E + np.log(np.maximum(np.asarray(held_var, float), 1e-300))
-    held = np.minimum(held, np.asarray(box_ent, float)[:, None])
-    after = LOG_2PI_E + 2.0 * np.log(np.maximum(np.asarray(sigma_after, float), 1e-150))
-    per_kp = np.where(produced, np.maximum(held - after, 0.0), 0.0)
-    return np.asarray(relevance, float) * per_kp.sum(axis=-1)
+    # log(2 pi e) is in both entropies: their difference is min(log var_held, H_box - log(2 pi e))
+    # - 2 log sigma, computed in place on one (n, D) array
+    held = np.log(np.maximum(np.asarray(held_var, float), 1e-300))
+    np.minimum(held, (np.asarray(box_ent, float) - LOG_2PI_E)[:, None], out=held)
+    held -= 2.0 * np.log(np.maximum(np.asarray(sigma_after, float), 1e-150))
+    np.maximum(held, 0.0, out=held)
+    held *= np.asarray(produced, bool)
+    return np.asarray(relevance, float) * held.sum(axis=-1)

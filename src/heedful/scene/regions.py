@@ -119,10 +119,10 @@ class SceneAnalyzer:
             corners = box_corners(boxes, h, w)
             cr = corner_change_ratios(above, corners)
             x1, y1, x2, y2 = corners.tolist()
-            for r1, r2, c1, c2 in zip(y1, y2, x1, x2):
-                if r2 > r1 and c2 > c1:
-                    inside.append((r1, r2, c1, c2))
-                    top, bottom, left, right = min(top, r1), max(bottom, r2), min(left, c1), max(right, c2)
+            inside = [(r1, r2, c1, c2) for r1, r2, c1, c2 in zip(y1, y2, x1, x2) if r2 > r1 and c2 > c1]
+            if inside:
+                r1s, r2s, c1s, c2s = zip(*inside)
+                top, bottom, left, right = min(r1s), max(r2s), min(c1s), max(c2s)
         fg = np.zeros((max(bottom - top, 0), max(right - left, 0)), dtype=bool)  # rectangle-local
         for r1, r2, c1, c2 in inside:
             fg[r1 - top : r2 - top, c1 - left : c2 - left] = True

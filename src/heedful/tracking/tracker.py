@@ -66,6 +66,8 @@ class Tracker:
         self.born_t = np.zeros(0)
         self.last_update_t = np.zeros(0)
         self.observed = np.zeros(0, dtype=bool)  # updated by a detection on the current frame
+        self._xyxy_key: bytes | None = None
+        self._xyxy = np.zeros((0, 4))
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -82,7 +84,15 @@ class Tracker:
 
     @property
     def xyxy(self) -> np.ndarray:
-        return xywh_center_to_xyxy(self.mean[:, :4]) if len(self) else np.zeros((0, 4))
+        """(n, 4) boxes of the current state, read-only: several phases of a frame ask for them
+        between two changes of the state, so they are kept until ``mean``'s boxes change (compared
+        by value, so that a write into ``mean`` is seen too)."""
+        key = self.mean[:, :4].tobytes()
+        if key != self._xyxy_key:
+            boxes = xywh_center_to_xyxy(self.mean[:, :4])
+            boxes.flags.writeable = False
+            self._xyxy_key, self._xyxy = key, boxes
+        return self._xyxy
 
     def index_of(self, track_id: int) -> int:
         hit = np.flatnonzero(self.ids == track_id)
@@ -110,8 +120,7 @@ class Tracker:
         n, m = len(self), len(detections)
         iou = box_iou(self.xyxy, detections.xyxy) if n and m else np.zeros((n, m))
         if n and m:
-            same = self.class_id[:, None] == detections.class_id[None, :]
-            iou = np.where(same, iou, 0.0)
+            iou *= self.class_id[:, None] == detections.class_id[None, :]  # 0 across classes
         matched: list[tuple[int, int]] = []
         if n and m:
             rows, cols = _assign(iou)
