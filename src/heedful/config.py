@@ -8,6 +8,7 @@ parameter classes it nests). :func:`config_from_dict` builds a :class:`Config` f
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -58,13 +59,14 @@ class MotionNoise:
         patch's noise is ``moving_scale`` times how far its change ratio exceeds epsilon (at most
         ``max_change_gain`` times), so a patch that changes a lot grows uncertain faster."""
         moving = np.asarray(moving, dtype=bool)
-        gain = np.ones(len(moving))
         if change_ratio is not None and epsilon > 0:
             gain = np.minimum(
                 np.maximum(np.asarray(change_ratio, float) / epsilon, 1.0), self.max_change_gain
             )
-        noise = np.where(moving, self.moving_scale * gain, self.still_scale)
-        damping = np.where(moving, 1.0, np.exp(-dt / self.still_velocity_tau_s))
+            noise = np.where(moving, self.moving_scale * gain, self.still_scale)
+        else:
+            noise = np.where(moving, self.moving_scale, self.still_scale)
+        damping = np.where(moving, 1.0, math.exp(-dt / self.still_velocity_tau_s))
         return noise, damping
 
 

@@ -67,9 +67,9 @@ def confidence_slope(
             return np.zeros_like(s_last)
         return (s_last - np.asarray(s_prev, float)) / step
     lead = s_last.shape[:-1]
-    span = np.broadcast_to(np.asarray(t_last, dtype=np.float64), lead) - np.broadcast_to(
-        np.asarray(t_prev, dtype=np.float64), lead
-    )
+    span = np.asarray(t_last, dtype=np.float64) - np.asarray(t_prev, dtype=np.float64)
+    if span.shape != lead:  # a time shared by every row (broadcast_to is slow on small arrays)
+        span = np.broadcast_to(span, lead)
     ok = np.isfinite(span) & (span > 0)
     return np.where(
         ok[..., None], (s_last - np.asarray(s_prev, float)) / np.where(ok, span, 1.0)[..., None], 0.0

@@ -163,7 +163,7 @@ class PoseMemory:
         conf_prev = table.conf_last[slots]
         table.conf_prev[slots] = conf_prev
         table.t_prev[slots] = t_prev
-        table.slope[slots] = confidence_slope(conf, conf_prev, np.full(len(slots), float(t)), t_prev)
+        table.slope[slots] = confidence_slope(conf, conf_prev, float(t), t_prev)
         table.rel_xy[slots] = (np.asarray(xy, dtype=np.float64) - boxes[:, None, :2]) / size[:, None, :]
         table.conf_last[slots] = conf
         table.t_last[slots] = t

@@ -128,9 +128,12 @@ class Tracker:
             rows, cols = rows[keep], cols[keep]
             if len(rows):
                 z = xyxy_to_xywh_center(detections.xyxy[cols])
-                self.mean[rows], self.blocks[rows] = kalman.update_blocks(
-                    self.mean[rows], self.blocks[rows], z, p.kalman
-                )
+                if len(rows) == n:  # every track matched: rows is 0..n-1 (sorted), no gather
+                    self.mean, self.blocks = kalman.update_blocks(self.mean, self.blocks, z, p.kalman)
+                else:
+                    self.mean[rows], self.blocks[rows] = kalman.update_blocks(
+                        self.mean[rows], self.blocks[rows], z, p.kalman
+                    )
                 self.score[rows] = detections.score[cols]
                 self.misses[rows] = 0
                 self.hits[rows] += 1
@@ -164,9 +167,10 @@ class Tracker:
         return died
 
     def _outside(self, image_size: tuple[int, int]) -> np.ndarray:
+        """Tracks whose box lies wholly outside the (h, w) image."""
         h, w = image_size
         b = self.xyxy
-        return (b[:, 2] <= 0) | (b[:, 3] <= 0) | (b[:, 0] >= w) | (b[:, 1] >= h)
+        return ((b[:, 2:] <= 0) | (b[:, :2] >= (w, h))).any(axis=1)
 
     def _birth(self, det: Detections, t: float) -> list[int]:
         mean, blocks = kalman.initiate_blocks(xyxy_to_xywh_center(det.xyxy), self.params.kalman)
