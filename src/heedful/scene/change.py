@@ -56,8 +56,12 @@ def box_corners(boxes: np.ndarray, h: int, w: int) -> np.ndarray:
     """(4, n) integer pixel bounds x1, y1, x2, y2 of (n, 4) ``xyxy`` boxes in an (h, w) image:
     the top-left corner floored, the bottom-right one ceiled, both clamped into the image (a
     negative end would index from the far side)."""
-    corners = np.concatenate([np.floor(boxes[:, :2]), np.ceil(boxes[:, 2:])], axis=1)
-    return np.minimum(np.maximum(corners, 0), [w, h, w, h]).astype(int).T
+    corners = np.empty((4, len(boxes)))
+    np.floor(boxes[:, :2].T, out=corners[:2])
+    np.ceil(boxes[:, 2:].T, out=corners[2:])
+    np.maximum(corners, 0.0, out=corners)
+    np.minimum(corners, np.array([[w], [h], [w], [h]], float), out=corners)
+    return corners.astype(np.intp)
 
 
 SLICE_COUNT_MAX_BOXES = 6  # up to this many boxes, counting each slice beats an integral image
@@ -71,12 +75,18 @@ def corner_change_ratios(above: np.ndarray, corners: np.ndarray) -> np.ndarray:
     area = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)  # an inverted box is empty
     if len(area) > SLICE_COUNT_MAX_BOXES:
         integral = cv2.integral(above.view(np.uint8))
-        count = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
+        # the four corner sums of every box in one gather: (y2, x2) - (y1, x2) - (y2, x1) + (y1, x1)
+        count = _CORNER_SIGNS @ integral[corners[_CORNER_ROWS], corners[_CORNER_COLS]]
     else:
         count = np.array(
             [np.count_nonzero(above[r1:r2, c1:c2]) for r1, r2, c1, c2 in zip(*corners[[1, 3, 0, 2]].tolist())]
         )
-    return np.where(area > 0, count / np.maximum(area, 1), 0.0)
+    return np.divide(count, area, out=np.zeros(len(area)), where=area > 0)
+
+
+_CORNER_ROWS = np.array([3, 1, 3, 1])  # rows of box_corners: y2, y1, y2, y1
+_CORNER_COLS = np.array([2, 2, 0, 0])  # x2, x2, x1, x1
+_CORNER_SIGNS = np.array([1, -1, -1, 1])
 
 
 def histograms(image: np.ndarray, bins: int = 32, mask: np.ndarray | None = None) -> np.ndarray:
