@@ -9,8 +9,10 @@ moving actors (half of them people) and the truth modules (:class:`TruthDetector
 analysis, tracker predict and update, relevance, rewards, selector, pose carrying, budgets).
 ``step_ms`` is the same measured from outside ``step`` (it also holds building the record's
 track list). Frames are rendered before they are timed. The loop is single-threaded Python and
-numpy; OpenCV's own threads are left at their default. Every case runs twice: with the modules
-on the guard's thread (the default) and in the loop's own thread (``guard.timeout_s: null``).
+numpy; OpenCV's own threads are left at their default. Every case runs three times: modules
+on the guard's thread (the default: short calls co-located on the loop's CPU), on the
+guard's thread without co-location (``guard.colocate_max_ms: null``) and in the loop's own
+thread (``guard.timeout_s: null``).
 
 Writes ``<out>/loop_cost.json`` (per case: mean, p50, p99 ms per frame, plus machine info) and
 ``<out>/loop_cost.md`` (a table). Target: mean < 2 ms, p99 < 5 ms per frame.
@@ -39,13 +41,24 @@ TARGET_MEAN_MS = 2.0
 TARGET_P99_MS = 5.0
 TRACK_COUNTS = (1, 5, 20)
 VARIANTS = ("heedful", "paper")
-# where the modules run: on the guard's thread, with a deadline (the default), or in the loop's
-# own thread (``guard.timeout_s: null``: no hang protection, no thread handoff)
-MODULE_THREADS = ("guard", "loop")
+# where the modules run: on the guard's thread, with a deadline (the default: a short call runs
+# on the loop's CPU), on the guard's thread wherever the OS puts it (``guard.colocate_max_ms:
+# null``), or in the loop's own thread (``guard.timeout_s: null``: no hang protection, no handoff)
+MODULE_THREADS = ("guard", "guard-unpinned", "loop")
+MODULE_LABELS = {
+    "guard": "guard thread (default)",
+    "guard-unpinned": "guard thread, not co-located",
+    "loop": "loop thread",
+}
 
 
 def config(variant: str, modules: str) -> Config:
-    return Config(variant=variant, guard=GuardParams() if modules == "guard" else GuardParams(timeout_s=None))
+    guard = {
+        "guard": GuardParams(),
+        "guard-unpinned": GuardParams(colocate_max_ms=None),
+        "loop": GuardParams(timeout_s=None),
+    }[modules]
+    return Config(variant=variant, guard=guard)
 
 
 def scene_with(n: int, seed: int = 0) -> SyntheticScene:
@@ -249,7 +262,7 @@ def markdown(report: dict) -> str:
         s, o, u = c["scheduler_ms"], c["step_ms"], c["scheduler_cpu_ms"]
         ok = s["mean"] < TARGET_MEAN_MS and s["p99"] < TARGET_P99_MS
         lines.append(
-            f"| {c['variant']} | {c['modules']} thread | {c['tracks']} | {s['mean']:.3f} | {s['p50']:.3f} | {s['p99']:.3f} | "
+            f"| {c['variant']} | {MODULE_LABELS[c['modules']]} | {c['tracks']} | {s['mean']:.3f} | {s['p50']:.3f} | {s['p99']:.3f} | "
             f"{u['mean']:.3f} | {u['p99']:.3f} | {o['mean']:.3f} | {c['detector_runs']} | {c['pose_crops']} | "
             f"{'yes' if ok else 'no'} |"
         )
@@ -274,14 +287,15 @@ def markdown(report: dict) -> str:
         "the machine do not inflate. `step`: wall clock around `Pipeline.step` from outside, less module",
         "time (it also holds building the record's track list).",
         "",
-        "modules on: `guard` thread is the default (each module call runs on the guard's thread, with a",
-        "deadline: docs/reliability.md); `loop` thread is `guard.timeout_s: null` (called in the loop's",
-        "thread, no hang protection). The loop does the same work in both, yet its CPU time rises",
-        "too with the guard's thread: the same instructions take more cycles after each handoff. The",
-        "likely cause is that the loop's thread sleeps while the module runs and wakes on a CPU whose",
-        "caches are cold (on this shared virtual machine an idle CPU may also serve another tenant).",
-        "The truth modules here take a fraction of a millisecond, which makes that cost stand out;",
-        "behind a real model the inference overwrites the loop's caches on either thread.",
+        "modules on: the default runs each module call on the guard's thread, with a deadline",
+        "(docs/reliability.md); a call whose last run took at most `guard.colocate_max_ms` (5 ms) runs",
+        "with the guard's thread and the waiting loop thread pinned to the loop's CPU for the call",
+        "(`runtime/affinity.py`). The truth modules here take a fraction of a millisecond, so every",
+        "call after the first is co-located. `not co-located` is `guard.colocate_max_ms: null`: the",
+        "OS places the two threads, and each call wakes one from the other CPU and back. `loop`",
+        "thread is `guard.timeout_s: null` (called in the loop's thread, no hang protection). The loop",
+        "does the same work in all three; without co-location its CPU time rises too, not only its wall",
+        "time: the same instructions take more cycles after each cross-CPU handoff on this VM.",
         "",
         f"Reference kernel (`reference_ms`: the loop's kind of work without heedful; lower is a faster "
         f"machine state) {report['reference_ms'][0]:.3f} ms before the cases and {report['reference_ms'][1]:.3f} ms after.",
@@ -317,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
                 report["cases"].append(case)
                 s = case["scheduler_ms"]
                 print(
-                    f"{variant:8s} {modules:5s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}"
+                    f"{variant:8s} {modules:14s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}"
                     f"  p99 {s['p99']:.3f}  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']},"
                     f" pose crops {case['pose_crops']})"
                 )
@@ -337,7 +351,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         for modules in MODULE_THREADS
     }
-    verdict = ", ".join(f"modules on the {m} thread: {'met' if ok else 'missed'}" for m, ok in met.items())
+    verdict = ", ".join(
+        f"modules on the {MODULE_LABELS[m]}: {'met' if ok else 'missed'}" for m, ok in met.items()
+    )
     print(f"target {verdict}; wrote {args.out / 'loop_cost.json'} and {args.out / 'loop_cost.md'}")
     return 0
 

@@ -2,7 +2,7 @@
 
 A module call with a deadline runs on the guard's thread while the loop's thread waits
 (modules/guard.py). Across two CPUs every such call wakes one thread from another CPU and back,
-and on the development VM the loop's own work then runs about 10-15 % slower (measured in
+and on the development VM the loop's own work then runs about a third slower (measured in
 docs/reliability.md, "What the guard's thread costs"). For a call expected to be short, the guard
 pins its thread and the waiting loop thread to the CPU the loop is on for the call, then gives
 the loop thread its mask back: the handoff becomes a switch on one CPU. Linux only (elsewhere
