@@ -217,9 +217,8 @@ def _assign(iou: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     of 1 - IoU). When no track overlaps two detections and no detection two tracks (objects apart,
     the usual case), every overlapping pair is in the optimum and the rest pair at IoU 0, below
     any match threshold: the overlapping pairs are returned without the solver."""
-    overlap = iou > 0
-    pairs = np.count_nonzero(overlap)  # no row or column twice: as many rows and columns as pairs
-    if pairs == np.count_nonzero(overlap.any(axis=0)) == np.count_nonzero(overlap.any(axis=1)):
-        rows, cols = np.nonzero(overlap)
+    rows, cols = np.nonzero(iou > 0)
+    row_list, col_list = rows.tolist(), cols.tolist()
+    if len(set(row_list)) == len(row_list) == len(set(col_list)):  # no row or column twice
         return rows, cols
     return linear_sum_assignment(1.0 - iou)
