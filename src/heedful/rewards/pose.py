@@ -71,9 +71,8 @@ def confidence_slope(
     if span.shape != lead:  # a time shared by every row (broadcast_to is slow on small arrays)
         span = np.broadcast_to(span, lead)
     ok = np.isfinite(span) & (span > 0)
-    return np.where(
-        ok[..., None], (s_last - np.asarray(s_prev, float)) / np.where(ok, span, 1.0)[..., None], 0.0
-    )
+    diff = s_last - np.asarray(s_prev, float)
+    return np.divide(diff, span[..., None], out=np.zeros_like(diff), where=ok[..., None])
 
 
 def extrapolate_with_slope(
