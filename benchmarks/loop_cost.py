@@ -252,7 +252,8 @@ def markdown(report: dict) -> str:
         "",
         "`python benchmarks/loop_cost.py` — `FrameRecord.scheduler_ms` (the step less the time inside",
         f"module calls) on a 640x480 synthetic scene, {report['frames']} frames after {report['warmup']} warm-up",
-        f"frames, best of {report['repeats']} runs per case; half the actors are people, all drift slowly.",
+        f"frames, best of {report['repeats']} runs per case (the cases taken in turn, so that the machine's",
+        "drift spreads over all of them); half the actors are people, all drift slowly.",
         f"Target: mean < {TARGET_MEAN_MS:g} ms, p99 < {TARGET_P99_MS:g} ms.",
         "",
         "| variant | modules on | tracks | mean ms | p50 ms | p99 ms | CPU mean ms | CPU p99 ms | step mean ms | detector runs | pose crops | target met |",
@@ -323,18 +324,22 @@ def main(argv: list[str] | None = None) -> int:
         "reference_ms": [reference_ms()],
         "cases": [],
     }
-    for variant in VARIANTS:
-        for modules in MODULE_THREADS:
-            for n in TRACK_COUNTS:
-                runs = [run_case(n, variant, modules, args.frames, args.warmup) for _ in range(args.repeats)]
-                case = best_of(runs)
-                report["cases"].append(case)
-                s = case["scheduler_ms"]
-                print(
-                    f"{variant:8s} {modules:14s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}"
-                    f"  p99 {s['p99']:.3f}  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']},"
-                    f" pose crops {case['pose_crops']})"
-                )
+    cases = [(v, m, n) for v in VARIANTS for m in MODULE_THREADS for n in TRACK_COUNTS]
+    # round robin: every case once, then every case again, so that the machine's drift over the
+    # run (docs/loop_cost.md, reference kernel) spreads over all cases instead of the last ones
+    runs: dict[tuple[str, str, int], list[dict]] = {key: [] for key in cases}
+    for _ in range(args.repeats):
+        for variant, modules, n in cases:
+            runs[(variant, modules, n)].append(run_case(n, variant, modules, args.frames, args.warmup))
+    for variant, modules, n in cases:
+        case = best_of(runs[(variant, modules, n)])
+        report["cases"].append(case)
+        s = case["scheduler_ms"]
+        print(
+            f"{variant:8s} {modules:14s} {n:3d} tracks: mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}"
+            f"  p99 {s['p99']:.3f}  (tracks {case['mean_tracks']:.1f}, detector {case['detector_runs']},"
+            f" pose crops {case['pose_crops']})"
+        )
     report["phases"] = {
         variant: phase_pass(max(TRACK_COUNTS), variant, "guard", args.frames, args.warmup)
         for variant in VARIANTS
