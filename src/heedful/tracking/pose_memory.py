@@ -153,8 +153,11 @@ class PoseMemory:
         if len(set(track_ids)) != len(track_ids):
             raise ValueError(f"one pose run recorded twice for a track: {track_ids}")
         self._table_for(conf.shape[1])
-        had = np.array([tid in self._slot for tid in track_ids], dtype=bool)
-        slots = np.array([self._slot_of(tid) for tid in track_ids], dtype=np.int64)
+        known = self._slot
+        had = np.array([tid in known for tid in track_ids], dtype=bool)
+        slots = np.array(
+            [known[tid] if tid in known else self._slot_of(tid) for tid in track_ids], dtype=np.int64
+        )
         table = self.table  # after the slots: _slot_of may have grown it
         assert table is not None
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
