@@ -53,11 +53,14 @@ MODULE_LABELS = {
 
 
 def config(variant: str, modules: str) -> Config:
-    guard = {
-        "guard": GuardParams(),
-        "guard-unpinned": GuardParams(colocate_max_ms=None),
-        "loop": GuardParams(timeout_s=None),
-    }[modules]
+    if modules not in MODULE_THREADS:
+        raise ValueError(f"modules must be one of {MODULE_THREADS}, got {modules!r}")
+    if modules == "guard":
+        guard = GuardParams()
+    elif modules == "loop":
+        guard = GuardParams(timeout_s=None)
+    else:
+        guard = GuardParams(colocate_max_ms=None)
     return Config(variant=variant, guard=guard)
 
 
