@@ -303,6 +303,8 @@ def markdown(report: dict) -> str:
         "",
         f"Reference kernel (`reference_ms`: the loop's kind of work without heedful; lower is a faster "
         f"machine state) {report['reference_ms'][0]:.3f} ms before the cases and {report['reference_ms'][1]:.3f} ms after.",
+        "The same code runs up to 1.5x slower in a slow state of the shared host; instructions per",
+        "frame, which do not drift: docs/loop_instructions.md (`benchmarks/loop_instructions.py`).",
         "",
         f"Machine: {m['platform']}, {m['processor']}, {m['cpu_count']} CPUs, Python {m['python']}, "
         f"numpy {m['numpy']}, OpenCV {m['opencv']} ({m['opencv_threads']} threads)"
