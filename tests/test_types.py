@@ -102,3 +102,18 @@ def test_center_to_corners_is_the_exact_subtraction_and_addition() -> None:
     expected = np.concatenate([xywh[:, :2] - half, xywh[:, :2] + half], axis=1)
     np.testing.assert_array_equal(xywh_center_to_xyxy(xywh), expected)
     np.testing.assert_array_equal(xywh_center_to_xyxy(xywh[:, None, :][:, 0]), expected)  # strided input
+
+
+def test_poses_of_checked_holds_what_the_constructor_would_make() -> None:
+    rng = np.random.default_rng(0)
+    xy, conf = rng.uniform(0, 50, (3, 17, 2)), rng.uniform(0, 1, (3, 17))
+    box = rng.uniform(0, 50, (3, 4))
+    box[:, 2:] += box[:, :2]
+    ids, estimated = np.array([4, 7, 9], dtype=np.int64), np.array([True, False, True])
+    checked = Poses(xy, conf, COCO17, box, ids, estimated)
+    trusted = Poses.of_checked(xy, conf, COCO17, box, ids, estimated)
+    for name in ("xy", "confidence", "box", "track_id", "estimated"):
+        got, want = getattr(trusted, name), getattr(checked, name)
+        assert got.dtype == want.dtype and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+    assert trusted.layout is COCO17 and len(trusted) == 3

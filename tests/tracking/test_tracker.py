@@ -241,3 +241,24 @@ def test_assignment_without_the_solver_matches_it_where_objects_are_apart() -> N
         got = {(i, j) for i, j in zip(rows.tolist(), cols.tolist()) if iou[i, j] > 0}
         want = {(i, j) for i, j in zip(r.tolist(), c.tolist()) if iou[i, j] > 0}
         assert got == want
+
+
+def test_boxes_follow_every_change_of_the_state_and_cannot_be_written() -> None:
+    tr = Tracker()
+    tr.update(dets([[10, 10, 30, 50], [100, 100, 120, 160]]), 0.0)
+    first = tr.xyxy
+    np.testing.assert_allclose(first, [[10, 10, 30, 50], [100, 100, 120, 160]])
+    assert tr.xyxy is first  # unchanged state: the same boxes
+    with pytest.raises(ValueError):
+        first[0, 0] = 0.0  # read-only: a caller cannot corrupt what the next phase reads
+    tr.mean[0, 0] += 5.0  # a write into the state is seen
+    np.testing.assert_allclose(tr.xyxy[0], [15, 10, 35, 50])
+    tr.predict(0.1)
+    np.testing.assert_allclose(tr.xyxy, xywh_boxes(tr))
+    tr.update(dets([[16, 10, 36, 50]]), 0.1)
+    np.testing.assert_allclose(tr.xyxy, xywh_boxes(tr))
+
+
+def xywh_boxes(tr: Tracker) -> np.ndarray:
+    cx, cy, w, h = tr.mean[:, :4].T
+    return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
