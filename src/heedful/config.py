@@ -59,13 +59,12 @@ class MotionNoise:
         patch's noise is ``moving_scale`` times how far its change ratio exceeds epsilon (at most
         ``max_change_gain`` times), so a patch that changes a lot grows uncertain faster."""
         moving = np.asarray(moving, dtype=bool)
+        gain: float | np.ndarray = 1.0
         if change_ratio is not None and epsilon > 0:
             gain = np.minimum(
                 np.maximum(np.asarray(change_ratio, float) / epsilon, 1.0), self.max_change_gain
             )
-            noise = np.where(moving, self.moving_scale * gain, self.still_scale)
-        else:
-            noise = np.where(moving, self.moving_scale, self.still_scale)
+        noise = np.where(moving, self.moving_scale * gain, self.still_scale)
         damping = np.where(moving, 1.0, math.exp(-dt / self.still_velocity_tau_s))
         return noise, damping
 

@@ -129,6 +129,11 @@ def _measurement_variances(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
     return _squared_sizes(mean, p) * p.std_weight_position**2
 
 
+def _check_dt(dt: float) -> None:
+    if not dt > 0:
+        raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
+
+
 def predict(
     mean: np.ndarray,
     cov: np.ndarray,
@@ -145,8 +150,7 @@ def predict(
     The covariance is propagated with the undamped transition: the stillness evidence already
     lowers the process noise, and damping the covariance too would claim a certainty about the
     velocity that no detection gave, shrinking uncertainty while nothing is observed."""
-    if not dt > 0:
-        raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
+    _check_dt(dt)
     blocks = cov_to_blocks(cov)
     if blocks is not None:
         new_mean, new_blocks = predict_blocks(mean, blocks, dt, p, noise_scale, velocity_damping)
@@ -165,8 +169,7 @@ def predict_blocks(
     velocity_damping: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`predict` on covariances in block form (module docstring)."""
-    if not dt > 0:
-        raise ValueError(f"Kalman predict needs dt > 0 seconds, got {dt}")
+    _check_dt(dt)
     pp, pv, vv = blocks[:, 0], blocks[:, 1], blocks[:, 2]
     qp, qv = _process_variances(mean, dt, p, noise_scale)
     out = np.empty_like(blocks)
