@@ -9,6 +9,10 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[dev]"
+# trackeval (HOTA, MOTA, IDF1 for the benchmark) without its declared requirements: it declares
+# opencv-python (a second OpenCV beside mediapipe's opencv-contrib-python) and numpy>=2 (mediapipe
+# pins numpy<2); the metric classes heedful uses need neither (tests/bench/test_mot.py checks them)
+.venv/bin/python -m pip install -q --no-deps "trackeval==${TRACKEVAL_VERSION:-1.3.0}"
 if [ ! -f data/bikes.mp4 ]; then
   mkdir -p data
   tmp=$(mktemp -d)

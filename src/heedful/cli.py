@@ -304,6 +304,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             objective=args.objective,
             live=args.live,
+            gt=args.gt,
+            seeds=args.seeds,
+            pose_outputs=args.pose_outputs,
         )
     except TraceInterrupted as exc:  # nothing cached: a benchmark needs every frame of the clip traced
         print(f"heedful: tracing for the benchmark stopped: {exc}; no trace cached", file=sys.stderr)
@@ -376,10 +379,33 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(bench)
     bench.add_argument("--fps", type=float, default=None, help="re-time clips to F frames per second")
     bench.add_argument("--device", choices=("shared", "separate"), default="shared")
-    bench.add_argument("--costs", default=None, help="cost profile JSON {detector: ms, pose: ms per crop}")
+    bench.add_argument(
+        "--costs",
+        default=None,
+        help="cost profile JSON {detector: ms, pose: ms per crop, loop: ms per frame, jitter: cv}, or "
+        "'trace' (the trace's measured times); default: heedful's shipped profile (docs/benchmark.md)",
+    )
+    bench.add_argument(
+        "--gt",
+        action="append",
+        default=None,
+        metavar="STEM=MOTDIR",
+        help="human labels of a clip: its file stem and a MOTChallenge sequence folder (gt/gt.txt, "
+        "seqinfo.ini); repeatable",
+    )
+    bench.add_argument("--seeds", type=int, default=3, help="cost-jitter seeds per policy (default 3)")
+    bench.add_argument(
+        "--pose-outputs",
+        choices=("model", "trace"),
+        default="model",
+        help="pose runs in replay: the real pose model on the policy's own crops (default, cached) or "
+        "the trace's pose of the best-overlapping crop",
+    )
     bench.add_argument("--policies", default=None, help="comma-separated policies (default: all)")
     bench.add_argument("--no-sweeps", action="store_true", help="skip the knob sweeps (curves)")
-    bench.add_argument("--cache", default=None, help="trace cache folder (default OUT/traces)")
+    bench.add_argument(
+        "--cache", default=None, help="trace cache folder (default $HEEDFUL_CACHE or ~/.cache/heedful/traces)"
+    )
     bench.add_argument("--max-frames", type=int, default=None)
     bench.add_argument("--quiet", action="store_true")
     bench.add_argument(

@@ -48,7 +48,7 @@ def _sim(index: int, started, wanted, pose_started, pose_wanted, sched, run, age
     record = FrameRecord(index, index / 10.0, list(started), {}, tracks, poses, sched)
     return SimFrame(
         index, index / 10.0, list(started), list(wanted), [], list(pose_started), list(pose_wanted), sched,
-        dict(run), dict(age), record, dict(pose_age),
+        dict(run), dict(age), record, dict(pose_age), sched,
     )  # fmt: skip
 
 
@@ -84,6 +84,9 @@ def test_every_metric_of_a_hand_made_stream() -> None:
     m = evaluate(_hand_stream(trace), trace, _hand_needs())
     assert m["frames"] == 4 and m["duration_s"] == pytest.approx(0.4)  # 0.3 s + one 0.1 s step
     assert m["latency_ms"] == pytest.approx((2 + 1 + 1 + 1 + 20 + 40 + 20 + 40) / 4)
+    # the compute axis: module compute plus the loop time charged, per second of video
+    assert m["loop_ms_per_s"] == pytest.approx(5 / 0.4)
+    assert m["total_ms_per_s"] == pytest.approx((5 + 120) / 0.4)
     assert m["compute_ms_per_s"] == pytest.approx(120 / 0.4)
     assert m["compute_ms_per_s_by_module"] == pytest.approx({"detector": 40 / 0.4, "pose": 80 / 0.4})
     assert m["needs"] == {"detector": 3, "pose": 3} and m["person_needs"] == 3
@@ -176,8 +179,9 @@ def test_parallel_on_a_still_scene() -> None:
     assert m["runs"] == {"detector": 15, "pose": 14}
     assert m["duration_s"] == pytest.approx(1.0)
     assert m["compute_ms_per_s"] == pytest.approx(29 * COST_MS)
-    sched = sum(f.sched_ms for f in frames)
-    assert m["latency_ms"] == pytest.approx((sched + 29 * COST_MS) / 30)
+    assert all(f.loop_ms == 0.0 for f in frames)  # charge_scheduler=False: no loop time on the clock
+    assert m["latency_ms"] == pytest.approx(29 * COST_MS / 30)
+    assert m["total_ms_per_s"] == pytest.approx(29 * COST_MS)
     # a still scene: each module is needed on frame 0 only, where pose has nobody to run on yet
     assert m["needs"] == {"detector": 1, "pose": 1} and m["person_needs"] == 1
     assert m["activation_recall"] == {"detector": 1.0, "pose": 0.0}

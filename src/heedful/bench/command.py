@@ -2,30 +2,44 @@
 
 from __future__ import annotations
 
-import json
+import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from heedful.bench.costs import load_profile
+from heedful.bench.crop_poses import cache_path
+from heedful.bench.frontier import frontier_table
+from heedful.bench.mot import MotSequence, load_mot_sequence, parse_gt_option
 from heedful.bench.report import markdown, plot_curves, plot_timeline
-from heedful.bench.run import POLICIES, SWEEPS, bench_trace
+from heedful.bench.run import POLICIES, SWEEPS, bench_trace, machine
 from heedful.bench.trace_io import cached_trace
 from heedful.io.sinks import write_bytes_atomic, write_json_atomic
+from heedful.modules.base import PoseModule
 
 
-def load_costs(path: str | None) -> dict[str, float] | None:
-    """A cost profile {"detector": ms, "pose": ms per crop} (or {"costs_ms": {...}}), e.g. a GPU's."""
-    if not path:
-        return None
-    data = json.loads(Path(path).read_text())
-    costs = data.get("costs_ms", data)
-    bad = [
-        k
-        for k, v in costs.items()
-        if k not in ("detector", "pose") or not isinstance(v, int | float) or v <= 0
-    ]
-    if bad:
-        raise ValueError(f"cost profile {path}: entries {bad} must be detector/pose with a positive ms value")
-    return {k: float(v) for k, v in costs.items()}
+def default_cache() -> Path:
+    """The trace cache shared by bench runs: ``$HEEDFUL_CACHE`` or ``$XDG_CACHE_HOME/heedful``
+    (default ``~/.cache/heedful``), ``traces/`` in it. Traces are keyed by clip content and settings."""
+    root = os.environ.get("HEEDFUL_CACHE") or str(
+        Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "heedful"
+    )
+    return Path(root).expanduser() / "traces"
+
+
+def load_labels(specs: list[str] | None, stems: list[str]) -> dict[str, MotSequence]:
+    """``--gt STEM=MOTDIR`` pairs, loaded and checked: each STEM must be a benchmarked clip's stem."""
+    out: dict[str, MotSequence] = {}
+    for spec in specs or []:
+        stem, folder = parse_gt_option(spec)
+        if stem not in stems:
+            raise ValueError(
+                f"--gt {spec}: no --source clip has the stem {stem!r} (clips: {', '.join(stems)})"
+            )
+        if stem in out:
+            raise ValueError(f"--gt {spec}: the clip {stem!r} already has labels")
+        out[stem] = load_mot_sequence(folder)
+    return out
 
 
 def run_bench(
@@ -45,20 +59,37 @@ def run_bench(
     progress: bool = True,
     objective: str = "generic",
     live: bool = False,
+    gt: list[str] | None = None,
+    seeds: int = 3,
+    pose_outputs: str = "model",
 ) -> dict[str, Any]:
     """``objective``: the human's task (a profile, an objective file or a sentence), checked here and
     stored in the results as resolved (heedful.scene.objectives); heedful's relevance and the
-    reference relevant set of ``stream_box_iou_relevant`` follow it (``heedful-uniform`` does not)."""
+    reference relevant set of ``stream_box_iou_relevant`` follow it (``heedful-uniform`` does not).
+    ``gt``: ``STEM=MOTDIR`` pairs (human labels of a clip); ``seeds``: cost-jitter seeds per policy;
+    ``pose_outputs``: ``model`` (the real pose model on each policy's crops, cached) or ``trace``
+    (the trace's pose of the best-overlapping crop: cheaper, fresh poses perfect by construction)."""
     from heedful.scene.objectives import resolve_objective
 
+    if pose_outputs not in ("model", "trace"):
+        raise ValueError(f"pose outputs must be 'model' or 'trace', got {pose_outputs!r}")
     task = resolve_objective(objective)
+    stems = [Path(s).stem for s in sources]
+    dupes = sorted({s for s in stems if stems.count(s) > 1})
+    if dupes:
+        raise ValueError(f"two --source clips share the stem {dupes[0]!r}: results are keyed by stem")
+    labels = load_labels(gt, stems)  # before any tracing: a bad label folder fails at once
+    profile = load_profile(costs_file)
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cache_dir = Path(cache) if cache else out_dir / "traces"
-    costs = load_costs(costs_file)
+    cache_dir = Path(cache) if cache else default_cache()
     chosen = tuple(policies) if policies else POLICIES
     sweep_points = SWEEPS if sweeps else {}
-    results: dict[str, Any] = {"objective": {"spec": str(objective), **task.to_dict()}, "clips": {}}
+    results: dict[str, Any] = {
+        "objective": {"spec": str(objective), **task.to_dict()},
+        "clips": {},
+        "measured": {"machine": machine(), "clips": {}},
+    }
     total = len(sources) * (len(chosen) + sum(len(v) for v in sweep_points.values()))
     bar = None
     if progress:
@@ -68,14 +99,22 @@ def run_bench(
     try:
         for src in sources:
             trace = cached_trace(cache_dir, src, detector, pose, fps, max_frames, models_dir, progress)
-            clip, timelines = bench_trace(
-                trace, chosen, sweep_points, device=device, costs=costs, progress=bar, objective=task
-            )
             stem = Path(src).stem
+            factory = None
+            if pose_outputs == "model" and trace.layout is not None:
+                factory = _pose_factory(pose)
+            clip, timelines = bench_trace(
+                trace, chosen, sweep_points, device=device, costs=None if costs_file is None else profile,
+                progress=bar, objective=task, seeds=seeds, labels=labels.get(stem), pose_factory=factory,
+                streams_dir=out_dir / "streams" / stem,
+                pose_cache=cache_path(cache_dir, trace, pose) if factory is not None else None,
+            )  # fmt: skip
+            results["measured"]["clips"][stem] = clip.pop("measured")
             clip["plots"] = [f"timeline_{stem}.png"] + ([f"curve_{stem}.png"] if clip["curves"] else [])
             plot_timeline(timelines, out_dir / f"timeline_{stem}.png", f"{stem}: modules started per policy")
             if clip["curves"]:
                 plot_curves(clip, out_dir / f"curve_{stem}.png", f"{stem}: accuracy against compute")
+            clip["frontier"] = frontier_table(clip)
             results["clips"][stem] = clip
             write_json_atomic(out_dir / "results.json", results)  # each finished clip is kept
             write_bytes_atomic(out_dir / "results.md", markdown(results).encode())
@@ -92,3 +131,17 @@ def run_bench(
         if bar is not None:
             bar.close()
     return results
+
+
+def _pose_factory(pose_name: str) -> Callable[[], PoseModule]:
+    """Builds the traced pose module again, for pose runs on the policies' own crops."""
+
+    def build() -> PoseModule:
+        from heedful.modules.registry import build_pose
+
+        module = build_pose(pose_name)
+        if module is None:
+            raise ValueError(f"pose module {pose_name!r} builds nothing")
+        return module
+
+    return build

@@ -4,9 +4,11 @@
 the trace it ran on and the trace's :class:`~heedful.bench.needs.Needs`, and returns a JSON-ready
 dict (undefined ratios, 0 / 0, are None):
 
-- cost: ``latency_ms`` (the paper's: scheduling time of every frame plus the inference time of every
-  run started, over the number of frames), ``compute_ms_per_s`` (inference ms per second of video),
-  ``compute_ms_per_s_by_module``, ``runs``;
+- cost: ``latency_ms`` (the paper's: the loop time charged on every frame plus the inference time
+  of every run started, over the number of frames), ``compute_ms_per_s`` (inference ms per second
+  of video), ``compute_ms_per_s_by_module``, ``loop_ms_per_s`` (the loop time charged, per second),
+  ``total_ms_per_s`` (the two together: the benchmark's compute axis), ``runs`` (per module, the
+  frames on which a run of it started);
 - scheduling: ``activation_recall`` (needed frames the module was started on), ``keyframe_accuracy``
   (needed frames the policy wanted it on, free or not), ``activation_precision`` (started frames that
   needed it), and the same per person: ``person_activation_recall``, ``person_keyframe_accuracy``;
@@ -228,7 +230,7 @@ def evaluate(
     n = len(frames)
     t = np.array([f.t for f in frames], dtype=np.float64)
     duration = _duration(t, trace)
-    sched = np.array([f.sched_ms for f in frames], dtype=np.float64)
+    sched = np.array([f.loop_ms for f in frames], dtype=np.float64)  # the loop time the clock charged
     run = {m: np.array([f.run_ms.get(m, 0.0) for f in frames], dtype=np.float64) for m in MODULES}
     started = {m: np.array([m in f.started for f in frames]) for m in MODULES}
     wanted = {m: np.array([m in f.wanted for f in frames]) for m in MODULES}
@@ -246,6 +248,8 @@ def evaluate(
         "latency_ms": float(sched.sum() + sum(compute.values())) / n,
         "compute_ms_per_s": _ratio(sum(compute.values()), duration),
         "compute_ms_per_s_by_module": {m: _ratio(compute[m], duration) for m in MODULES},
+        "loop_ms_per_s": _ratio(float(sched.sum()), duration),
+        "total_ms_per_s": _ratio(sum(compute.values()) + float(sched.sum()), duration),
         "needs": {m: int(needed[m].sum()) for m in MODULES},
         "person_needs": pairs,
         "runs": {m: int(started[m].sum()) for m in MODULES},

@@ -8,9 +8,14 @@
   between; the pose module on the same frames, on every tracked person;
 - ``diff-threshold``: Reducto-style: a module runs when the low-level difference between this frame
   and the last frame it ran on (share of changed pixels) exceeds a threshold;
-- ``detect-when-lost``: MediaPipe-style: the detector runs only when there is nothing tracked, a
-  track was lost, or the background changed (the hard trigger); the pose module runs whenever it
-  is free, on the tracked people.
+- ``detect-when-lost[-nN][-tT]``: MediaPipe's rule, as its Tasks landmarkers run it in video mode
+  (``num_poses`` / ``num_hands``, ``min_tracking_confidence``): the detector runs when fewer than
+  ``N`` targets are tracked (default 1, MediaPipe's), when a track was lost, or when the presence
+  of a tracked person's latest pose (the mean confidence of its body keypoints) is below ``T``
+  (default 0.5, MediaPipe's); otherwise the tracker carries the boxes. The pose module runs
+  whenever it is free, on the tracked people. A person whose pose has not been run yet does not
+  trigger it; a pose run that found nobody does. ``N`` is the user's expected number of targets:
+  the benchmark sweeps it.
 """
 
 from __future__ import annotations
@@ -119,19 +124,46 @@ class DiffThresholdPolicy(_AllPeople):
 
 
 class DetectWhenLostPolicy(_AllPeople):
-    name = "detect-when-lost"
+    """MediaPipe's detect-when-lost rule (module docstring): re-detect while fewer than
+    ``max_targets`` are tracked or a person's presence is below ``threshold``."""
+
+    def __init__(self, threshold: float = 0.5, max_targets: int = 1) -> None:
+        if not 0 <= threshold <= 1:
+            raise ValueError(f"detect-when-lost threshold must be in [0, 1], got {threshold}")
+        if max_targets < 1:
+            raise ValueError(f"detect-when-lost max targets must be >= 1, got {max_targets}")
+        self.threshold, self.max_targets = threshold, max_targets
+        name = "detect-when-lost"
+        if max_targets != 1:
+            name += f"-n{max_targets}"
+        if threshold != 0.5:
+            name += f"-t{threshold:g}"
+        self.name = name
+
+    def _lowest_presence(self) -> float | None:
+        """The lowest presence over the tracked people whose pose has been run (None: none has)."""
+        pipe = self.pipe
+        if pipe.pose is None:
+            return None
+        body = pipe.pose.layout.group(pipe.pose.layout.group_names[0])
+        lowest: float | None = None
+        for tid in pipe.tracker.ids[pipe.person_index()].tolist():
+            memo = pipe.memory.get(tid)
+            if memo is not None:
+                presence = float(np.mean(memo.conf_last[body]))
+                lowest = presence if lowest is None else min(lowest, presence)
+        return lowest
 
     def detector(self, ctx: FrameContext) -> Decision:
         pipe = self.pipe
-        a = ctx.analysis
-        if a.first:
+        if ctx.analysis.first:
             why = "first frame"
-        elif not len(pipe.tracker):
-            why = "nothing tracked"
+        elif len(pipe.tracker) < self.max_targets:
+            why = "nothing tracked" if not len(pipe.tracker) else "fewer tracked than expected"
         elif ctx.died:
             why = "track lost"
-        elif a.bg_changed:
-            why = "background change"
+        elif (p := self._lowest_presence()) is not None and p < self.threshold:
+            why = "low presence"
         else:
             why = ""
         return _decision("detector", bool(why), why, pipe.detector.cost_ms)
@@ -153,6 +185,26 @@ class OraclePolicy(_AllPeople):
         return ctx.frame.index in self.needs_pose
 
 
+def _detect_when_lost(name: str) -> DetectWhenLostPolicy:
+    """``detect-when-lost-n4-t0.7`` -> its policy (module docstring)."""
+    args: dict[str, float] = {}
+    for part in name.removeprefix("detect-when-lost-").split("-"):
+        key = {"n": "max_targets", "t": "threshold"}.get(part[:1])
+        try:
+            value = float(part[1:])
+        except ValueError:
+            key = None
+        if key is None or key in args:
+            raise ValueError(
+                f"unknown policy {name!r}: detect-when-lost[-nN][-tT], e.g. detect-when-lost-n4-t0.7"
+            )
+        args[key] = value
+    n = args.get("max_targets", 1)
+    if n != int(n):
+        raise ValueError(f"policy {name!r}: N (targets) must be a whole number")
+    return DetectWhenLostPolicy(args.get("threshold", 0.5), int(n))
+
+
 def make_policy(name: str, needs: tuple[set[int], set[int]] | None = None) -> Policy:
     """A policy from its benchmark name (``heedful`` and its variants, ``heedful-uniform`` among them,
     are configured by the caller's :class:`~heedful.config.Config` and relevance model)."""
@@ -164,6 +216,8 @@ def make_policy(name: str, needs: tuple[set[int], set[int]] | None = None) -> Po
         return ParallelPolicy()
     if name == "detect-when-lost":
         return DetectWhenLostPolicy()
+    if name.startswith("detect-when-lost-"):
+        return _detect_when_lost(name)
     if name == "oracle":
         if needs is None:
             raise ValueError("the oracle needs the frames that need each module")
@@ -174,5 +228,5 @@ def make_policy(name: str, needs: tuple[set[int], set[int]] | None = None) -> Po
         return DiffThresholdPolicy(float(name.split("-", 1)[1]))
     raise ValueError(
         f"unknown policy {name!r}: heedful, heedful-uniform, heedful-paper, heedful-frame, always, "
-        "parallel, oracle, interval-N, diff-T, detect-when-lost"
+        "parallel, oracle, interval-N, diff-T, detect-when-lost[-nN][-tT]"
     )

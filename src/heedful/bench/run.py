@@ -18,20 +18,28 @@ from __future__ import annotations
 import dataclasses
 import os
 import platform
+import tempfile
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats as scipy_stats
 
+from heedful.bench.costs import DEFAULT_PROFILE, CostProfile
+from heedful.bench.crop_poses import CropPoseCache, ModelPose
 from heedful.bench.metrics import evaluate, relevant_references
+from heedful.bench.mot import MotSequence, check_length
 from heedful.bench.needs import NeedParams, Needs, compute_needs
 from heedful.bench.policies import make_policy
+from heedful.bench.scoring import stream_scores
+from heedful.bench.streams import write_streams
 from heedful.bench.trace import Trace
 from heedful.bench.trace_modules import TraceDetector, TracePose
 from heedful.config import Config
 from heedful.io.sources import open_source
+from heedful.modules.base import PoseModule
 from heedful.pipeline import Pipeline
 from heedful.runtime.replay import SimFrame, StreamSimulator
 from heedful.scene.objectives import Objective, resolve_objective
@@ -54,8 +62,14 @@ POLICIES = (
 SWEEPS: dict[str, list[str]] = {
     "heedful": [f"heedful@{w:g}" for w in (1.0, 2.0, 4.0, 8.0, 16.0)],
     "heedful-uniform": [f"heedful-uniform@{w:g}" for w in (1.0, 2.0, 4.0, 8.0, 16.0)],
-    "interval": [f"interval-{n}" for n in (1, 2, 3, 5, 10)],
-    "diff": [f"diff-{x:g}" for x in (0.005, 0.01, 0.02, 0.05, 0.1)],
+    "interval": [f"interval-{n}" for n in (1, 2, 3, 5, 10, 20)],
+    "diff": [f"diff-{x:g}" for x in (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)],
+    "detect-when-lost": [
+        "detect-when-lost-0.3",
+        "detect-when-lost",
+        "detect-when-lost-0.7",
+        "detect-when-lost-0.9",
+    ],
 }
 
 
@@ -100,23 +114,40 @@ def relevance_for(policy: str, objective: Objective | str | None = "generic") ->
     return None
 
 
+def _profile(costs: CostProfile | dict[str, float] | None) -> CostProfile:
+    """A cost profile from what callers pass: a profile, a plain ``{"detector", "pose"}`` dict
+    (no jitter, the default loop cost) or None (:data:`~heedful.bench.costs.DEFAULT_PROFILE`)."""
+    if costs is None:
+        return DEFAULT_PROFILE
+    if isinstance(costs, CostProfile):
+        return costs
+    return CostProfile(costs.get("detector"), costs.get("pose"), DEFAULT_PROFILE.loop, 0.0, "given costs")
+
+
 def replay(
     trace: Trace,
     policy: str,
     needs: Needs,
     base: Config | None = None,
     device: str = "shared",
-    costs: dict[str, float] | None = None,
+    costs: CostProfile | dict[str, float] | None = None,
     objective: Objective | str | None = "generic",
     frames: Iterable[Frame] | None = None,
     charge_scheduler: bool = True,
+    seed: int | None = None,
+    pose_module: PoseModule | None = None,
 ) -> list[SimFrame]:
     """Run one policy over the trace on the simulated clock, with the relevance model of
-    :func:`relevance_for`. ``frames``: the trace's images when the clip is not on disk (default:
-    :func:`frames_of`); ``charge_scheduler=False`` makes the clock ignore the loop's own time."""
-    costs = costs or {}
-    det = TraceDetector(trace, cost_ms=costs.get("detector"))
-    pose = TracePose(trace, cost_ms=costs.get("pose")) if trace.layout is not None else None
+    :func:`relevance_for`. ``costs``: the cost profile (module costs, loop cost, jitter; ``seed``
+    draws the jitter, None: none); ``frames``: the trace's images when the clip is not on disk
+    (default: :func:`frames_of`); ``charge_scheduler=False`` charges no loop time; ``pose_module``:
+    the pose module to answer pose runs (a :class:`~heedful.bench.crop_poses.ModelPose`: the real
+    model on the policy's crops; default the trace's poses, :class:`TracePose`)."""
+    profile = _profile(costs)
+    det = TraceDetector(trace, cost_ms=profile.detector)
+    pose: PoseModule | None = pose_module
+    if pose is None and trace.layout is not None:
+        pose = TracePose(trace, cost_ms=profile.pose)
     cfg = config_for(policy, base or Config())
     name = policy.partition("@")[0]
     pipe = Pipeline(
@@ -125,17 +156,69 @@ def replay(
         cfg,
         relevance=relevance_for(policy, objective),
         policy=make_policy(name, needs.oracle_sets()),
-        clock=time.thread_time,  # the loop's CPU time, as the simulator charges it (docs/streaming.md)
+        clock=time.thread_time,  # measured, for the `measured` section only: the clock charges the profile
     )
+
+    def det_ms(index: int) -> float:
+        return det.run_ms(index) * profile.factor(seed, "detector", index)
+
+    def pose_ms(index: int, boxes: np.ndarray) -> float:
+        assert pose is not None
+        return pose.run_ms(index, boxes) * profile.factor(seed, "pose", index)  # type: ignore[attr-defined]
+
     sim = StreamSimulator(
         pipe,
-        det.run_ms,
-        pose.run_ms if pose else None,
+        det_ms,
+        pose_ms if pose is not None else None,
         device=device,
         charge_scheduler=charge_scheduler,
         offline=(name == "always"),
+        loop_ms=profile.loop,
     )
     return sim.run(frames_of(trace) if frames is None else frames)
+
+
+def _scalar_leaves(m: dict[str, Any], prefix: str = "") -> dict[str, float]:
+    out: dict[str, float] = {}
+    for k, v in m.items():
+        if isinstance(v, dict):
+            out.update(_scalar_leaves(v, f"{prefix}{k}."))
+        elif isinstance(v, int | float) and not isinstance(v, bool) and v is not None:
+            out[f"{prefix}{k}"] = float(v)
+    return out
+
+
+def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The mean over seeds of every numeric metric (nested dicts kept), with ``ci95``: the
+    half-width of the 95 % Student-t interval of the mean of each, over the seeds (None for one
+    seed: no spread to measure)."""
+    if len(runs) == 1:
+        return {**runs[0], "seeds": 1, "ci95": None}
+
+    def mean(values: list[Any]) -> Any:
+        if all(isinstance(v, dict) for v in values):
+            keys = list(values[0])
+            return {k: mean([v.get(k) for v in values]) for k in keys}
+        nums = [v for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        if not nums:
+            return values[0]
+        if len(nums) < len(values):
+            return None  # undefined on some seed
+        m = float(np.mean(nums))
+        return int(round(m)) if all(isinstance(v, int) for v in nums) and m.is_integer() else m
+
+    out = {k: mean([r.get(k) for r in runs]) for k in runs[0]}
+    leaves = [_scalar_leaves(r) for r in runs]
+    n = len(runs)
+    t = float(scipy_stats.t.ppf(0.975, n - 1))
+    ci: dict[str, float] = {}
+    for key in leaves[0]:
+        vals = [lv[key] for lv in leaves if key in lv]
+        if len(vals) == n:
+            ci[key] = t * float(np.std(vals, ddof=1)) / np.sqrt(n)
+    out["seeds"] = n
+    out["ci95"] = ci
+    return out
 
 
 def bench_trace(
@@ -144,47 +227,124 @@ def bench_trace(
     sweeps: dict[str, list[str]] | None = None,
     base: Config | None = None,
     device: str = "shared",
-    costs: dict[str, float] | None = None,
+    costs: CostProfile | dict[str, float] | None = None,
     need_params: NeedParams | None = None,
     progress: Any = None,
     objective: Objective | str | None = "generic",
     charge_scheduler: bool = True,
+    seeds: int = 1,
+    labels: MotSequence | None = None,
+    pose_factory: Callable[[], PoseModule] | None = None,
+    streams_dir: Path | None = None,
+    pose_cache: Path | None = None,
 ) -> tuple[dict[str, Any], dict[str, list[SimFrame]]]:
     """Every policy (and every sweep point) on one trace: ``(clip result, frames per policy)``.
-    ``objective`` drives heedful's relevance and the reference relevant set."""
-    needs = compute_needs(trace, need_params)
+    ``objective`` drives heedful's relevance and the reference relevant set; ``seeds`` > 1 runs
+    each policy under that many cost-jitter seeds (mean and ``ci95``; 1: no jitter); ``labels``:
+    the clip's human labels (stream_ap_gt, MOTA, IDF1, HOTA); ``pose_factory``: the real pose
+    model, for pose runs on the policies' own crops (:mod:`heedful.bench.crop_poses`; default the
+    trace's poses); ``streams_dir``: where each policy's streaming outputs are written
+    (:mod:`heedful.bench.streams`); ``pose_cache``: the crop cache file of the real pose outputs
+    (default: a temporary one, kept for this call only). The result's ``measured`` entry holds the wall-clock
+    measurements (the loop's measured time, replay seconds), kept apart from the figures."""
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {seeds}")
+    profile = _profile(costs)
+    p = need_params or NeedParams()
+    needs = compute_needs(trace, p)
     task = resolve_objective(objective)  # once: a sentence is embedded once, not per replay
     relevant = relevant_references(trace, relevance_over_trace(trace, task))
+    if labels is not None:
+        check_length(labels, len(trace)) if len(trace) == labels.length else _check_prefix(labels, trace)
     results: dict[str, Any] = {}
     timelines: dict[str, list[SimFrame]] = {}
     curves: dict[str, list[dict[str, Any]]] = {}
+    measured: dict[str, Any] = {}
+    sweep_points = sweeps if sweeps is not None else SWEEPS
     names = list(policies)
-    for points in (sweeps if sweeps is not None else SWEEPS).values():
-        names += [p for p in points if p not in names]
+    for points in sweep_points.values():
+        names += [q for q in points if q not in names]
+    crops: CropPoseCache | None = None
+    model: PoseModule | None = None
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    if pose_factory is not None and trace.layout is not None:
+        if pose_cache is None:
+            tmp = tempfile.TemporaryDirectory(prefix="heedful-crops-")
+            pose_cache = Path(tmp.name) / "poses.sqlite"
+        crops = CropPoseCache(pose_cache, trace.layout.num_keypoints)
     for name in names:
-        frames = replay(trace, name, needs, base, device, costs, task, charge_scheduler=charge_scheduler)
-        metrics = evaluate(frames, trace, needs, relevant=relevant)
+        runs = []
+        wall0 = time.perf_counter()
+        loop_ms: list[float] = []
+        first: list[SimFrame] = []
+        for s in range(seeds):
+            pose_module = None
+            if crops is not None and pose_factory is not None:
+                pose_module = ModelPose(trace, pose_factory, crops, cost_ms=profile.pose, model=model)
+            frames = replay(
+                trace, name, needs, base, device, profile, task, charge_scheduler=charge_scheduler,
+                seed=None if seeds == 1 else s, pose_module=pose_module,
+            )  # fmt: skip
+            if pose_module is not None:
+                crops.commit()  # type: ignore[union-attr]
+                model = pose_module.model  # built once, shared by the replays
+            m = evaluate(frames, trace, needs, relevant=relevant)
+            m.update(stream_scores(frames, trace, p.score_hi, p.conf_min, labels))
+            runs.append(m)
+            loop_ms += [f.sched_ms for f in frames]
+            if s == 0:
+                first = frames
+        metrics = aggregate(runs)
+        measured[name] = {
+            "replay_s": time.perf_counter() - wall0,
+            "loop_ms_mean": float(np.mean(loop_ms)),
+            "loop_ms_p95": float(np.percentile(loop_ms, 95)),
+        }
         if name in policies:
             results[name] = metrics
-            timelines[name] = frames
-        for family, points in (sweeps if sweeps is not None else SWEEPS).items():
+            timelines[name] = first
+            if streams_dir is not None:
+                write_streams(streams_dir / name, first, trace)
+        for family, points in sweep_points.items():
             if name in points:
-                curves.setdefault(family, []).append({"policy": name, **_curve_point(metrics)})
+                curves.setdefault(family, []).append({"policy": name, **metrics})
         if progress is not None:
             progress.update(1)
+    if crops is not None:
+        measured["pose_cache"] = {"file": str(crops.path), "hits": crops.hits, "misses": crops.misses}
+        crops.close()
+        if model is not None and hasattr(model, "close"):
+            model.close()
+        if tmp is not None:
+            tmp.cleanup()
     clip = {
         "frames": len(trace),
         "fps": _fps(trace),
         "device": device,
-        "costs": costs or "trace",
-        "machine": machine(),
+        "costs": profile.to_dict() if costs is not None else {**profile.to_dict(), "default": True},
+        "seeds": seeds,
+        "pose_outputs": "model" if pose_factory is not None else "trace",
+        "labels": "mot15" if labels is not None else "reference",
+        "truncated": bool(trace.meta.get("truncated")),
         "policies": results,
         "curves": curves,
-        "need_params": dataclasses.asdict(need_params or NeedParams()),
-        "relevance": reference_relevance(trace, relevant, task, (need_params or NeedParams()).score_hi),
-        "trace": {k: trace.meta.get(k) for k in ("detector", "pose", "fps", "clip")},
+        "need_params": dataclasses.asdict(p),
+        "relevance": reference_relevance(trace, relevant, task, p.score_hi),
+        "trace": {k: trace.meta.get(k) for k in ("detector", "pose", "fps", "clip", "truncated", "stopped")},
+        "measured": measured,
     }
+    if labels is not None:
+        clip["labels_source"] = {"name": labels.name, "folder": str(labels.folder), "length": labels.length}
     return clip, timelines
+
+
+def _check_prefix(labels: MotSequence, trace: Trace) -> None:
+    """A trace cut by ``--max-frames`` is scored against the labels' first frames; a trace of the
+    whole clip must have the labels' length (check_length)."""
+    cut = (trace.meta.get("settings") or {}).get("max_frames")
+    if cut is not None and len(trace) == cut and cut < labels.length:
+        return
+    check_length(labels, len(trace))
 
 
 def reference_relevance(
@@ -205,18 +365,6 @@ def reference_relevance(
         "relevant_share": float(rel.mean()) if len(rel) else None,
         "by_class": by_class,
     }
-
-
-def _curve_point(m: dict[str, Any]) -> dict[str, Any]:
-    keys = (
-        "compute_ms_per_s",
-        "stream_box_iou",
-        "stream_box_miss_rate",
-        "stream_box_iou_relevant",
-        "stream_pose_oks",
-        "latency_ms",
-    )
-    return {k: m.get(k) for k in keys}
 
 
 def _fps(trace: Trace) -> float:

@@ -13,9 +13,12 @@ Two device models:
 - ``shared``: one device, runs queue behind each other (the honest model for CPU inference on two
   cores, where the models compete for the same cores).
 
-The scheduler's own measured time on each frame is charged too: a run starts no earlier than the
-frame's arrival plus the time the loop took to decide it. ``offline=True`` applies every result at
-once and charges nothing (the ``always`` reference, run offline).
+The loop's own time on each frame is charged too: a run starts no earlier than the frame's arrival
+plus the time the loop took to decide it. The benchmark charges a modelled loop cost
+(``loop_ms``, from its cost profile: heedful.bench.costs), so that its figures do not depend on the
+host's load; without one the loop's measured CPU time is charged (the live comparison's
+simulation, heedful.runtime.compare). ``offline=True`` applies every result at once and charges
+nothing (the ``always`` reference, run offline).
 """
 
 from __future__ import annotations
@@ -44,11 +47,12 @@ class SimFrame:
     arrived: list[str]  # modules whose result was fused on this frame
     pose_started: list[int]  # people the pose module started on
     pose_wanted: list[int]  # people the policy chose
-    sched_ms: float
+    sched_ms: float  # the loop's measured time on this frame (FrameRecord.scheduler_ms)
     run_ms: dict[str, float]  # simulated time of the runs started on this frame
     age_ms: dict[str, float]  # age of the output in use (now - time of the frame it came from)
     record: FrameRecord
     pose_age_ms: dict[int, float] = field(default_factory=dict)  # per person
+    loop_ms: float = 0.0  # the loop time the clock charged on this frame (modelled, or sched_ms)
 
 
 @dataclass
@@ -77,6 +81,7 @@ class StreamSimulator:
         device: str = "shared",
         charge_scheduler: bool = True,
         offline: bool = False,
+        loop_ms: float | None = None,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
@@ -86,6 +91,9 @@ class StreamSimulator:
         self.device = device
         self.charge_scheduler = charge_scheduler and not offline
         self.offline = offline
+        if loop_ms is not None and not (np.isfinite(loop_ms) and loop_ms >= 0):
+            raise ValueError(f"loop_ms must be a number of ms >= 0, got {loop_ms}")
+        self.loop_ms = loop_ms  # modelled loop cost per frame (None: the measured CPU time)
         self._flight: dict[str, _InFlight] = {}
         self._free_at: dict[str, float] = {"device": -np.inf, "detector": -np.inf, "pose": -np.inf}
         self._last_t: dict[str, float] = {}
@@ -138,9 +146,13 @@ class StreamSimulator:
                 t_last = pipe.memory.last_run_time(tid)
                 if t_last is not None:
                     pose_age[tid] = (now - t_last) * 1000.0
+        if not self.charge_scheduler:
+            charged = 0.0
+        else:
+            charged = self.loop_ms if self.loop_ms is not None else sched_ms
         return SimFrame(
             frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
-            pose_age,
+            pose_age, charged,
         )  # fmt: skip
 
     # -- the clock ---------------------------------------------------------------------------
@@ -148,7 +160,13 @@ class StreamSimulator:
         if self.offline:
             finish = now
         else:
-            ready = now + ((_loop_clock() - wall0) if self.charge_scheduler else 0.0)
+            if not self.charge_scheduler:
+                loop_s = 0.0
+            elif self.loop_ms is not None:
+                loop_s = self.loop_ms / 1000.0  # modelled: the same whatever the host's load
+            else:
+                loop_s = _loop_clock() - wall0
+            ready = now + loop_s
             lane = "device" if self.device == "shared" else module
             start = max(ready, self._free_at[lane])
             finish = start + ms / 1000.0
