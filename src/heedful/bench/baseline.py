@@ -3,8 +3,9 @@
 ``docs/results.md`` comes from a long run (600 frames of every clip, every policy and sweep); a
 test cannot afford it. The baseline is the part of it a test can: the first frames of two
 shared clips (people entering and reading; a hand moving bottles), the main policies, a fixed
-cost profile (so the figures do not move with the machine's load) and the simulated clock not
-charged for the loop's own wall time. It is deterministic given the models' outputs, which the
+cost profile without jitter (one seed) and no loop time charged, and the trace's poses for pose
+runs (``pose_outputs`` "trace", so that no pose model runs in the test), so that the figures do
+not move with the machine's load. It is deterministic given the models' outputs, which the
 trace records; what varies between machines is only those outputs' last bits, which the
 tolerances absorb.
 
@@ -31,6 +32,9 @@ DETECTOR, POSE = "yolox", "wholebody"
 # metric -> (direction, absolute tolerance, relative tolerance); "up" = higher is better. A value
 # regresses when it is worse than the baseline by more than max(abs, rel * |baseline|).
 TOLERANCES: dict[str, tuple[str, float, float]] = {
+    "stream_ap": ("up", 0.02, 0.0),
+    "stream_pose_ap": ("up", 0.02, 0.0),
+    "total_ms_per_s": ("down", 5.0, 0.10),
     "stream_box_iou": ("up", 0.02, 0.0),
     "stream_pose_oks": ("up", 0.02, 0.0),
     "stream_box_miss_rate": ("down", 0.03, 0.0),

@@ -51,7 +51,7 @@ class CropPoseCache:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.k = keypoints
-        self._db = sqlite3.connect(str(self.path))
+        self._db = sqlite3.connect(str(self.path), timeout=120.0)  # benches may share the file
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS poses (frame INTEGER, kw INTEGER, kh INTEGER, kx INTEGER, "
             "ky INTEGER, xy BLOB, conf BLOB, PRIMARY KEY (frame, kw, kh, kx, ky))"

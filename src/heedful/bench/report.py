@@ -1,8 +1,10 @@
-"""``results.md`` (tables in the layout of the paper's Tables I and II) and the plots.
+"""``results.md`` (the frontier table first, then the paper's Tables I and II) and the plots.
 
 - ``timeline_<clip>.png``: per policy, on which frames each module started (the paper's Fig. 2);
-- ``curve_<clip>.png``: streaming accuracy against module compute, one line per policy family
-  over its knob (worth for heedful, N for interval, the threshold for diff-threshold).
+- ``curve_<clip>.png``: streaming box AP, keypoint AP (and IDF1 where labelled) against the total
+  compute (modules and loop, ms per second of video), one line per policy family over its knob
+  (worth for heedful, N for interval, the threshold for diff, N and T for detect-when-lost) and
+  the clairvoyant oracle frontier.
 """
 
 from __future__ import annotations
@@ -30,11 +32,44 @@ def _get(policy: dict[str, Any], key: str, module: str | None = None) -> Any:
     return value.get(module) if module is not None and isinstance(value, dict) else value
 
 
+FRONTIER_AXES = (("box_ap", "box AP"), ("pose_ap", "pose AP"), ("idf1", "IDF1"))
+
+
+def frontier_markdown(clips: dict[str, Any]) -> list[str]:
+    """The frontier table: per clip and axis, heedful against the baselines' envelope and the
+    oracle frontier at heedful's compute (heedful.bench.frontier)."""
+    lines = [
+        "| clip | labels | axis | heedful | compute ms/s | envelope | delta | tolerance | verdict | oracle frontier | oracle gap |",
+        "|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    for stem, clip in clips.items():
+        for axis, label in FRONTIER_AXES:
+            row = (clip.get("frontier") or {}).get(axis)
+            if row is None:
+                continue
+            delta, tol = row.get("delta"), row.get("tolerance")
+            if delta is None:
+                verdict = "-"
+            elif tol is not None and abs(delta) <= tol:
+                verdict = "on"
+            else:
+                verdict = "above" if delta > 0 else "**below**"
+            trunc = " (truncated)" if clip.get("truncated") else ""
+            lines.append(
+                f"| {stem}{trunc} | {clip.get('labels', 'reference')} | {label} | {_f(row['heedful'], 3)} | "
+                f"{_f(row['total_ms_per_s'], 0)} | {_f(row.get('envelope'), 3)} | {_f(delta, 3)} | "
+                f"{_f(tol, 3)} | {verdict} | {_f(row.get('oracle_frontier'), 3)} | {_f(row.get('oracle_gap'), 3)} |"
+            )
+    return lines
+
+
 def markdown(results: dict[str, Any]) -> str:
-    """Tables I and II of the paper, then every metric of every policy, per clip."""
+    """The frontier table, Tables I and II of the paper, then every metric of every policy, per clip."""
     lines = ["# Benchmark results", ""]
     clips = results["clips"]
-    lines += ["## Table I: latency and activation recall", ""]
+    lines += ["## Frontier: heedful against the simple schedules at its compute", ""]
+    lines += frontier_markdown(clips)
+    lines += ["", "## Table I: latency and activation recall", ""]
     lines += [
         "| clip | metric | " + " | ".join(TABLE_POLICIES) + " |",
         "|---|---|" + "---|" * len(TABLE_POLICIES),
@@ -60,20 +95,34 @@ def markdown(results: dict[str, Any]) -> str:
             "",
             f"## {stem}",
             "",
-            f"{clip['frames']} frames at {_f(clip['fps'], 1)} FPS, device model `{clip['device']}`."
+            f"{clip['frames']} frames at {_f(clip['fps'], 1)} FPS, device model `{clip['device']}`, "
+            f"labels: {clip.get('labels', 'reference')}, {clip.get('seeds', 1)} cost seed(s), pose outputs: "
+            f"{clip.get('pose_outputs', 'trace')}{', **truncated source**' if clip.get('truncated') else ''}."
             + _relevance_line(clip.get("relevance")),
             "",
         ]
+        labelled = clip.get("labels") == "mot15"
         head = (
-            "| policy | latency ms | compute ms/s | det runs | pose runs | det recall | pose recall | "
+            "| policy | total ms/s | box AP | box AP50 | pose AP | pose AP body | "
+            + ("box AP (labels) | MOTA | IDF1 | HOTA | " if labelled else "")
+            + "latency ms | det runs | pose runs | det recall | pose recall | "
             "det keyframe | pose keyframe | det precision | person recall | det stale ms | pose stale ms | "
             "box IoU | box miss | box IoU relevant | pose OKS |"
         )
-        lines += [head, "|" + "---|" * 17]
+        lines += [head, "|" + "---|" * (head.count("|") - 1)]
         for name, m in clip["policies"].items():
+            parts = m.get("stream_pose_ap_parts") or {}
             cells = [
+                _f(m.get("total_ms_per_s"), 0),
+                _f(m.get("stream_ap"), 3),
+                _f(m.get("stream_ap50"), 3),
+                _f(m.get("stream_pose_ap"), 3),
+                _f(parts.get("body"), 3),
+            ]
+            if labelled:
+                cells += [_f(m.get(k), 3) for k in ("stream_ap_gt", "mota", "idf1", "hota")]
+            cells += [
                 _f(m.get("latency_ms"), 1),
-                _f(m.get("compute_ms_per_s"), 0),
                 _f(_get(m, "runs", "detector")),
                 _f(_get(m, "runs", "pose")),
                 _f(_get(m, "activation_recall", "detector")),
@@ -135,24 +184,32 @@ def plot_curves(clip: dict[str, Any], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-    for ax, key, label in (
-        (axes[0], "stream_box_iou", "streaming box IoU"),
-        (axes[1], "stream_pose_oks", "streaming pose OKS"),
-    ):
+    panels = [
+        ("stream_ap", "streaming box AP [.5:.95] (vs always)"),
+        ("stream_pose_ap", "streaming keypoint AP"),
+    ]
+    if clip.get("labels") == "mot15":
+        panels.append(("idf1", "IDF1 (vs human labels)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.4))
+    x_key = "total_ms_per_s"
+    for ax, (key, label) in zip(axes, panels):
         for family, points in clip.get("curves", {}).items():
-            pts = [(p["compute_ms_per_s"], p[key]) for p in points if p.get(key) is not None]
-            if pts:
-                x, y = zip(*sorted(pts))
-                ax.plot(x, y, marker="o", label=family)
-        for name, marker in (("parallel", "s"), ("detect-when-lost", "^"), ("oracle", "*")):
+            pts = [(p[x_key], p[key]) for p in points if p.get(key) is not None and p.get(x_key) is not None]
+            if not pts:
+                continue
+            x, y = zip(*sorted(pts))
+            if family == "oracle-frontier":
+                ax.step(x, y, where="post", color="black", linestyle="--", label=family, zorder=4)
+            else:
+                ax.plot(x, y, marker="o", markersize=4, label=family)
+        for name, marker in (("heedful", "D"), ("parallel", "s"), ("oracle", "*")):
             m = clip["policies"].get(name)
             if m and m.get(key) is not None:
-                ax.scatter([m["compute_ms_per_s"]], [m[key]], marker=marker, s=60, label=name, zorder=3)
-        ax.set_xlabel("module compute (ms per s of video)")
+                ax.scatter([m[x_key]], [m[key]], marker=marker, s=70, label=name, zorder=5)
+        ax.set_xlabel("total compute: modules + loop (ms per s of video)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=90)

@@ -32,6 +32,7 @@ from heedful.bench.crop_poses import CropPoseCache, ModelPose
 from heedful.bench.metrics import evaluate, relevant_references
 from heedful.bench.mot import MotSequence, check_length
 from heedful.bench.needs import NeedParams, Needs, compute_needs
+from heedful.bench.oracle import Schedule, SchedulePolicy, oracle_frontier
 from heedful.bench.policies import make_policy
 from heedful.bench.scoring import stream_scores
 from heedful.bench.streams import write_streams
@@ -136,13 +137,15 @@ def replay(
     charge_scheduler: bool = True,
     seed: int | None = None,
     pose_module: PoseModule | None = None,
+    schedule: Schedule | None = None,
 ) -> list[SimFrame]:
     """Run one policy over the trace on the simulated clock, with the relevance model of
     :func:`relevance_for`. ``costs``: the cost profile (module costs, loop cost, jitter; ``seed``
     draws the jitter, None: none); ``frames``: the trace's images when the clip is not on disk
     (default: :func:`frames_of`); ``charge_scheduler=False`` charges no loop time; ``pose_module``:
     the pose module to answer pose runs (a :class:`~heedful.bench.crop_poses.ModelPose`: the real
-    model on the policy's crops; default the trace's poses, :class:`TracePose`)."""
+    model on the policy's crops; default the trace's poses, :class:`TracePose`); ``schedule``: run
+    that schedule instead of deciding (heedful.bench.oracle), with ``policy``'s configuration."""
     profile = _profile(costs)
     det = TraceDetector(trace, cost_ms=profile.detector)
     pose: PoseModule | None = pose_module
@@ -155,7 +158,7 @@ def replay(
         pose,
         cfg,
         relevance=relevance_for(policy, objective),
-        policy=make_policy(name, needs.oracle_sets()),
+        policy=make_policy(name, needs.oracle_sets()) if schedule is None else SchedulePolicy(schedule),
         clock=time.thread_time,  # measured, for the `measured` section only: the clock charges the profile
     )
 
@@ -237,6 +240,7 @@ def bench_trace(
     pose_factory: Callable[[], PoseModule] | None = None,
     streams_dir: Path | None = None,
     pose_cache: Path | None = None,
+    frontier: bool = True,
 ) -> tuple[dict[str, Any], dict[str, list[SimFrame]]]:
     """Every policy (and every sweep point) on one trace: ``(clip result, frames per policy)``.
     ``objective`` drives heedful's relevance and the reference relevant set; ``seeds`` > 1 runs
@@ -245,7 +249,8 @@ def bench_trace(
     model, for pose runs on the policies' own crops (:mod:`heedful.bench.crop_poses`; default the
     trace's poses); ``streams_dir``: where each policy's streaming outputs are written
     (:mod:`heedful.bench.streams`); ``pose_cache``: the crop cache file of the real pose outputs
-    (default: a temporary one, kept for this call only). The result's ``measured`` entry holds the wall-clock
+    (default: a temporary one, kept for this call only); ``frontier``: also search the clairvoyant
+    ``oracle-frontier`` curve (heedful.bench.oracle; needs the sweeps). The result's ``measured`` entry holds the wall-clock
     measurements (the loop's measured time, replay seconds), kept apart from the figures."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
@@ -272,11 +277,14 @@ def bench_trace(
             tmp = tempfile.TemporaryDirectory(prefix="heedful-crops-")
             pose_cache = Path(tmp.name) / "poses.sqlite"
         crops = CropPoseCache(pose_cache, trace.layout.num_keypoints)
-    for name in names:
-        runs = []
-        wall0 = time.perf_counter()
-        loop_ms: list[float] = []
-        first: list[SimFrame] = []
+    schedules: dict[str, list[Schedule]] = {}
+    scored: dict[str, dict[str, Any]] = {}
+
+    def run_seeds(
+        name: str, plan: list[Schedule] | None = None
+    ) -> tuple[dict[str, Any], list[list[SimFrame]]]:
+        nonlocal model
+        runs, streams = [], []
         for s in range(seeds):
             pose_module = None
             if crops is not None and pose_factory is not None:
@@ -284,6 +292,7 @@ def bench_trace(
             frames = replay(
                 trace, name, needs, base, device, profile, task, charge_scheduler=charge_scheduler,
                 seed=None if seeds == 1 else s, pose_module=pose_module,
+                schedule=None if plan is None else plan[s],
             )  # fmt: skip
             if pose_module is not None:
                 crops.commit()  # type: ignore[union-attr]
@@ -291,10 +300,17 @@ def bench_trace(
             m = evaluate(frames, trace, needs, relevant=relevant)
             m.update(stream_scores(frames, trace, p.score_hi, p.conf_min, labels))
             runs.append(m)
-            loop_ms += [f.sched_ms for f in frames]
-            if s == 0:
-                first = frames
-        metrics = aggregate(runs)
+            streams.append(frames)
+        return aggregate(runs), streams
+
+    for name in names:
+        wall0 = time.perf_counter()
+        metrics, streams = run_seeds(name)
+        first = streams[0]
+        loop_ms = [f.sched_ms for frames in streams for f in frames]
+        if name != "always":  # the offline reference is not a streaming schedule
+            schedules[name] = [Schedule.of(frames, name) for frames in streams]
+            scored[name] = metrics
         measured[name] = {
             "replay_s": time.perf_counter() - wall0,
             "loop_ms_mean": float(np.mean(loop_ms)),
@@ -310,6 +326,15 @@ def bench_trace(
                 curves.setdefault(family, []).append({"policy": name, **metrics})
         if progress is not None:
             progress.update(1)
+    if frontier and sweep_points:
+        wall0 = time.perf_counter()
+        axes = ["stream_ap", "stream_pose_ap"] + (["idf1"] if labels is not None else [])
+
+        def run_schedule(plan: list[Schedule]) -> dict[str, Any]:
+            return run_seeds(plan[0].config_of, plan)[0]
+
+        curves["oracle-frontier"] = oracle_frontier(schedules, scored, run_schedule, trace, p, axes)
+        measured["oracle_frontier_s"] = time.perf_counter() - wall0
     if crops is not None:
         measured["pose_cache"] = {"file": str(crops.path), "hits": crops.hits, "misses": crops.misses}
         crops.close()

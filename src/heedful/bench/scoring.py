@@ -36,13 +36,21 @@ from heedful.bench.trace import PERSON, Trace
 from heedful.runtime.replay import SimFrame
 
 
+def _proper(xyxy: np.ndarray) -> np.ndarray:
+    """Boxes with an inverted side (a track whose predicted size went negative) made empty there:
+    they score as false positives (IoU 0), never as errors."""
+    out = np.array(xyxy, dtype=np.float64).reshape(-1, 4)
+    out[:, 2:] = np.maximum(out[:, 2:], out[:, :2])
+    return out
+
+
 def track_boxes(frame: SimFrame) -> coco.BoxFrame:
     """The tracks in use on ``frame`` (boxes, class names, track scores)."""
     tracks = frame.record.tracks
     if not tracks:
         return coco.BoxFrame(np.zeros((0, 4)), np.zeros(0, dtype=object), np.zeros(0))
     return coco.BoxFrame(
-        np.array([d["xyxy"] for d in tracks], dtype=np.float64).reshape(-1, 4),
+        _proper(np.array([d["xyxy"] for d in tracks], dtype=np.float64)),
         np.array([str(d["class"]) for d in tracks], dtype=object),
         np.array([float(d.get("score", 1.0)) for d in tracks], dtype=np.float64),
     )
@@ -52,7 +60,7 @@ def person_tracks(frame: SimFrame) -> tuple[mot.MotFrame, np.ndarray]:
     """The person tracks in use on ``frame``: ids and boxes, and their scores."""
     people = [d for d in frame.record.tracks if str(d["class"]) == PERSON]
     ids = np.array([int(d["id"]) for d in people], dtype=np.int64)
-    xyxy = np.array([d["xyxy"] for d in people], dtype=np.float64).reshape(-1, 4)
+    xyxy = _proper(np.array([d["xyxy"] for d in people], dtype=np.float64))
     return mot.MotFrame(ids, xyxy), np.array([float(d.get("score", 1.0)) for d in people])
 
 
@@ -92,7 +100,7 @@ def policy_poses(frame: SimFrame, k: int) -> coco.PoseFrame:
     return coco.PoseFrame(
         np.asarray(poses.xy, np.float64)[keep],
         visible[keep],
-        np.asarray(poses.box, np.float64)[keep],
+        _proper(np.asarray(poses.box, np.float64)[keep]),
         np.asarray(poses.confidence, np.float64)[keep].mean(axis=1),
     )
 
