@@ -1,4 +1,11 @@
-"""``heedful profile``: each module's measured cost on this machine, warm-up excluded."""
+"""``heedful profile``: each module's measured cost on this machine, warm-up excluded.
+
+The output is also a benchmark cost profile (``heedful bench --costs``, heedful.bench.costs): its
+``costs_ms`` holds the detector's median ms a frame, the pose module's median ms a crop, the
+scheduling loop's median own time a frame (``heedful run``'s loop with these modules, module
+calls excluded) and ``jitter``, the robust coefficient of variation of the module times
+(interquartile range / 1.349 / median, pooled over both modules' runs relative to their medians).
+"""
 
 from __future__ import annotations
 
@@ -31,6 +38,24 @@ def _stats(ms: list[float]) -> dict[str, Any]:
     }
 
 
+def _loop_ms(detector: Any, pose: Any, clip: str, frames: int) -> float:
+    """The median per-frame own time of the scheduling loop (module calls excluded) with these
+    modules, over the first ``frames`` frames of ``clip``."""
+    from heedful.io.sources import open_source
+    from heedful.pipeline import Pipeline
+
+    pipe = Pipeline(detector, pose)
+    ms: list[float] = []
+    with open_source(clip) as src:
+        for i, frame in enumerate(src):
+            if i >= frames + 2:
+                break
+            record = pipe.step(frame)
+            if i >= 2:
+                ms.append(record.scheduler_ms)
+    return float(np.median(ms)) if ms else 0.0
+
+
 def profile_modules(
     detector_name: str, pose_name: str, models_dir: str | None, source: str | None, frames: int
 ) -> dict[str, Any]:
@@ -55,7 +80,17 @@ def profile_modules(
                 pose(frame, people.xyxy[:3])
                 if i >= 2:
                     crop_ms.extend(pose.last_crop_ms)
+    loop_ms = _loop_ms(detector, pose, clip, frames)
+    rel = [m / float(np.median(det_ms)) for m in det_ms] if det_ms else []
+    rel += [m / float(np.median(crop_ms)) for m in crop_ms] if crop_ms else []
+    jitter = float((np.percentile(rel, 75) - np.percentile(rel, 25)) / 1.349) if len(rel) >= 4 else 0.0
+    costs: dict[str, Any] = {"loop": loop_ms, "jitter": min(jitter, 1.0)}
+    if det_ms:
+        costs["detector"] = float(np.median(det_ms))
+    if crop_ms:
+        costs["pose"] = float(np.median(crop_ms))
     return {
+        "costs_ms": costs,
         "machine": {
             "platform": platform.platform(),
             "cpus": os.cpu_count(),
