@@ -13,7 +13,13 @@ from heedful.bench.frontier import baseline_points, envelope_at, frontier_row, f
 
 
 def test_pareto_keeps_the_undominated_points_by_increasing_compute() -> None:
-    points = [(300.0, 0.8, 0.03), (100.0, 0.5, 0.01), (200.0, 0.4, 0.02), (100.0, 0.3, 0.05), (400.0, 0.8, 0.0)]
+    points = [
+        (300.0, 0.8, 0.03),
+        (100.0, 0.5, 0.01),
+        (200.0, 0.4, 0.02),
+        (100.0, 0.3, 0.05),
+        (400.0, 0.8, 0.0),
+    ]
     # (200, 0.4) is dominated by (100, 0.5); of the two at x=100 the higher y stays; (400, 0.8)
     # costs more for no more accuracy than (300, 0.8)
     assert pareto(points) == [(100.0, 0.5, 0.01), (300.0, 0.8, 0.03)]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,7 @@ SCORE_HI, CONF_MIN = 0.5, 0.3
 HALF = 51 / 101
 
 A = (0.0, 0.0, 100.0, 200.0)  # area 20000
+B = (10.0, 0.0, 110.0, 200.0)  # IoU(A, B) = 90 / 110
 E = (300.0, 0.0, 400.0, 200.0)  # another person, IoU(A, E) = 0
 C = (150.0, 300.0, 170.0, 340.0)  # a bottle
 D = (200.0, 300.0, 220.0, 340.0)  # a faint cup
@@ -86,6 +88,14 @@ def test_boxes_held_on_half_the_frames_halve_recall() -> None:
     assert recall == pytest.approx(0.5, abs=1e-9)
 
 
+def test_a_loose_box_counts_at_the_low_iou_thresholds_only() -> None:
+    # IoU(A, B) = 90 / 110 = 0.818: a match at the thresholds .50 .. .80 (7 of 10): AP 0.7, AP50 1
+    trace = make_trace([{"dets": _dets(A)}] * 2, layout=None)
+    s = stream_scores([_frame(k, [_track(1, B)]) for k in range(2)], trace, SCORE_HI, CONF_MIN)
+    assert s["stream_ap"] == pytest.approx(0.7, abs=1e-9)
+    assert s["stream_ap50"] == pytest.approx(1.0, abs=1e-9)
+
+
 def test_every_class_of_the_trace_counts() -> None:
     # person found (AP 1), the bottle held as a cup (bottle AP 0; cup is no reference class): mean 1/2
     trace = make_trace([{"dets": _dets(A) + _dets(C, name="bottle")}] * 2, layout=None)
@@ -123,10 +133,17 @@ def test_an_inverted_box_is_a_false_positive_not_an_error() -> None:
 
 
 def test_the_reference_is_the_frame_of_the_same_index() -> None:
-    # a stream of frames 2 and 3 only is scored against the trace's frames 2 and 3 (E), not 0 and 1 (A)
-    trace = make_trace([{"dets": _dets(A)}] * 2 + [{"dets": _dets(E)}] * 2, layout=None)
-    stream = [_frame(2, [_track(1, E)]), _frame(3, [_track(1, E)])]
-    assert stream_scores(stream, trace, SCORE_HI, CONF_MIN)["stream_ap"] == pytest.approx(1.0)
+    # a stream of frames 2 and 3 only is scored against the trace's frames 2 and 3 (E, its box and
+    # its pose), not 0 and 1 (A)
+    xy_a, conf = pose_in(A)
+    xy_e, _ = pose_in(E)
+    on_a = {"dets": _dets(A), "crops": [(A, 7, xy_a, conf)]}
+    on_e = {"dets": _dets(E), "crops": [(E, 8, xy_e, conf)]}
+    trace = make_trace([on_a, on_a, on_e, on_e])
+    held = Poses(xy_e[None], conf[None], COCO17, box=np.array([E]), track_id=np.array([1]))
+    stream = [_frame(k, [_track(1, E)], held) for k in (2, 3)]
+    s = stream_scores(stream, trace, SCORE_HI, CONF_MIN)
+    assert s["stream_ap"] == pytest.approx(1.0) and s["stream_pose_ap"] == pytest.approx(1.0)
 
 
 # -- poses against the always trace -----------------------------------------------------------------
@@ -156,6 +173,19 @@ def test_a_person_without_a_pose_in_use_is_a_miss() -> None:
     s = stream_scores(stream, trace, SCORE_HI, CONF_MIN)
     assert s["stream_pose_ap"] == pytest.approx(HALF, abs=1e-9)
     assert s["stream_pose_ap50"] == pytest.approx(HALF, abs=1e-9)
+
+
+def test_a_loose_pose_counts_at_the_low_oks_thresholds_only() -> None:
+    # every keypoint 12 px off: OKS 0.712 (crop A's area 20000): a match at .50 .. .70 (5 of 10)
+    xy, conf = pose_in(A)
+    trace = make_trace([{"dets": _dets(A), "crops": [(A, 7, xy, conf)]}] * 2)
+    var = (2 * COCO17.sigma_array) ** 2
+    oks = float(np.mean(np.exp(-(12.0**2) / var / (20000.0 + np.spacing(1)) / 2)))
+    assert 0.7 < oks < 0.75
+    held = _poses(xy.astype(np.float64) + [12.0, 0.0], np.full(17, 0.9))
+    s = stream_scores([_frame(k, [_track(1, A)], held) for k in range(2)], trace, SCORE_HI, CONF_MIN)
+    assert s["stream_pose_ap"] == pytest.approx(0.5, abs=1e-9)
+    assert s["stream_pose_ap50"] == pytest.approx(1.0, abs=1e-9)
 
 
 def test_a_pose_with_an_inverted_box_does_not_raise() -> None:
@@ -221,7 +251,9 @@ def test_wholebody_pose_wrong_on_the_face_scores_zero_there_only() -> None:
 # -- against human labels ---------------------------------------------------------------------------
 
 
-def _labels(frames: list[list[tuple[int, tuple[float, ...]]]], ignored: list[list[Any]] | None = None) -> MotSequence:
+def _labels(
+    frames: Sequence[Sequence[tuple[int, tuple[float, ...]]]], ignored: Sequence[Sequence[Any]] | None = None
+) -> MotSequence:
     mot_frames = tuple(
         MotFrame(np.array([i for i, _ in f], dtype=np.int64), np.array([b for _, b in f]).reshape(-1, 4))
         for f in frames
@@ -232,7 +264,9 @@ def _labels(frames: list[list[tuple[int, tuple[float, ...]]]], ignored: list[lis
 
 def _scores_gt(stream: list[SimFrame], labels: MotSequence) -> dict[str, Any]:
     n = labels.length
-    trace = make_trace([{"dets": _dets(*(b for b in labels.frames[k].xyxy.tolist()))} for k in range(n)], layout=None)
+    trace = make_trace(
+        [{"dets": _dets(*(b for b in labels.frames[k].xyxy.tolist()))} for k in range(n)], layout=None
+    )
     return stream_scores(stream, trace, SCORE_HI, CONF_MIN, labels)
 
 
@@ -242,7 +276,11 @@ def test_exact_person_tracks_score_one_against_the_labels() -> None:
     stream = [_frame(k, [_track(11, A), _track(12, E), _track(13, C, "bottle", 0.99)]) for k in range(4)]
     s = _scores_gt(stream, labels)
     assert s["stream_ap_gt"] == pytest.approx(1.0) and s["stream_ap50_gt"] == pytest.approx(1.0)
-    assert s["mota"] == pytest.approx(1.0) and s["idf1"] == pytest.approx(1.0) and s["hota"] == pytest.approx(1.0)
+    assert (
+        s["mota"] == pytest.approx(1.0)
+        and s["idf1"] == pytest.approx(1.0)
+        and s["hota"] == pytest.approx(1.0)
+    )
     t = s["tracking"]
     assert (t["tp"], t["fp"], t["fn"], t["idsw"]) == (8, 0, 0, 0)
     assert not {"mota", "idf1", "hota"} & set(t)
@@ -282,3 +320,26 @@ def test_a_track_on_an_ignored_person_is_a_false_positive_for_ap_gt() -> None:
     s = _scores_gt(stream, labels)
     assert s["stream_ap_gt"] == pytest.approx(0.5, abs=1e-9)
     assert s["tracking"]["fp"] == 4  # MOT15: nothing removed from the tracks
+
+
+def test_a_loose_person_track_against_the_labels() -> None:
+    # IoU 0.818: AP_gt 0.7 and AP50_gt 1 as for the trace; a CLEAR match (IoU >= 0.5) of that IoU
+    labels = _labels([[(1, A)]] * 2)
+    s = _scores_gt([_frame(k, [_track(1, B)]) for k in range(2)], labels)
+    assert s["stream_ap_gt"] == pytest.approx(0.7, abs=1e-9)
+    assert s["stream_ap50_gt"] == pytest.approx(1.0, abs=1e-9)
+    assert s["mota"] == pytest.approx(1.0) and s["idf1"] == pytest.approx(1.0)
+    assert s["tracking"]["motp"] == pytest.approx(90 / 110)
+
+
+def test_the_labels_are_those_of_the_frame_of_the_same_index() -> None:
+    # a stream of frames 2 and 3 only: scored against label frames 2 and 3 (E), whose ignored box is A
+    labels = _labels([[(1, A)]] * 2 + [[(2, E)]] * 2, ignored=[[]] * 2 + [[A]] * 2)
+    s = _scores_gt([_frame(k, [_track(5, E)]) for k in (2, 3)], labels)
+    assert s["stream_ap_gt"] == pytest.approx(1.0)
+    assert (
+        s["mota"] == pytest.approx(1.0)
+        and s["idf1"] == pytest.approx(1.0)
+        and s["hota"] == pytest.approx(1.0)
+    )
+    assert s["tracking"]["gt_dets"] == 2

@@ -110,6 +110,8 @@ def load_profile(spec: str | None) -> CostProfile:
     if not isinstance(data, dict):
         raise ValueError(f"cost profile {spec}: expected a JSON object")
     costs = data.get("costs_ms", data)
+    if not isinstance(costs, dict):
+        raise ValueError(f"cost profile {spec}: costs_ms must be a JSON object, got {costs!r}")
     known = {*MODULE_KEYS, "loop", "jitter"}
     unknown = sorted(k for k in costs if k not in known and k != "about")
     if unknown:
