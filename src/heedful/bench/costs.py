@@ -46,9 +46,8 @@ class CostProfile:
     def __post_init__(self) -> None:
         for name in ("detector", "pose"):
             value = getattr(self, name)
-            if value is not None and not (
-                isinstance(value, int | float) and math.isfinite(value) and value > 0
-            ):
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if value is not None and not (number and math.isfinite(value) and value > 0):
                 raise ValueError(f"cost profile: {name} must be a positive number of ms, got {value!r}")
         if not (isinstance(self.loop, int | float) and math.isfinite(self.loop) and self.loop >= 0):
             raise ValueError(f"cost profile: loop must be a number of ms >= 0, got {self.loop!r}")
