@@ -23,12 +23,12 @@ from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 from heedful.types import Frame
 
 FPS = 30.0
-SECONDS = 1.0  # 30 frames
+SECONDS = 0.8  # 24 frames
 COSTS = CostProfile(detector=30.0, pose=30.0, loop=1.0, jitter=0.15, about="test")
 ACTORS = [
     Actor("person", (20, 40), (40, 90), velocity=(50, 0)),
-    Actor("person", (220, 60), (36, 80), velocity=(-30, 10), t_in=0.3, t_out=0.8),
-    Actor("bottle", (150, 150), (12, 30), class_id=39, t_in=0.2),
+    Actor("person", (220, 60), (36, 80), velocity=(-30, 10), t_in=0.2, t_out=0.6),
+    Actor("bottle", (150, 150), (12, 30), class_id=39, t_in=0.1),
 ]
 POLICIES = ("heedful", "parallel", "detect-when-lost-n2")
 SWEEPS = {"interval": ["interval-3"]}

@@ -66,10 +66,12 @@ SWEEPS: dict[str, list[str]] = {
     "interval": [f"interval-{n}" for n in (1, 2, 3, 5, 10, 20)],
     "diff": [f"diff-{x:g}" for x in (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)],
     "detect-when-lost": [
-        "detect-when-lost-0.3",
         "detect-when-lost",
-        "detect-when-lost-0.7",
-        "detect-when-lost-0.9",
+        "detect-when-lost-n2",
+        "detect-when-lost-n4",
+        "detect-when-lost-n8",
+        "detect-when-lost-n4-t0.3",
+        "detect-when-lost-n4-t0.7",
     ],
 }
 
