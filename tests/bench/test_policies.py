@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from heedful.bench.policies import IntervalPolicy
+from heedful.bench.policies import IntervalPolicy, make_policy
 from heedful.config import Config
 from heedful.pipeline import Pipeline
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
@@ -38,3 +38,15 @@ def test_interval_survives_dropped_frames() -> None:
 def test_interval_validates() -> None:
     with pytest.raises(ValueError, match="interval must be >= 1"):
         IntervalPolicy(0)
+
+
+def test_every_benchmarked_name_builds_its_policy() -> None:
+    """Every default policy and sweep point of `heedful bench` names a policy make_policy builds
+    (a misspelt sweep point would stop a benchmark after its clip's other policies ran)."""
+    from heedful.bench.run import POLICIES, SWEEPS
+
+    names = list(POLICIES) + [n for points in SWEEPS.values() for n in points]
+    for name in names:
+        policy = make_policy(name.partition("@")[0], (set(), set()))
+        if not name.startswith("heedful"):
+            assert policy.name == name.partition("@")[0]
