@@ -157,12 +157,12 @@ def test_an_infinite_target_count_is_a_bad_name() -> None:
         make_policy("detect-when-lost-ninf")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="run.SWEEPS['detect-when-lost'] names detect-when-lost-0.3 / -0.7 / -0.9 (the old "
-    "threshold form), which make_policy rejects: the default `heedful bench` sweep raises ValueError",
-)
 def test_every_default_sweep_point_is_a_policy() -> None:
+    """The default sweep once named detect-when-lost-0.3 / -0.7 / -0.9 (an old threshold form the
+    parser rejects: `heedful bench` raised ValueError at that point of its sweep)."""
     for points in SWEEPS.values():
         for name in points:
             make_policy(name.partition("@")[0])
+    dwl = [make_policy(name) for name in SWEEPS["detect-when-lost"]]
+    assert all(isinstance(p, DetectWhenLostPolicy) for p in dwl)
+    assert [p.name for p in dwl] == SWEEPS["detect-when-lost"]  # canonical names

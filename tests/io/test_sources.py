@@ -70,7 +70,7 @@ def test_file_frames_are_rgb(tmp_path: Path) -> None:
     assert r > 200 and g < 50 and b < 50
 
 
-def test_truncated_file_yields_frames_before_the_cut(tmp_path: Path) -> None:
+def test_a_cut_file_yields_frames_before_the_cut(tmp_path: Path) -> None:
     path = tmp_path / "clip.avi"
     _write_avi(path, 30)
     data = path.read_bytes()
@@ -81,8 +81,9 @@ def test_truncated_file_yields_frames_before_the_cut(tmp_path: Path) -> None:
     frames = list(src)
     assert 5 < len(frames) < 30
     assert [f.index for f in frames] == list(range(len(frames)))
-    assert src.truncated and src.last_index == len(frames) - 1
-    assert np.all(_diffs(frames) > 0)
+    assert src.last_index == len(frames) - 1 and np.all(_diffs(frames) > 0)
+    # the data ends where it was cut: the header's count alone does not make the file truncated
+    assert src.short_of_header and not src.truncated
 
 
 def test_not_a_video(tmp_path: Path) -> None:
@@ -256,3 +257,33 @@ def test_open_source_dispatch(tmp_path: Path) -> None:
     assert isinstance(open_source(f"file://{path}"), VideoFileSource)
     with pytest.raises(TypeError):
         open_source(1.5)  # type: ignore[arg-type]
+
+
+class _GapCapture(FakeCapture):
+    """Frames ``0..good-1``, then one failed read, then (``resumes``) frames that still decode."""
+
+    def __init__(self, good: int, header: int, resumes: bool) -> None:
+        super().__init__(True, good)
+        self.header, self.resumes = header, resumes
+
+    def grab(self) -> bool:
+        return self.resumes
+
+    def get(self, prop: int) -> float:
+        return float(self.header) if prop == cv2.CAP_PROP_FRAME_COUNT else super().get(prop)
+
+
+@pytest.mark.parametrize(
+    ("resumes", "truncated"),
+    [(True, True), (False, False)],
+    ids=["the decoder failed before the container's end", "the container ended before the header's count"],
+)
+def test_truncated_only_when_the_decoder_fails_before_the_end(
+    tmp_path: Path, resumes: bool, truncated: bool
+) -> None:
+    path = tmp_path / "clip.mp4"
+    path.write_bytes(b"stand-in")
+    src = VideoFileSource(path, capture_factory=lambda _: _GapCapture(6, 20, resumes))
+    frames = list(src)
+    assert len(frames) == 6 and src.frame_count == 20
+    assert src.truncated is truncated and src.short_of_header

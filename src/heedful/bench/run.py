@@ -357,7 +357,19 @@ def bench_trace(
         "curves": curves,
         "need_params": dataclasses.asdict(p),
         "relevance": reference_relevance(trace, relevant, task, p.score_hi),
-        "trace": {k: trace.meta.get(k) for k in ("detector", "pose", "fps", "clip", "truncated", "stopped")},
+        "trace": {
+            k: trace.meta.get(k)
+            for k in (
+                "detector",
+                "pose",
+                "fps",
+                "clip",
+                "truncated",
+                "stopped",
+                "short_of_header",
+                "frames_declared",
+            )
+        },
         "measured": measured,
     }
     if labels is not None:

@@ -345,6 +345,9 @@ def record_trace(
         "fps": fps,
         "truncated": bool(getattr(frames, "truncated", False)) or stopped is not None,
         "stopped": stopped,  # why tracing ended before the source did (a module raised), else None
+        # the file ended before the frame count its header declares (not truncated: docs/benchmark.md)
+        "short_of_header": bool(getattr(frames, "short_of_header", False)),
+        "frames_declared": getattr(frames, "frame_count", None),
         "timestamp_repairs": int(getattr(frames, "repair_count", 0)),
         "detector": {"name": detector.name, "backend": detector.backend},
         "pose": None

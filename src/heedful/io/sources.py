@@ -29,8 +29,10 @@ converted to RGB uint8; the first occurrence of each kind, and each size change 
 recorded in ``conversions`` (bounded).
 
 Failures. A missing, unreadable or frameless file raises :class:`SourceError` on open, naming the path
-with a hint. A file that stops decoding before its ``frame_count`` ends cleanly with ``truncated`` set
-and ``last_index`` the last good frame. Cameras and URLs reconnect with exponential backoff
+with a hint. A file whose decoder fails before the container's end (a read error, or a failed read
+followed by frames that still decode) ends cleanly with ``truncated`` set and ``last_index`` the
+last good frame. A file that simply ends before the frame count its header declares is not
+truncated (containers often estimate that count): ``short_of_header`` records it. Cameras and URLs reconnect with exponential backoff
 (``reconnect_attempts``, ``reconnect_backoff_s``) and then raise :class:`SourceError`; all URLs,
 http(s) included, are treated as live streams.
 """
@@ -86,9 +88,12 @@ def _attempts(n: int) -> str:
 class VideoFileSource(FrameSource):
     """A video file decoded with ``cv2.VideoCapture``; the first frame is read on open.
 
-    A read failure before ``frame_count`` frames ends the stream cleanly with ``truncated = True``
-    (``last_index`` is the last good frame); frames already yielded stay valid.
+    A decoder failure before the container's end (module docstring) ends the stream cleanly with
+    ``truncated = True`` (``last_index`` is the last good frame); frames already yielded stay
+    valid. A file ending before its header's ``frame_count`` sets ``short_of_header`` only.
     """
+
+    PROBE_GRABS = 8  # after a failed read short of the header's count: frames tried beyond it
 
     def __init__(
         self,
@@ -122,6 +127,7 @@ class VideoFileSource(FrameSource):
         self._size = size
         self._cap = cap
         self.error: str | None = None
+        self.short_of_header = False
         self._pending = self._grab()
         if self._pending is None:
             cap.release()
@@ -139,13 +145,26 @@ class VideoFileSource(FrameSource):
             return None
         return self._cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0, image
 
+    def _decodes_beyond(self) -> bool:
+        """After a failed read: whether a frame still decodes further on (the decoder failed
+        before the container's end, rather than the container ending early)."""
+        for _ in range(self.PROBE_GRABS):
+            try:
+                if self._cap.grab():
+                    return True
+            except cv2.error:
+                return True
+        return False
+
     def _read(self) -> tuple[float | None, np.ndarray] | None:
         if self._pending is not None:
             pending, self._pending = self._pending, None
             return pending
         item = self._grab()
         short = self._frame_count is not None and self.last_index + 1 < self._frame_count
-        if item is None and (short or self.error):
+        if item is None and short and not self.error:
+            self.short_of_header = True
+        if item is None and (self.error or (short and self._decodes_beyond())):
             self.truncated = True
             logger.warning(
                 "%s: decoding stopped after frame %d of %s (truncated or corrupt file%s); keeping the "
