@@ -84,19 +84,15 @@ def test_the_snapped_box_is_within_half_a_step() -> None:
     assert key[:2] == (0, 0) and _cxcywh(snapped)[2:] == pytest.approx([1.0, 1.0])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="crop_poses docstring: 'within 2.5 % of the policy's size on each coordinate'; the centre "
-    "is on a grid of step * the *snapped* size, up to sqrt(1 + step) = 1.025 times the box's, so the "
-    "centre can be off by 0.025 * 1.0247 = 2.56 % of the box's size (a documentation imprecision)",
-)
-def test_the_centre_is_within_half_a_step_of_the_boxs_own_size() -> None:
+def test_the_centre_is_within_2_6_percent_of_the_boxs_own_size() -> None:
     g = math.log1p(SNAP_STEP)
     w = math.exp((40 - 0.499) * g)  # rounds up to size step 40: the snapped box is 2.5 % larger
     ws = math.exp(40 * g)
     cx = (100 + 0.499) * SNAP_STEP * ws  # just short of the middle between two centre cells
     _, snapped = snap_box(_box(cx, 100.0, w, w))
-    assert abs(_cxcywh(snapped)[0] - cx) <= SNAP_STEP / 2 * w
+    # the centre's cell is step * the snapped size, up to 1.025 times the box's: off by up to 2.56 %
+    off = abs(_cxcywh(snapped)[0] - cx)
+    assert SNAP_STEP / 2 * w < off <= 0.026 * w
 
 
 # -- the cache --------------------------------------------------------------------------------------

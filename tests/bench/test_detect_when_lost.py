@@ -148,10 +148,6 @@ def test_the_policy_validates() -> None:
         DetectWhenLostPolicy(0.5, 0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="_detect_when_lost: int(inf) raises OverflowError (not ValueError) for an infinite N",
-)
 def test_an_infinite_target_count_is_a_bad_name() -> None:
     with pytest.raises(ValueError, match=FORM + "|whole number"):
         make_policy("detect-when-lost-ninf")

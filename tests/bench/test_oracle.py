@@ -343,11 +343,6 @@ def test_pruned_drops_the_lowest_valued_share_and_never_the_first_run() -> None:
     assert [v.detector for _, v in only] == [schedule.detector - drop for drop in expected_drop.values()]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="oracle._lowest drops round(share * n) runs: with n = 1 or 2 runs, round(0.75 * n) = n "
-    "(round(1.5) = 2), so det-0.75 / pose-0.75 / both-0.75 drop the first run (worth infinity) too",
-)
 @pytest.mark.parametrize("runs", [1, 2])
 def test_pruned_keeps_the_first_run_of_a_short_schedule(runs: int) -> None:
     trace = _value_trace()

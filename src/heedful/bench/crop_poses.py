@@ -7,7 +7,7 @@ image and the policy's box, and its cost is charged from the cost profile, never
 
 Each box is *snapped* before the model sees it: its width and height to a geometric grid of ratio
 ``1 + step`` and its centre to a grid of ``step`` times the snapped size (default ``step`` 0.05:
-the model sees a box within 2.5 % of the policy's size on each coordinate; measured on 16 crops of one-by-one-person, the pose on a box moved by 1.25, 2.5 and 5 % of its size per coordinate keeps a mean OKS of 0.995, 0.991 and 0.986 with the unmoved one). The model's outputs
+the model sees a box whose size is within a factor 1.025 of the policy's and whose centre is within 2.6 % of its size of the policy's; measured on 16 crops of one-by-one-person, the pose on a box moved by 1.25, 2.5 and 5 % of its size per coordinate keeps a mean OKS of 0.995, 0.991 and 0.986 with the unmoved one). The model's outputs
 on snapped boxes are kept in a persistent SQLite cache keyed by (frame, snapped box) under the
 bench's cache folder, one file per clip content, pose module and step, so that policies, seeds,
 rates (a re-timed trace shows the same frames) and later runs share them.

@@ -130,8 +130,11 @@ def pose_values(trace: Trace, frames: Sequence[int], p: NeedParams) -> dict[int,
 
 
 def _lowest(values: dict[int, float], share: float) -> set[int]:
-    n = int(round(share * len(values)))
-    ranked = sorted(values, key=lambda k: (values[k], k))
+    """The ``share`` (rounded down) of the runs of lowest value; a first run (infinite value) is
+    never dropped."""
+    droppable = [k for k in values if np.isfinite(values[k])]
+    n = min(int(share * len(values)), len(droppable))
+    ranked = sorted(droppable, key=lambda k: (values[k], k))
     return set(ranked[:n])
 
 

@@ -194,6 +194,8 @@ def _detect_when_lost(name: str) -> DetectWhenLostPolicy:
             value = float(part[1:])
         except ValueError:
             key = None
+        else:
+            key = key if np.isfinite(value) else None
         if key is None or key in args:
             raise ValueError(
                 f"unknown policy {name!r}: detect-when-lost[-nN][-tT], e.g. detect-when-lost-n4-t0.7"
