@@ -324,18 +324,20 @@ def test_pruned_drops_the_lowest_valued_share_and_never_the_first_run() -> None:
     dv = detector_values(trace, sorted(schedule.detector), P)
     assert dv == {0: np.inf, **{k: 2.0 if k in MOVED else 0.0 for k in range(1, 8)}}
     variants = dict(pruned(schedule, trace, P))
-    assert list(variants) == [f"{m}-{s:g}" for s in PRUNE for m in ("det", "pose", "both")]
-    # 8 runs: 0.25 -> the 2 lowest (frames 1, 3: value 0, ties by frame), 0.5 -> 4 (1, 3, 4, 7),
-    # 0.75 -> 6 (all the unmoved ones, then the moved 2 first)
-    expected_drop = {0.25: {1, 3}, 0.5: {1, 3, 4, 7}, 0.75: {1, 3, 4, 7, 2, 5}}
+    assert list(variants) == [f"{m}-{s:g}" for s in PRUNE for m in ("det", "pose")] + [f"both-{PRUNE[-1]:g}"]
+    # 8 runs: 0.25 -> the 2 lowest (frames 1, 3: value 0, ties by frame), 0.5 -> 4 (1, 3, 4, 7)
+    expected_drop = {0.25: {1, 3}, 0.5: {1, 3, 4, 7}}
+    assert tuple(expected_drop) == PRUNE
     for share, drop in expected_drop.items():
-        det, pose, both = (variants[f"{m}-{share:g}"] for m in ("det", "pose", "both"))
+        det, pose = (variants[f"{m}-{share:g}"] for m in ("det", "pose"))
         assert det.detector == schedule.detector - drop and det.pose == schedule.pose
-        assert 0 in det.detector and 0 in pose.pose and 0 in both.detector and 0 in both.pose
+        assert 0 in det.detector and 0 in pose.pose
         assert pose.detector == schedule.detector
         assert set(pose.pose) == set(schedule.pose) - drop  # the moved poses have value ~1 each
-        assert both.detector == det.detector and both.pose == pose.pose
-        assert all(v.config_of == "parallel" for v in (det, pose, both))
+        assert all(v.config_of == "parallel" for v in (det, pose))
+    both, det, pose = variants["both-0.5"], variants["det-0.5"], variants["pose-0.5"]
+    assert both.detector == det.detector and both.pose == pose.pose and both.config_of == "parallel"
+    assert 0 in both.detector and 0 in both.pose
     # a trace without a pose module prunes the detector only
     boxes = _value_trace(layout=None)
     only = pruned(Schedule(schedule.detector, {}, "interval-2"), boxes, P)

@@ -15,8 +15,8 @@ intractable; this is a search, seeded with the online policies' own schedules an
    confident reference boxes of its frame without a partner of IoU >= ``box_tol`` on the frame
    of the previous kept run (and the reverse), a pose run's is one minus the OKS of the reference
    people between its frame and the previous kept pose run's. The ``PRUNE`` shares of the
-   lowest-valued runs are dropped, each module in turn and both, and the pruned schedules are
-   replayed and scored like any policy.
+   lowest-valued runs are dropped, each module in turn, and both at the largest share; the pruned
+   schedules are replayed and scored like any policy.
 
 The curve is the Pareto set of all candidates per axis (heedful.bench.frontier interpolates it);
 each point carries the same metrics as a policy, its ``budget_ms_per_s`` (its ``total_ms_per_s``)
@@ -43,7 +43,7 @@ if TYPE_CHECKING:
     from heedful.pipeline import FrameContext
     from heedful.runtime.replay import SimFrame
 
-PRUNE = (0.25, 0.5, 0.75)
+PRUNE = (0.25, 0.5)  # shares of the lowest-valued runs dropped (each module, then both at the largest)
 
 
 @dataclass(frozen=True)
@@ -144,11 +144,12 @@ def pruned(schedule: Schedule, trace: Trace, p: NeedParams) -> list[tuple[str, S
     pv = pose_values(trace, sorted(schedule.pose), p) if trace.layout is not None else {}
     out = []
     for share in PRUNE:
-        d, q = _lowest(dv, share), _lowest(pv, share)
-        out.append((f"det-{share:g}", schedule.without(d, set())))
+        out.append((f"det-{share:g}", schedule.without(_lowest(dv, share), set())))
         if pv:
-            out.append((f"pose-{share:g}", schedule.without(set(), q)))
-            out.append((f"both-{share:g}", schedule.without(d, q)))
+            out.append((f"pose-{share:g}", schedule.without(set(), _lowest(pv, share))))
+    if pv:
+        share = PRUNE[-1]
+        out.append((f"both-{share:g}", schedule.without(_lowest(dv, share), _lowest(pv, share))))
     return out
 
 

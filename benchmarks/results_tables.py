@@ -1,0 +1,97 @@
+"""The tables of docs/results.md, from the bench's results.json files.
+
+    python benchmarks/results_tables.py docs/results/results.json docs/results/30fps/results.json
+
+Prints, in markdown: the frontier table of every clip at every rate (heedful's default against the
+envelope of the simple schedules and against the clairvoyant frontier, at heedful's compute), a
+count of the verdicts, and per clip the main policies' figures. Copy the output into
+docs/results.md; every figure there comes from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from heedful.bench.report import FRONTIER_AXES, _f
+
+MAIN = ("heedful", "heedful-paper", "parallel", "interval-3", "diff-0.02", "detect-when-lost", "oracle")
+
+
+def _verdict(row: dict[str, Any]) -> str:
+    delta, tol = row.get("delta"), row.get("tolerance")
+    if delta is None:
+        return "-"
+    if tol is not None and abs(delta) <= tol:
+        return "on"
+    return "above" if delta > 0 else "below"
+
+
+def _rate(results: dict[str, Any], path: Path) -> str:
+    fps = {c["trace"].get("fps") for c in results["clips"].values()}
+    return "30 FPS" if fps == {30.0} else "own rate" if fps == {None} else str(path)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("results", nargs="+", type=Path)
+    args = ap.parse_args()
+    runs = [(p, json.loads(p.read_text())) for p in args.results]
+    print("| clip | rate | labels | axis | heedful | compute ms/s | envelope | delta | tolerance | verdict "
+          "| oracle frontier | oracle gap |")  # fmt: skip
+    print("|---|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|")
+    verdicts: Counter[str] = Counter()
+    for path, res in runs:
+        rate = _rate(res, path)
+        for stem, clip in res["clips"].items():
+            for axis, label in FRONTIER_AXES:
+                row = clip.get("frontier", {}).get(axis)
+                if row is None:
+                    continue
+                v = _verdict(row)
+                verdicts[(axis, v)] += 1
+                print(
+                    f"| {stem} | {rate} | {clip.get('labels')} | {label} | {_f(row['heedful'], 3)} | "
+                    f"{_f(row['total_ms_per_s'], 0)} | {_f(row.get('envelope'), 3)} | {_f(row.get('delta'), 3)} | "
+                    f"{_f(row.get('tolerance'), 3)} | {'**below**' if v == 'below' else v} | "
+                    f"{_f(row.get('oracle_frontier'), 3)} | {_f(row.get('oracle_gap'), 3)} |"
+                )
+    print()
+    for axis, label in FRONTIER_AXES:
+        counts = {v: verdicts[(axis, v)] for v in ("above", "on", "below")}
+        print(f"- {label}: above {counts['above']}, on {counts['on']}, below {counts['below']}")
+    for path, res in runs:
+        rate = _rate(res, path)
+        for stem, clip in res["clips"].items():
+            labelled = clip.get("labels") == "mot15"
+            print(f"\n#### {stem}, {rate}\n")
+            head = "| policy | total ms/s | box AP | box AP50 | pose AP | pose AP body | box IoU (matched) | box miss |"
+            if labelled:
+                head += " box AP (labels) | MOTA | IDF1 | HOTA |"
+            print(head)
+            print("|---" * (head.count("|") - 1) + "|")
+            for name in MAIN:
+                m = clip["policies"].get(name)
+                if m is None:
+                    continue
+                parts = m.get("stream_pose_ap_parts") or {}
+                cells = [
+                    _f(m.get("total_ms_per_s"), 0),
+                    _f(m.get("stream_ap"), 3),
+                    _f(m.get("stream_ap50"), 3),
+                    _f(m.get("stream_pose_ap"), 3),
+                    _f(parts.get("body"), 3),
+                    _f(m.get("stream_box_iou"), 3),
+                    _f(m.get("stream_box_miss_rate"), 3),
+                ]
+                if labelled:
+                    cells += [_f(m.get(k), 3) for k in ("stream_ap_gt", "mota", "idf1", "hota")]
+                print(f"| {name} | " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
