@@ -16,3 +16,10 @@ def shared_data() -> Path:
             "shared data folder not found: set HEEDFUL_DATA to the folder holding clips/, gt/, models/"
         )
     return root
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Benchmarks run in tests cache their traces and pose crops in a test folder, never in the
+    user's cache (``$HEEDFUL_CACHE``, default ``~/.cache/heedful``)."""
+    monkeypatch.setenv("HEEDFUL_CACHE", str(tmp_path_factory.mktemp("heedful-cache")))

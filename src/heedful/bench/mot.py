@@ -323,7 +323,7 @@ def parse_gt_option(text: str) -> tuple[str, Path]:
     """``"STEM=MOTDIR"`` -> ``(stem, Path(MOTDIR))``; ValueError explaining the form otherwise."""
     form = (
         "expected STEM=MOTDIR: the video's file name without extension, '=', and the MOT "
-        "sequence folder holding seqinfo.ini and gt/gt.txt (e.g. PETS09-S2L1=../shared/data/gt/mot15/PETS09-S2L1)"
+        "sequence folder holding seqinfo.ini and gt/gt.txt (e.g. pets09-walking=../shared/data/gt/mot15/PETS09-S2L1)"
     )
     stem, sep, folder = text.partition("=")
     stem, folder = stem.strip(), folder.strip()
