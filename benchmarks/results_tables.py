@@ -16,6 +16,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from heedful.bench.frontier import AXES, envelope_at
 from heedful.bench.report import FRONTIER_AXES, _f
 
 MAIN = ("heedful", "heedful-paper", "parallel", "interval-3", "diff-0.02", "detect-when-lost", "oracle")
@@ -33,6 +34,30 @@ def _verdict(row: dict[str, Any]) -> str:
 def _rate(results: dict[str, Any], path: Path) -> str:
     fps = {c["trace"].get("fps") for c in results["clips"].values()}
     return "30 FPS" if fps == {30.0} else "own rate" if fps == {None} else str(path)
+
+
+def _violations(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+    """Every (clip, rate, policy, axis) where a policy or sweep point is above the oracle frontier."""
+    out = []
+    for path, res in runs:
+        for stem, clip in res["clips"].items():
+            frontier = clip.get("curves", {}).get("oracle-frontier") or []
+            points = [(n, m) for n, m in clip["policies"].items() if n != "always"]
+            points += [
+                (c["policy"], c)
+                for f, cs in clip.get("curves", {}).items()
+                if f != "oracle-frontier"
+                for c in cs
+            ]
+            for key in AXES.values():
+                front = [(c["total_ms_per_s"], c[key], 0.0) for c in frontier if c.get(key) is not None]
+                for name, m in points:
+                    if m.get(key) is None or not front:
+                        continue
+                    env = envelope_at(front, m["total_ms_per_s"])
+                    if env is not None and m[key] > env[0] + 1e-9:
+                        out.append(f"{stem} ({_rate(res, path)}) {name} {key} {m[key]:.4f} > {env[0]:.4f}")
+    return out
 
 
 def main() -> int:
@@ -63,6 +88,7 @@ def main() -> int:
     for axis, label in FRONTIER_AXES:
         counts = {v: verdicts[(axis, v)] for v in ("above", "on", "below")}
         print(f"- {label}: above {counts['above']}, on {counts['on']}, below {counts['below']}")
+    print(f"- oracle frontier below a policy or sweep point (beyond 1e-9): {_violations(runs)}")
     for path, res in runs:
         rate = _rate(res, path)
         for stem, clip in res["clips"].items():
