@@ -252,8 +252,9 @@ def bench_trace(
     trace's poses); ``streams_dir``: where each policy's streaming outputs are written
     (:mod:`heedful.bench.streams`); ``pose_cache``: the crop cache file of the real pose outputs
     (default: a temporary one, kept for this call only); ``frontier``: also search the clairvoyant
-    ``oracle-frontier`` curve (heedful.bench.oracle; needs the sweeps). The result's ``measured`` entry holds the wall-clock
-    measurements (the loop's measured time, replay seconds), kept apart from the figures."""
+    ``oracle-frontier`` curve (heedful.bench.oracle; needs the sweeps). The result's ``measured``
+    entry holds the wall-clock measurements (the loop's measured time, replay seconds), kept apart
+    from the figures."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     profile = _profile(costs)
@@ -262,7 +263,7 @@ def bench_trace(
     task = resolve_objective(objective)  # once: a sentence is embedded once, not per replay
     relevant = relevant_references(trace, relevance_over_trace(trace, task))
     if labels is not None:
-        check_length(labels, len(trace)) if len(trace) == labels.length else _check_prefix(labels, trace)
+        _check_labels(labels, trace)
     results: dict[str, Any] = {}
     timelines: dict[str, list[SimFrame]] = {}
     curves: dict[str, list[dict[str, Any]]] = {}
@@ -377,9 +378,9 @@ def bench_trace(
     return clip, timelines
 
 
-def _check_prefix(labels: MotSequence, trace: Trace) -> None:
+def _check_labels(labels: MotSequence, trace: Trace) -> None:
     """A trace cut by ``--max-frames`` is scored against the labels' first frames; a trace of the
-    whole clip must have the labels' length (check_length)."""
+    whole clip must have the labels' length (check_length names both counts)."""
     cut = (trace.meta.get("settings") or {}).get("max_frames")
     if cut is not None and len(trace) == cut and cut < labels.length:
         return
