@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from heedful.bench.frontier import AXES, envelope_at
-from heedful.bench.report import FRONTIER_AXES, _f
+from heedful.bench.report import FRONTIER_AXES, _f, yardstick_cells
 
 MAIN = ("heedful", "heedful-paper", "parallel", "interval-3", "diff-0.02", "detect-when-lost", "oracle")
 
@@ -94,27 +94,18 @@ def main() -> int:
         for stem, clip in res["clips"].items():
             labelled = clip.get("labels") == "mot15"
             print(f"\n#### {stem}, {rate}\n")
-            head = "| policy | total ms/s | box AP | box AP50 | pose AP | pose AP body | box IoU (matched) | box miss |"
+            head = "| policy | total ms/s | box AP | box AP50 | pose AP | pose AP body |"
             if labelled:
                 head += " box AP (labels) | MOTA | IDF1 | HOTA |"
+            head += " box IoU (matched) | box miss |"
             print(head)
             print("|---" * (head.count("|") - 1) + "|")
             for name in MAIN:
                 m = clip["policies"].get(name)
                 if m is None:
                     continue
-                parts = m.get("stream_pose_ap_parts") or {}
-                cells = [
-                    _f(m.get("total_ms_per_s"), 0),
-                    _f(m.get("stream_ap"), 3),
-                    _f(m.get("stream_ap50"), 3),
-                    _f(m.get("stream_pose_ap"), 3),
-                    _f(parts.get("body"), 3),
-                    _f(m.get("stream_box_iou"), 3),
-                    _f(m.get("stream_box_miss_rate"), 3),
-                ]
-                if labelled:
-                    cells += [_f(m.get(k), 3) for k in ("stream_ap_gt", "mota", "idf1", "hota")]
+                cells = yardstick_cells(m, labelled)
+                cells += [_f(m.get("stream_box_iou"), 3), _f(m.get("stream_box_miss_rate"), 3)]
                 print(f"| {name} | " + " | ".join(cells) + " |")
     return 0
 

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from heedful.bench.trace import Trace
+from heedful.bench.trace_modules import TracePose
 from heedful.modules.base import PoseModule
-from heedful.types import Frame, Poses
 
 SNAP_STEP = 0.05
 
@@ -94,10 +94,11 @@ def cache_path(cache_dir: str | Path, trace: Trace, pose_name: str, step: float 
     return Path(cache_dir) / f"{stem}-poses-{key}.sqlite"
 
 
-class ModelPose(PoseModule):
+class ModelPose(TracePose):
     """A pose module for replay: the real model's output on each snapped crop (module docstring),
     from the cache or, on a miss, from ``model`` (built by ``factory`` on first need). Its cost is
-    fixed: ``cost_ms`` per crop, the profile's (or the trace's median crop time)."""
+    fixed: ``cost_ms`` per crop, the profile's (or the trace's median crop time). The trace's own
+    poses are not used (only its layout, costs and clip)."""
 
     def __init__(
         self,
@@ -108,29 +109,16 @@ class ModelPose(PoseModule):
         step: float = SNAP_STEP,
         model: PoseModule | None = None,
     ) -> None:
-        nominal = float(np.median(trace.crop_ms)) if len(trace.crop_ms) else 40.0
-        super().__init__(prior_ms=cost_ms or max(nominal, 1e-3), warmup=0)
-        self.cost.fixed = True
-        layout = trace.layout
-        if layout is None:
-            raise ValueError("this trace has no pose module: record it with a pose module")
-        self.layout = layout
-        self.trace = trace
-        self.fixed_ms = cost_ms
+        super().__init__(trace, cost_ms=cost_ms)
         self.factory = factory
         self.cache = cache
         self.step = step
         self.model: PoseModule | None = model  # an already built model to reuse
         self.backend = f"model:{(trace.meta.get('pose') or {}).get('backend', 'pose')}"
-        self._k = 0
 
     def run_ms(self, index: int, boxes: np.ndarray) -> float:
         """The charged time of a run on ``boxes``: the fixed cost per crop."""
         return float(self.cost.prior_ms * len(np.asarray(boxes).reshape(-1, 4)))
-
-    def __call__(self, frame: Frame, boxes: np.ndarray, track_ids: np.ndarray | None = None) -> Poses:
-        self._k = frame.index
-        return super().__call__(frame, boxes, track_ids)
 
     def _estimate_one(self, image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         key, snapped = snap_box(box, self.step)

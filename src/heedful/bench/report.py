@@ -63,6 +63,20 @@ def frontier_markdown(clips: dict[str, Any]) -> list[str]:
     return lines
 
 
+def yardstick_cells(m: dict[str, Any], labelled: bool) -> list[str]:
+    """A policy's compute and yardstick figures as table cells: total ms/s, box AP, AP50, pose AP,
+    its body part, and with labels box AP against them, MOTA, IDF1, HOTA."""
+    parts = m.get("stream_pose_ap_parts") or {}
+    cells = [_f(m.get("total_ms_per_s"), 0)]
+    cells += [
+        _f(v, 3)
+        for v in (m.get("stream_ap"), m.get("stream_ap50"), m.get("stream_pose_ap"), parts.get("body"))
+    ]
+    if labelled:
+        cells += [_f(m.get(k), 3) for k in ("stream_ap_gt", "mota", "idf1", "hota")]
+    return cells
+
+
 def markdown(results: dict[str, Any]) -> str:
     """The frontier table, Tables I and II of the paper, then every metric of every policy, per clip."""
     lines = ["# Benchmark results", ""]
@@ -111,16 +125,7 @@ def markdown(results: dict[str, Any]) -> str:
         )
         lines += [head, "|" + "---|" * (head.count("|") - 1)]
         for name, m in clip["policies"].items():
-            parts = m.get("stream_pose_ap_parts") or {}
-            cells = [
-                _f(m.get("total_ms_per_s"), 0),
-                _f(m.get("stream_ap"), 3),
-                _f(m.get("stream_ap50"), 3),
-                _f(m.get("stream_pose_ap"), 3),
-                _f(parts.get("body"), 3),
-            ]
-            if labelled:
-                cells += [_f(m.get(k), 3) for k in ("stream_ap_gt", "mota", "idf1", "hota")]
+            cells = yardstick_cells(m, labelled)
             cells += [
                 _f(m.get("latency_ms"), 1),
                 _f(_get(m, "runs", "detector")),
