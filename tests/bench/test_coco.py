@@ -331,3 +331,17 @@ def test_library_output_is_silenced(capsys):
     keypoint_ap(ref, [people(POSE, score=[0.9]), no_people()], SIG)
     box_ap([boxes(BOX)], [boxes(BOX, score=[0.9])])
     assert capsys.readouterr() == ("", "")
+
+
+def test_ignored_reference_boxes_are_neither_found_nor_false_positives() -> None:
+    a, b = np.array([[0.0, 0.0, 100.0, 200.0]]), np.array([[300.0, 300.0, 340.0, 360.0]])
+    person = np.array(["person"])
+    pred = [BoxFrame(a, person, np.array([0.5])), BoxFrame(b, person, np.array([0.9]))]
+    ignored = [BoxFrame(a, person), BoxFrame(b, person, ignore=np.array([True]))]
+    assert box_ap(ignored, pred)["ap"] == pytest.approx(1.0)
+    nothing = [BoxFrame(a, person), BoxFrame(np.zeros((0, 4)), np.zeros(0, dtype=str))]
+    assert box_ap(nothing, pred)["ap"] == pytest.approx(0.5)  # the same box is a false positive there
+    # a class with only ignored boxes is no class to score; nothing to find at all -> None
+    assert box_ap([BoxFrame(b, person, ignore=np.array([True]))], [pred[1]])["ap"] is None
+    with pytest.raises(ValueError, match="ignore"):
+        BoxFrame(a, person, ignore=np.array([1]))

@@ -104,6 +104,33 @@ def test_every_class_of_the_trace_counts() -> None:
     assert s["stream_ap"] == pytest.approx(0.5, abs=1e-9)
 
 
+def test_a_track_on_a_faint_reference_is_neither_found_nor_a_false_positive() -> None:
+    # the cup's score hovers under score_hi (0.3-0.45): an ignore region. Holding it, with a score
+    # above the person's, costs nothing; holding it where the reference has nothing is a ghost
+    faint = [{"dets": _dets(A) + _dets(D, name="cup", score=0.3 + 0.05 * k)} for k in range(4)]
+    trace = make_trace(faint + [{"dets": _dets(A)}], layout=None)
+    held = [_frame(k, [_track(1, A, score=0.6), _track(2, D, "cup", score=0.9)]) for k in range(4)]
+    s = stream_scores(held + [_frame(4, [_track(1, A, score=0.6)])], trace, SCORE_HI, CONF_MIN)
+    assert s["stream_ap"] == pytest.approx(1.0) and s["stream_ap_by_class"] == {"person": pytest.approx(1.0)}
+    # the same cup held on a frame where the detector sees no cup at all: a false positive
+    ghost = held + [_frame(4, [_track(1, A, score=0.6), _track(2, D, "cup", score=0.9)])]
+    trace_ghost = make_trace(faint + [{"dets": _dets(A)}], layout=None)
+    cup_class = stream_scores(ghost, trace_ghost, SCORE_HI, CONF_MIN)
+    assert cup_class["stream_ap"] == pytest.approx(1.0)  # cup is no reference class: COCO drops it
+    confident_cup = make_trace(faint + [{"dets": _dets(A) + _dets(C, name="cup")}], layout=None)
+    with_cup = stream_scores(
+        ghost[:4]
+        + [_frame(4, [_track(1, A, score=0.6), _track(2, D, "cup", score=0.9), _track(3, C, "cup")])],
+        confident_cup,
+        SCORE_HI,
+        CONF_MIN,
+    )
+    # cup is a class now (one confident box at C, found); the held D box at frame 4 overlaps no
+    # faint region there: one false positive ranked above the true cup -> cup AP 1/2, person AP 1
+    assert with_cup["stream_ap_by_class"] == {"person": pytest.approx(1.0), "cup": pytest.approx(0.5)}
+    assert with_cup["stream_ap"] == pytest.approx(0.75) and with_cup["stream_ap_person"] == pytest.approx(1.0)
+
+
 def test_a_ghost_track_lowers_ap_while_every_box_is_found() -> None:
     # the person leaves after frame 1; the track stays on frame 2 with a higher score: one false
     # positive ranked first, two true positives: AP = 2 / 3 at every IoU threshold

@@ -77,11 +77,14 @@ def _score_array(value: Any, n: int, what: str) -> np.ndarray | None:
 @dataclass(frozen=True, eq=False)
 class BoxFrame:
     """One frame's boxes: ``xyxy`` (n, 4) float pixels, ``category`` (n,) class names, ``score`` (n,)
-    (None for a reference). The arrays are converted (float64, str) and checked on construction."""
+    (None for a reference), ``ignore`` (n,) bool (references only: regions neither to be found nor
+    to be penalised, COCO's ``iscrowd`` regions). The arrays are converted (float64, str, bool) and
+    checked on construction."""
 
     xyxy: np.ndarray
     category: np.ndarray
     score: np.ndarray | None = None
+    ignore: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         xyxy = _box_array(self.xyxy, None, "BoxFrame.xyxy")
@@ -95,6 +98,13 @@ class BoxFrame:
         object.__setattr__(self, "xyxy", xyxy)
         object.__setattr__(self, "category", np.asarray(names, dtype=str).reshape(n))
         object.__setattr__(self, "score", _score_array(self.score, n, "BoxFrame.score"))
+        if self.ignore is not None:
+            ignore = np.asarray(self.ignore)
+            if ignore.shape != (n,) or ignore.dtype != bool:
+                raise ValueError(
+                    f"BoxFrame.ignore must be a bool array of shape ({n},), got {ignore.dtype} {ignore.shape}"
+                )
+            object.__setattr__(self, "ignore", ignore)
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,6 +219,11 @@ def _value(x: float) -> float | None:
     return None if x < 0 else float(x)
 
 
+def reference_ignored(frame: BoxFrame) -> list[bool]:
+    """Per box of a reference frame: whether it is a region to ignore."""
+    return [False] * len(frame.xyxy) if frame.ignore is None else frame.ignore.tolist()
+
+
 def box_ap(
     reference: Sequence[BoxFrame], predicted: Sequence[BoxFrame], categories: Sequence[str] | None = None
 ) -> dict[str, float | None]:
@@ -217,7 +232,7 @@ def box_ap(
     reference holds no box of the evaluated classes."""
     _check_lengths(reference, predicted)
     names = (
-        sorted({c for f in reference for c in f.category.tolist()})
+        sorted({c for f in reference for c, ign in zip(f.category.tolist(), reference_ignored(f)) if not ign})
         if categories is None
         else list(categories)
     )
@@ -226,7 +241,7 @@ def box_ap(
     ids = {name: j + 1 for j, name in enumerate(names)}
     anns: list[dict[str, Any]] = []
     for i, frame in enumerate(reference):
-        for box, name in zip(frame.xyxy, frame.category.tolist()):
+        for box, name, ign in zip(frame.xyxy, frame.category.tolist(), reference_ignored(frame)):
             if name in ids:
                 x, y, w, h = _xywh(box)
                 anns.append(
@@ -236,11 +251,11 @@ def box_ap(
                         "category_id": ids[name],
                         "bbox": [x, y, w, h],
                         "area": w * h,
-                        "iscrowd": 0,
+                        "iscrowd": int(ign),  # a crowd region: matched predictions are ignored
                     }
                 )
     results = coco_results(predicted, ids)
-    if not anns:
+    if not any(a["iscrowd"] == 0 for a in anns):
         return {"ap": None, "ap50": None, "ar100": None}
     if not results:
         return {"ap": 0.0, "ap50": 0.0, "ar100": 0.0}

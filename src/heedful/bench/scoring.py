@@ -65,13 +65,15 @@ def person_tracks(frame: SimFrame) -> tuple[mot.MotFrame, np.ndarray]:
 
 
 def reference_boxes(trace: Trace, score_hi: float) -> list[coco.BoxFrame]:
-    """The ``always`` trace's confident detections, per frame."""
+    """The ``always`` trace's detections, per frame: the confident ones (score >= ``score_hi``) to
+    be found, the faint ones (the detector's threshold <= score < ``score_hi``) as regions to
+    ignore (module docstring)."""
     names = trace.class_names
     out = []
     for k in range(len(trace)):
         s = slice(int(trace.det_offsets[k]), int(trace.det_offsets[k + 1]))
-        keep = trace.det_score[s] >= score_hi
-        out.append(coco.BoxFrame(trace.det_xyxy[s][keep], names[trace.det_class[s][keep]]))
+        faint = trace.det_score[s] < score_hi
+        out.append(coco.BoxFrame(trace.det_xyxy[s], names[trace.det_class[s]], ignore=faint))
     return out
 
 
@@ -116,8 +118,14 @@ def stream_scores(
     idx = [f.index for f in frames]
     ref_boxes = reference_boxes(trace, score_hi)
     out: dict[str, Any] = {}
-    ap = coco.box_ap([ref_boxes[i] for i in idx], [track_boxes(f) for f in frames])
+    refs_b, held = [ref_boxes[i] for i in idx], [track_boxes(f) for f in frames]
+    ap = coco.box_ap(refs_b, held)
     out["stream_ap"], out["stream_ap50"] = ap["ap"], ap["ap50"]
+    classes = sorted(
+        {c for f in refs_b for c, ign in zip(f.category.tolist(), coco.reference_ignored(f)) if not ign}
+    )
+    out["stream_ap_by_class"] = {c: coco.box_ap(refs_b, held, [c])["ap"] for c in classes}
+    out["stream_ap_person"] = out["stream_ap_by_class"].get(PERSON)
     layout = trace.layout
     if layout is not None:
         k = layout.num_keypoints
