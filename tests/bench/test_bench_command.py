@@ -101,7 +101,7 @@ def test_bench_with_labels_scores_and_writes_everything(
         "hota",
     ):
         assert all(isinstance(m[key], float) for m in clip_res["policies"].values()), key
-    assert set(clip_res["frontier"]) == {"box_ap", "pose_ap", "idf1"}
+    assert set(clip_res["frontier"]) == {"box_ap", "box_ap_person", "pose_ap", "idf1"}
     assert clip_res["curves"]["oracle-frontier"] and all(
         "budget_ms_per_s" in p and "idf1" in p for p in clip_res["curves"]["oracle-frontier"]
     )

@@ -151,7 +151,7 @@ def test_a_schedule_starts_pose_on_its_people_only(scene: Scene) -> None:
 
 POLICIES = ("heedful", "parallel", "detect-when-lost-n4")
 SWEEPS = {"interval": ["interval-2", "interval-5"], "diff": ["diff-0.02"]}
-AXES = ("stream_ap", "stream_pose_ap")
+AXES = ("stream_ap", "stream_ap_person", "stream_pose_ap")
 
 
 @pytest.fixture(scope="module")

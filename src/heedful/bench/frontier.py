@@ -1,7 +1,8 @@
 """The frontier table: heedful's default against the best the simple schedules reach at its compute.
 
-Per clip and accuracy axis (``box_ap``: ``stream_ap``; ``pose_ap``: ``stream_pose_ap``; ``idf1``
-where the clip has human labels), at heedful's ``total_ms_per_s`` (module compute plus the loop's
+Per clip and accuracy axis (``box_ap``: ``stream_ap``, COCO's mean over classes; ``box_ap_person``:
+``stream_ap_person``, the people alone; ``pose_ap``: ``stream_pose_ap``; ``idf1`` where the clip has
+human labels), at heedful's ``total_ms_per_s`` (module compute plus the loop's
 time, per second of video):
 
 - ``envelope``: the upper envelope of every baseline sweep point (``interval-N``, ``diff-T``,
@@ -24,7 +25,12 @@ from typing import Any
 
 import numpy as np
 
-AXES = {"box_ap": "stream_ap", "pose_ap": "stream_pose_ap", "idf1": "idf1"}
+AXES = {
+    "box_ap": "stream_ap",
+    "box_ap_person": "stream_ap_person",
+    "pose_ap": "stream_pose_ap",
+    "idf1": "idf1",
+}
 BASELINE_FAMILIES = ("interval", "diff", "detect-when-lost")
 BASELINE_POLICIES = ("parallel",)
 X = "total_ms_per_s"

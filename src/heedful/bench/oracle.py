@@ -169,7 +169,7 @@ def oracle_frontier(
     run: Callable[[list[Schedule]], dict[str, Any]],
     trace: Trace,
     p: NeedParams,
-    axes: Sequence[str] = ("stream_ap", "stream_pose_ap"),
+    axes: Sequence[str] = ("stream_ap", "stream_ap_person", "stream_pose_ap"),
 ) -> list[dict[str, Any]]:
     """The ``oracle-frontier`` curve (module docstring). ``seeds``: per policy, its schedule under
     each cost seed; ``scored``: the policies' metrics (the seed schedules replay to them exactly);

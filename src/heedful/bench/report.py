@@ -32,7 +32,12 @@ def _get(policy: dict[str, Any], key: str, module: str | None = None) -> Any:
     return value.get(module) if module is not None and isinstance(value, dict) else value
 
 
-FRONTIER_AXES = (("box_ap", "box AP"), ("pose_ap", "pose AP"), ("idf1", "IDF1"))
+FRONTIER_AXES = (
+    ("box_ap", "box AP"),
+    ("box_ap_person", "person box AP"),
+    ("pose_ap", "pose AP"),
+    ("idf1", "IDF1"),
+)
 
 
 def frontier_markdown(clips: dict[str, Any]) -> list[str]:

@@ -29,6 +29,7 @@ from scipy import stats as scipy_stats
 
 from heedful.bench.costs import DEFAULT_PROFILE, CostProfile
 from heedful.bench.crop_poses import CropPoseCache, ModelPose
+from heedful.bench.frontier import AXES as FRONTIER_AXES
 from heedful.bench.metrics import evaluate, relevant_references
 from heedful.bench.mot import MotSequence, check_length
 from heedful.bench.needs import NeedParams, Needs, compute_needs
@@ -331,7 +332,7 @@ def bench_trace(
             progress.update(1)
     if frontier and sweep_points:
         wall0 = time.perf_counter()
-        axes = ["stream_ap", "stream_pose_ap"] + (["idf1"] if labels is not None else [])
+        axes = [key for axis, key in FRONTIER_AXES.items() if axis != "idf1" or labels is not None]
 
         def run_schedule(plan: list[Schedule]) -> dict[str, Any]:
             return run_seeds(plan[0].config_of, plan)[0]
