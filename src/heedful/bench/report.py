@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from heedful.bench.frontier import pareto
 from heedful.runtime.replay import SimFrame
 
 TABLE_POLICIES = ("parallel", "oracle", "heedful")
@@ -195,12 +196,13 @@ def plot_curves(clip: dict[str, Any], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     panels = [
-        ("stream_ap", "streaming box AP [.5:.95] (vs always)"),
+        ("stream_ap", "streaming box AP [.5:.95], class mean"),
+        ("stream_ap_person", "streaming box AP [.5:.95], people"),
         ("stream_pose_ap", "streaming keypoint AP"),
     ]
     if clip.get("labels") == "mot15":
         panels.append(("idf1", "IDF1 (vs human labels)"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.4))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.2))
     x_key = "total_ms_per_s"
     for ax, (key, label) in zip(axes, panels):
         for family, points in clip.get("curves", {}).items():
@@ -208,8 +210,10 @@ def plot_curves(clip: dict[str, Any], path: Path, title: str) -> None:
             if not pts:
                 continue
             x, y = zip(*sorted(pts))
-            if family == "oracle-frontier":
-                ax.step(x, y, where="post", color="black", linestyle="--", label=family, zorder=4)
+            if family == "oracle-frontier":  # its envelope on this axis, as the frontier table reads it
+                front = pareto([(px, py, 0.0) for px, py in pts])
+                fx, fy = [0.0] + [q[0] for q in front], [0.0] + [q[1] for q in front]
+                ax.plot(fx, fy, color="black", linestyle="--", label=family, zorder=4)
             else:
                 ax.plot(x, y, marker="o", markersize=4, label=family)
         for name, marker in (("heedful", "D"), ("parallel", "s"), ("oracle", "*")):
