@@ -1,11 +1,13 @@
 """The tables of docs/results.md, from the bench's results.json files.
 
-    python benchmarks/results_tables.py docs/results/results.json docs/results/30fps/results.json
+    python benchmarks/results_tables.py docs/results/results.json docs/results/30fps/results.json [--curves]
 
 Prints, in markdown: the frontier table of every clip at every rate (heedful's default against the
 envelope of the simple schedules and against the clairvoyant frontier, at heedful's compute), a
 count of the verdicts, and per clip the main policies' figures. Copy the output into
-docs/results.md; every figure there comes from it.
+docs/results.md; every figure there comes from it. ``--curves`` also draws each clip's
+``curve_<clip>.png`` again beside its results.json (heedful.bench.report.plot_curves), e.g. after
+a change to the plot.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from heedful.bench.frontier import AXES, envelope_at
-from heedful.bench.report import FRONTIER_AXES, _f, yardstick_cells
+from heedful.bench.report import FRONTIER_AXES, _f, plot_curves, yardstick_cells
 
 MAIN = ("heedful", "heedful-paper", "parallel", "interval-3", "diff-0.02", "detect-when-lost", "oracle")
 
@@ -63,8 +65,14 @@ def _violations(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", nargs="+", type=Path)
+    ap.add_argument("--curves", action="store_true", help="draw the curve plots again from the JSON")
     args = ap.parse_args()
     runs = [(p, json.loads(p.read_text())) for p in args.results]
+    if args.curves:
+        for path, res in runs:
+            for stem, clip in res["clips"].items():
+                if clip.get("curves"):
+                    plot_curves(clip, path.parent / f"curve_{stem}.png", f"{stem}: accuracy against compute")
     print("| clip | rate | labels | axis | heedful | compute ms/s | envelope | delta | tolerance | verdict "
           "| oracle frontier | oracle gap |")  # fmt: skip
     print("|---|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|")
