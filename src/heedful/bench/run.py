@@ -184,12 +184,16 @@ def replay(
     return sim.run(frames_of(trace) if frames is None else frames)
 
 
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
 def _scalar_leaves(m: dict[str, Any], prefix: str = "") -> dict[str, float]:
     out: dict[str, float] = {}
     for k, v in m.items():
         if isinstance(v, dict):
             out.update(_scalar_leaves(v, f"{prefix}{k}."))
-        elif isinstance(v, int | float) and not isinstance(v, bool) and v is not None:
+        elif _is_number(v):
             out[f"{prefix}{k}"] = float(v)
     return out
 
@@ -205,7 +209,7 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
         if all(isinstance(v, dict) for v in values):
             keys = list(values[0])
             return {k: mean([v.get(k) for v in values]) for k in keys}
-        nums = [v for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        nums = [v for v in values if _is_number(v)]
         if not nums:
             return values[0]
         if len(nums) < len(values):
