@@ -307,6 +307,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             gt=args.gt,
             seeds=args.seeds,
             pose_outputs=args.pose_outputs,
+            workers=args.workers,
         )
     except TraceInterrupted as exc:  # nothing cached: a benchmark needs every frame of the clip traced
         print(f"heedful: tracing for the benchmark stopped: {exc}; no trace cached", file=sys.stderr)
@@ -400,6 +401,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="model",
         help="pose runs in replay: the real pose model on the policy's own crops (default, cached) or "
         "the trace's pose of the best-overlapping crop",
+    )
+    bench.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes replaying policies side by side (default: one per core; the figures do not "
+        "depend on it)",
     )
     bench.add_argument("--policies", default=None, help="comma-separated policies (default: all)")
     bench.add_argument("--no-sweeps", action="store_true", help="skip the knob sweeps (curves)")

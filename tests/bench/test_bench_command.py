@@ -4,6 +4,7 @@ table, the outputs others can score, and repeatability through the command."""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -62,7 +63,8 @@ def setup(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[Path, Path, 
     writer.release()
     trace = record_trace(str(clip), TruthDetector(scene), TruthPose(scene), progress=False)
     monkeypatch.setattr(command, "cached_trace", lambda *a, **k: trace)
-    monkeypatch.setattr(command, "_pose_factory", lambda name: lambda: TruthPose(scene))
+    # picklable (functools.partial of a module-level class): the bench's workers build it themselves
+    monkeypatch.setattr(command, "_pose_factory", lambda name: functools.partial(TruthPose, scene))
     labels = _write_labels(scene, tmp_path / "WALK-01", len(trace))
     return clip, labels, scene
 
@@ -149,3 +151,24 @@ def test_unknown_pose_outputs_and_bad_seeds(setup: tuple[Path, Path, SyntheticSc
     with pytest.raises(SystemExit):
         _bench(clip, tmp_path / "x", "--pose-outputs", "guess")
     assert _bench(clip, tmp_path / "y", "--seeds", "0") == 2
+
+
+def test_workers_do_not_change_the_figures(setup: tuple[Path, Path, SyntheticScene], tmp_path: Path) -> None:
+    """Policies replayed in two worker processes (heedful.bench.pool) give the figures of one process,
+    byte for byte: results come back in job order and the crop cache is deterministic."""
+    clip, labels, _ = setup
+    outs = {}
+    for n in (1, 2):
+        out = tmp_path / f"bench-{n}"
+        assert _bench(clip, out, "--workers", str(n), "--gt", f"walk={labels}") == 0
+        results = json.loads((out / "results.json").read_text())
+        assert results["measured"]["clips"]["walk"]["workers"] == n
+        outs[n] = json.dumps(results["clips"], sort_keys=True)
+        assert (out / "streams" / "walk" / "heedful" / "tracks.txt").exists()
+    assert outs[1] == outs[2]
+
+
+@pytest.mark.parametrize("bad", ["0", "-1"])
+def test_workers_must_be_positive(setup: tuple[Path, Path, SyntheticScene], tmp_path: Path, bad: str) -> None:
+    clip, _, _ = setup
+    assert _bench(clip, tmp_path / "bench", "--workers", bad) == 2

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +10,7 @@ from heedful.bench.costs import load_profile
 from heedful.bench.crop_poses import cache_path
 from heedful.bench.frontier import frontier_table
 from heedful.bench.mot import MotSequence, load_mot_sequence, parse_gt_option
+from heedful.bench.pool import default_workers
 from heedful.bench.report import markdown, plot_curves, plot_timeline
 from heedful.bench.run import POLICIES, SWEEPS, bench_trace, machine
 from heedful.bench.trace_io import cached_trace
@@ -62,13 +62,16 @@ def run_bench(
     gt: list[str] | None = None,
     seeds: int = 3,
     pose_outputs: str = "model",
+    workers: int | None = None,
 ) -> dict[str, Any]:
     """``objective``: the human's task (a profile, an objective file or a sentence), checked here and
     stored in the results as resolved (heedful.scene.objectives); heedful's relevance and the
     reference relevant set of ``stream_box_iou_relevant`` follow it (``heedful-uniform`` does not).
     ``gt``: ``STEM=MOTDIR`` pairs (human labels of a clip); ``seeds``: cost-jitter seeds per policy;
     ``pose_outputs``: ``model`` (the real pose model on each policy's crops, cached) or ``trace``
-    (the trace's pose of the best-overlapping crop: cheaper, fresh poses perfect by construction)."""
+    (the trace's pose of the best-overlapping crop: cheaper, fresh poses perfect by construction);
+    ``workers``: processes replaying policies side by side (default: one per core; the figures do
+    not depend on it, heedful.bench.pool)."""
     from heedful.scene.objectives import resolve_objective
 
     if pose_outputs not in ("model", "trace"):
@@ -78,6 +81,9 @@ def run_bench(
     dupes = sorted({s for s in stems if stems.count(s) > 1})
     if dupes:
         raise ValueError(f"two --source clips share the stem {dupes[0]!r}: results are keyed by stem")
+    n_workers = default_workers() if workers is None else workers
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
     labels = load_labels(gt, stems)  # before any tracing: a bad label folder fails at once
     profile = load_profile(costs_file)
     out_dir = Path(out)
@@ -108,6 +114,7 @@ def run_bench(
                 progress=bar, objective=task, seeds=seeds, labels=labels.get(stem), pose_factory=factory,
                 streams_dir=out_dir / "streams" / stem,
                 pose_cache=cache_path(cache_dir, trace, pose) if factory is not None else None,
+                workers=n_workers,
             )  # fmt: skip
             results["measured"]["clips"][stem] = clip.pop("measured")
             clip["plots"] = [f"timeline_{stem}.png"] + ([f"curve_{stem}.png"] if clip["curves"] else [])
@@ -133,15 +140,16 @@ def run_bench(
     return results
 
 
-def _pose_factory(pose_name: str) -> Callable[[], PoseModule]:
+class _pose_factory:  # noqa: N801 (a picklable stand-in for a closure: sent to bench workers)
     """Builds the traced pose module again, for pose runs on the policies' own crops."""
 
-    def build() -> PoseModule:
+    def __init__(self, pose_name: str) -> None:
+        self.pose_name = pose_name
+
+    def __call__(self) -> PoseModule:
         from heedful.modules.registry import build_pose
 
-        module = build_pose(pose_name)
+        module = build_pose(self.pose_name)
         if module is None:
-            raise ValueError(f"pose module {pose_name!r} builds nothing")
+            raise ValueError(f"pose module {self.pose_name!r} builds nothing")
         return module
-
-    return build

@@ -166,21 +166,24 @@ def _front(candidates: Sequence[dict[str, Any]], axis: str) -> list[dict[str, An
 def oracle_frontier(
     seeds: dict[str, list[Schedule]],
     scored: dict[str, dict[str, Any]],
-    run: Callable[[list[Schedule]], dict[str, Any]],
+    run: Callable[[list[list[Schedule]]], list[dict[str, Any]]],
     trace: Trace,
     p: NeedParams,
     axes: Sequence[str] = ("stream_ap", "stream_ap_person", "stream_pose_ap"),
 ) -> list[dict[str, Any]]:
     """The ``oracle-frontier`` curve (module docstring). ``seeds``: per policy, its schedule under
     each cost seed; ``scored``: the policies' metrics (the seed schedules replay to them exactly);
-    ``run``: replays a schedule per seed and returns its aggregated metrics."""
+    ``run``: replays schedules (one per seed, for each candidate) and returns each candidate's
+    aggregated metrics, in order (heedful.bench.pool may run them side by side)."""
     candidates = [{"policy": f"schedule:{name}", **m} for name, m in scored.items()]
     grow = sorted({c["policy"].removeprefix("schedule:") for axis in axes for c in _front(candidates, axis)})
+    labels, plans = [], []
     for name in grow:
         variants = [pruned(s, trace, p) for s in seeds[name]]
         for j, (label, _) in enumerate(variants[0]):
-            m = run([v[j][1] for v in variants])
-            candidates.append({"policy": f"schedule:{name}:{label}", **m})
+            labels.append(f"schedule:{name}:{label}")
+            plans.append([v[j][1] for v in variants])
+    candidates += [{"policy": label, **m} for label, m in zip(labels, run(plans))]
     keep: dict[str, dict[str, Any]] = {}
     for axis in axes:
         for cand in _front(candidates, axis):

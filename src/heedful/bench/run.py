@@ -35,6 +35,7 @@ from heedful.bench.mot import MotSequence, check_length
 from heedful.bench.needs import NeedParams, Needs, compute_needs
 from heedful.bench.oracle import Schedule, SchedulePolicy, oracle_frontier
 from heedful.bench.policies import make_policy
+from heedful.bench.pool import Runner
 from heedful.bench.scoring import stream_scores
 from heedful.bench.streams import write_streams
 from heedful.bench.trace import Trace
@@ -231,6 +232,98 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+@dataclasses.dataclass
+class ClipReplays:
+    """Everything a replay of one policy on one clip needs, picklable (heedful.bench.pool sends it
+    to each worker once): :meth:`run` replays a policy under every seed and scores it. The crop
+    cache and the pose model are opened on first need in the process that runs, never pickled."""
+
+    trace: Trace
+    needs: Needs
+    params: NeedParams
+    base: Config | None
+    device: str
+    profile: CostProfile
+    task: Objective
+    charge_scheduler: bool
+    seeds: int
+    labels: MotSequence | None
+    relevant: np.ndarray
+    pose_factory: Callable[[], PoseModule] | None = None
+    pose_cache: Path | None = None
+
+    def __post_init__(self) -> None:
+        self._crops: CropPoseCache | None = None
+        self._model: PoseModule | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.__post_init__()
+
+    def _pose_module(self) -> ModelPose | None:
+        if self.pose_factory is None or self.pose_cache is None or self.trace.layout is None:
+            return None
+        if self._crops is None:
+            self._crops = CropPoseCache(self.pose_cache, self.trace.layout.num_keypoints)
+        return ModelPose(
+            self.trace, self.pose_factory, self._crops, cost_ms=self.profile.pose, model=self._model
+        )
+
+    def run(self, name: str, plan: list[Schedule] | None = None, keep: bool = False) -> dict[str, Any]:
+        """Replay ``name`` (or its schedules ``plan``, one per seed) under every seed: ``metrics``
+        (aggregated), ``schedules`` (one per seed), ``frames`` (the first seed's, when ``keep``),
+        ``measured`` (wall-clock figures) and this run's crop-cache ``hits`` and ``misses``."""
+        wall0 = time.perf_counter()
+        runs, schedules, loop_ms, first = [], [], [], None
+        hits = misses = 0
+        for s in range(self.seeds):
+            pose_module = self._pose_module()
+            frames = replay(
+                self.trace, name, self.needs, self.base, self.device, self.profile, self.task,
+                charge_scheduler=self.charge_scheduler, seed=None if self.seeds == 1 else s,
+                pose_module=pose_module, schedule=None if plan is None else plan[s],
+            )  # fmt: skip
+            if pose_module is not None:
+                assert self._crops is not None
+                self._crops.commit()
+                hits, misses = hits + pose_module.cache.hits, misses + pose_module.cache.misses
+                pose_module.cache.hits = pose_module.cache.misses = 0
+                self._model = pose_module.model  # built once, shared by this process's replays
+            m = evaluate(frames, self.trace, self.needs, relevant=self.relevant)
+            m.update(
+                stream_scores(frames, self.trace, self.params.score_hi, self.params.conf_min, self.labels)
+            )
+            runs.append(m)
+            schedules.append(Schedule.of(frames, name if plan is None else plan[s].config_of))
+            loop_ms += [f.sched_ms for f in frames]
+            if keep and first is None:
+                first = frames
+        measured = {
+            "replay_s": time.perf_counter() - wall0,
+            "loop_ms_mean": float(np.mean(loop_ms)) if loop_ms else float("nan"),
+            "loop_ms_p95": float(np.percentile(loop_ms, 95)) if loop_ms else float("nan"),
+        }
+        return {
+            "metrics": aggregate(runs),
+            "schedules": schedules,
+            "frames": first,
+            "measured": measured,
+            "hits": hits,
+            "misses": misses,
+        }
+
+    def close(self) -> None:
+        if self._crops is not None:
+            self._crops.close()
+            self._crops = None
+        if self._model is not None and hasattr(self._model, "close"):
+            self._model.close()
+        self._model = None
+
+
 def bench_trace(
     trace: Trace,
     policies: tuple[str, ...] | list[str] = POLICIES,
@@ -248,18 +341,20 @@ def bench_trace(
     streams_dir: Path | None = None,
     pose_cache: Path | None = None,
     frontier: bool = True,
+    workers: int = 1,
 ) -> tuple[dict[str, Any], dict[str, list[SimFrame]]]:
     """Every policy (and every sweep point) on one trace: ``(clip result, frames per policy)``.
     ``objective`` drives heedful's relevance and the reference relevant set; ``seeds`` > 1 runs
     each policy under that many cost-jitter seeds (mean and ``ci95``; 1: no jitter); ``labels``:
     the clip's human labels (stream_ap_gt, MOTA, IDF1, HOTA); ``pose_factory``: the real pose
     model, for pose runs on the policies' own crops (:mod:`heedful.bench.crop_poses`; default the
-    trace's poses); ``streams_dir``: where each policy's streaming outputs are written
-    (:mod:`heedful.bench.streams`); ``pose_cache``: the crop cache file of the real pose outputs
-    (default: a temporary one, kept for this call only); ``frontier``: also search the clairvoyant
-    ``oracle-frontier`` curve (heedful.bench.oracle; needs the sweeps). The result's ``measured``
-    entry holds the wall-clock measurements (the loop's measured time, replay seconds), kept apart
-    from the figures."""
+    trace's poses; picklable when ``workers`` > 1); ``streams_dir``: where each policy's streaming
+    outputs are written (:mod:`heedful.bench.streams`); ``pose_cache``: the crop cache file of the
+    real pose outputs (default: a temporary one, kept for this call only); ``frontier``: also
+    search the clairvoyant ``oracle-frontier`` curve (heedful.bench.oracle; needs the sweeps);
+    ``workers``: processes replaying policies side by side (heedful.bench.pool; the figures do not
+    depend on it). The result's ``measured`` entry holds the wall-clock measurements (the loop's
+    measured time, replay seconds), kept apart from the figures."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     profile = _profile(costs)
@@ -277,79 +372,62 @@ def bench_trace(
     names = list(policies)
     for points in sweep_points.values():
         names += [q for q in points if q not in names]
-    crops: CropPoseCache | None = None
-    model: PoseModule | None = None
     tmp: tempfile.TemporaryDirectory[str] | None = None
-    if pose_factory is not None and trace.layout is not None:
-        if pose_cache is None:
-            tmp = tempfile.TemporaryDirectory(prefix="heedful-crops-")
-            pose_cache = Path(tmp.name) / "poses.sqlite"
-        crops = CropPoseCache(pose_cache, trace.layout.num_keypoints)
+    real_poses = pose_factory is not None and trace.layout is not None
+    if real_poses and pose_cache is None:
+        tmp = tempfile.TemporaryDirectory(prefix="heedful-crops-")
+        pose_cache = Path(tmp.name) / "poses.sqlite"
+    context = ClipReplays(
+        trace, needs, p, base, device, profile, task, charge_scheduler, seeds, labels, relevant,
+        pose_factory if real_poses else None, pose_cache if real_poses else None,
+    )  # fmt: skip
     schedules: dict[str, list[Schedule]] = {}
     scored: dict[str, dict[str, Any]] = {}
+    cache_counts = [0, 0]
 
-    def run_seeds(
-        name: str, plan: list[Schedule] | None = None
-    ) -> tuple[dict[str, Any], list[list[SimFrame]]]:
-        nonlocal model
-        runs, streams = [], []
-        for s in range(seeds):
-            pose_module = None
-            if crops is not None and pose_factory is not None:
-                pose_module = ModelPose(trace, pose_factory, crops, cost_ms=profile.pose, model=model)
-            frames = replay(
-                trace, name, needs, base, device, profile, task, charge_scheduler=charge_scheduler,
-                seed=None if seeds == 1 else s, pose_module=pose_module,
-                schedule=None if plan is None else plan[s],
-            )  # fmt: skip
-            if pose_module is not None:
-                crops.commit()  # type: ignore[union-attr]
-                model = pose_module.model  # built once, shared by the replays
-            m = evaluate(frames, trace, needs, relevant=relevant)
-            m.update(stream_scores(frames, trace, p.score_hi, p.conf_min, labels))
-            runs.append(m)
-            streams.append(frames)
-        return aggregate(runs), streams
-
-    for name in names:
-        wall0 = time.perf_counter()
-        metrics, streams = run_seeds(name)
-        first = streams[0]
-        loop_ms = [f.sched_ms for frames in streams for f in frames]
-        if name != "always":  # the offline reference is not a streaming schedule
-            schedules[name] = [Schedule.of(frames, name) for frames in streams]
-            scored[name] = metrics
-        measured[name] = {
-            "replay_s": time.perf_counter() - wall0,
-            "loop_ms_mean": float(np.mean(loop_ms)),
-            "loop_ms_p95": float(np.percentile(loop_ms, 95)),
-        }
-        if name in policies:
-            results[name] = metrics
-            timelines[name] = first
-            if streams_dir is not None:
-                write_streams(streams_dir / name, first, trace)
-        for family, points in sweep_points.items():
-            if name in points:
-                curves.setdefault(family, []).append({"policy": name, **metrics})
+    def tick() -> None:
         if progress is not None:
             progress.update(1)
-    if frontier and sweep_points:
-        wall0 = time.perf_counter()
-        axes = [key for axis, key in FRONTIER_AXES.items() if axis != "idf1" or labels is not None]
 
-        def run_schedule(plan: list[Schedule]) -> dict[str, Any]:
-            return run_seeds(plan[0].config_of, plan)[0]
+    def count(done: dict[str, Any]) -> dict[str, Any]:
+        cache_counts[0] += done["hits"]
+        cache_counts[1] += done["misses"]
+        return done
 
-        curves["oracle-frontier"] = oracle_frontier(schedules, scored, run_schedule, trace, p, axes)
-        measured["oracle_frontier_s"] = time.perf_counter() - wall0
-    if crops is not None:
-        measured["pose_cache"] = {"file": str(crops.path), "hits": crops.hits, "misses": crops.misses}
-        crops.close()
-        if model is not None and hasattr(model, "close"):
-            model.close()
+    runner = Runner(context, workers)
+    try:
+        jobs = [(name, None, name in policies) for name in names]
+        for name, done in zip(names, runner.map(jobs, tick)):
+            metrics = count(done)["metrics"]
+            if name != "always":  # the offline reference is not a streaming schedule
+                schedules[name] = done["schedules"]
+                scored[name] = metrics
+            measured[name] = done["measured"]
+            if name in policies:
+                results[name] = metrics
+                timelines[name] = done["frames"]
+                if streams_dir is not None:
+                    write_streams(streams_dir / name, done["frames"], trace)
+            for family, points in sweep_points.items():
+                if name in points:
+                    curves.setdefault(family, []).append({"policy": name, **metrics})
+        if frontier and sweep_points:
+            wall0 = time.perf_counter()
+            axes = [key for axis, key in FRONTIER_AXES.items() if axis != "idf1" or labels is not None]
+
+            def run_schedules(plans: list[list[Schedule]]) -> list[dict[str, Any]]:
+                jobs = [(plan[0].config_of, plan, False) for plan in plans]
+                return [count(done)["metrics"] for done in runner.map(jobs)]
+
+            curves["oracle-frontier"] = oracle_frontier(schedules, scored, run_schedules, trace, p, axes)
+            measured["oracle_frontier_s"] = time.perf_counter() - wall0
+    finally:
+        runner.close()
         if tmp is not None:
             tmp.cleanup()
+    measured["workers"] = workers
+    if real_poses:
+        measured["pose_cache"] = {"file": str(pose_cache), "hits": cache_counts[0], "misses": cache_counts[1]}
     clip = {
         "frames": len(trace),
         "fps": _fps(trace),

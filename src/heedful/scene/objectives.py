@@ -55,6 +55,9 @@ class Objective:
         object.__setattr__(self, "default", _check_prior(self.default, f"objective {self.name!r}: default"))
         object.__setattr__(self, "person", _check_prior(self.person, f"objective {self.name!r}: person"))
 
+    def __reduce__(self) -> tuple[Any, ...]:  # the read-only priors view does not pickle
+        return (Objective, (self.name, dict(self.priors), self.default, self.person, self.source))
+
     def prior(self, class_name: str, person_class: str = "person") -> float:
         """The prior of one class (``person`` for ``person_class``, ``default`` when unlisted)."""
         name = str(class_name)
