@@ -126,6 +126,19 @@ def test_the_cache_round_trips_float32_and_counts(tmp_path: Path) -> None:
     cache.close()
 
 
+def test_two_writers_share_the_cache_without_waiting(tmp_path: Path) -> None:
+    """A bench's workers write one cache file at once (heedful.bench.pool): each output is
+    committed as stored, so no writer holds the lock across a replay (one that did made the other
+    fail with 'database is locked' after the connection's timeout)."""
+    path = tmp_path / "poses.sqlite"
+    a, b = CropPoseCache(path, K), CropPoseCache(path, K)
+    xy, conf = _pose(0)
+    a.put(0, (1, 1, 1, 1), xy, conf)  # no commit() between: a replay in progress
+    b.put(0, (2, 2, 2, 2), xy, conf)
+    assert b.get(0, (1, 1, 1, 1)) is not None and a.get(0, (2, 2, 2, 2)) is not None
+    a.close(), b.close()
+
+
 def test_the_cache_persists_across_instances(tmp_path: Path) -> None:
     path = tmp_path / "poses.sqlite"
     first = CropPoseCache(path, K)

@@ -51,7 +51,11 @@ class CropPoseCache:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.k = keypoints
-        self._db = sqlite3.connect(str(self.path), timeout=120.0)  # benches may share the file
+        # benches and a bench's workers share the file: write-ahead logging lets readers go on
+        # while one writes, and each output is committed as it is stored, so that no writer holds
+        # the lock for longer than one insert (heedful.bench.pool)
+        self._db = sqlite3.connect(str(self.path), timeout=120.0)
+        self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute(
             "CREATE TABLE IF NOT EXISTS poses (frame INTEGER, kw INTEGER, kh INTEGER, kx INTEGER, "
             "ky INTEGER, xy BLOB, conf BLOB, PRIMARY KEY (frame, kw, kh, kx, ky))"
@@ -75,6 +79,7 @@ class CropPoseCache:
             "INSERT OR REPLACE INTO poses VALUES (?, ?, ?, ?, ?, ?, ?)",
             (frame, *key, np.asarray(xy, np.float32).tobytes(), np.asarray(conf, np.float32).tobytes()),
         )
+        self._db.commit()
 
     def commit(self) -> None:
         self._db.commit()
