@@ -13,7 +13,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from heedful.config import BudgetSpec, Config, PoseRewardParams
+from heedful.config import BudgetSpec, Config, DetectionRewardParams, PoseRewardParams
 from heedful.pipeline import FrameRecord, Pipeline
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 from heedful.types import Frame
@@ -94,16 +94,16 @@ def test_static_scene_detector_runs_less_as_worth_rises() -> None:
 # -- objects entering ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("worth", [4.0, 1000.0])
-def test_object_appearing_fires_the_hard_trigger(variant: str, worth: float) -> None:
-    """A big object (a third of the frame) appears at t = 5 s in a still scene: G1 on that frame.
+def test_object_appearing_fires_the_paper_hard_trigger(worth: float) -> None:
+    """A big object (a third of the frame) appears at t = 5 s in a still scene: the paper's G1 on
+    that frame.
 
     With a prohibitive worth the detector would otherwise never run again after the first frame,
     so the run on frame 150 is the trigger's."""
     big = Actor("box", (300, 40), (320, 300), t_in=5.0, class_id=1, color=(230, 230, 40))
     scene = SyntheticScene(actors=[*still_objects(2)[:1], big])
-    _, records = run(scene, Config(variant=variant, worth={"detector": worth, "pose": 2.0}), seconds=6.0)
+    _, records = run(scene, Config(variant="paper", worth={"detector": worth, "pose": 2.0}), seconds=6.0)
     k = int(5.0 * FPS)
     assert not records[k - 1].decisions["detector"].g1
     entered = records[k].decisions["detector"]
@@ -115,18 +115,41 @@ def test_object_appearing_fires_the_hard_trigger(variant: str, worth: float) -> 
         assert runs(records[1:k]) == 0
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_object_sliding_in_fast_is_detected_within_one_frame(variant: str) -> None:
+def test_object_appearing_is_priced_by_heedfuls_discovery_term() -> None:
+    """heedful prices a background change instead of forcing a run (docs/rewards.md, "Hard
+    trigger G1"): at the default worth the big object's change makes the discovery term beat the
+    price on the frame it appears; at a prohibitive worth it waits for the detector's age
+    trigger, so it is tracked within ``detection.max_age_s``."""
+    big = Actor("box", (300, 40), (320, 300), t_in=5.0, class_id=1, color=(230, 230, 40))
+    scene = SyntheticScene(actors=[*still_objects(2)[:1], big])
+    k = int(5.0 * FPS)
+    _, records = run(scene, Config(), seconds=6.0)
+    entered = records[k].decisions["detector"]
+    assert records[k].scene["bg_changed"] and not entered.g1
+    assert (
+        entered.run and entered.terms["discovery"] > records[k - 1].decisions["detector"].terms["discovery"]
+    )
+    assert len(track_ids(records[k])) == 2
+    _, records = run(scene, Config(worth={"detector": 1000.0, "pose": 2.0}), seconds=7.5)
+    found = next(r.index for r in records if len(track_ids(r)) == 2)
+    assert k <= found <= k + int(2.0 * FPS) + 1
+    assert records[found].decisions["detector"].g1_reason == "detector stale"
+
+
+@pytest.mark.parametrize(("variant", "worth"), [("paper", 1000.0), ("heedful", 4.0)])
+def test_object_sliding_in_fast_is_detected_within_one_frame(variant: str, worth: float) -> None:
     """A big textured object sliding in from the left edge at 600 px/s changes the background
-    (its checkerboard moves 20 px a frame) enough to fire G1 within a frame of appearing."""
+    (its checkerboard moves 20 px a frame): the paper's G1 fires within a frame of its appearing,
+    even at a prohibitive price; heedful's discovery term beats the default price as fast."""
     slider = Actor(
         "box", (-300, 100), (300, 300), velocity=(600.0, 0.0), t_in=5.0, class_id=1, color=(230, 230, 40)
     )
     scene = SyntheticScene(actors=[*still_objects(1), slider])
-    _, records = run(scene, Config(variant=variant, worth={"detector": 1000.0, "pose": 2.0}), seconds=6.0)
+    _, records = run(scene, Config(variant=variant, worth={"detector": worth, "pose": 2.0}), seconds=6.0)
     visible = next(r.index for r in records if len(scene.truth(r.t)) == 2)
     window = records[visible : visible + 2]
-    assert any(r.decisions["detector"].g1 for r in window)
+    if variant == "paper":
+        assert any(r.decisions["detector"].g1 for r in window)
     assert any("detector" in r.ran for r in window)
     assert len(track_ids(records[visible + 1])) == 2
 
@@ -270,7 +293,10 @@ def test_estimated_poses_follow_the_box_between_runs() -> None:
 def test_skipped_frames_never_delete_tracks(variant: str) -> None:
     slow = Actor("ball", (200, 200), (70, 70), velocity=(4.0, 2.0), class_id=32, color=(230, 230, 40))
     scene = SyntheticScene(actors=[*still_objects(3), slow])
-    config = Config(variant=variant, lambdas={"detector": 1e3})  # 20,000 nats per run: never worth it
+    # 20,000 nats per run: never worth it; no age trigger (this is about the tracks' lifecycle)
+    config = Config(
+        variant=variant, lambdas={"detector": 1e3}, detection=DetectionRewardParams(max_age_s=None)
+    )
     pipeline, records = run(scene, config, seconds=12.0)
     assert runs(records) <= 3  # the first frame (G1) and at most a couple of triggers
     assert records[0].ran == ["detector"]
@@ -316,6 +342,80 @@ def test_detector_budget_converges(spec: BudgetSpec, target: float) -> None:
     assert abs(rate - target) <= 0.15 * target, (rate, target)
     lams = [r.decisions["detector"].lam for r in records]
     assert lams[-1] != lams[0]  # lambda was adjusted, not the fixed one
+
+
+def device_ms_per_s(records: list[FrameRecord]) -> float:
+    """Simulated compute of every module per second of video: detector runs and pose crops."""
+    crops = sum(len(r.pose_targets) for r in records)
+    return (runs(records) * DET_MS + crops * POSE_MS) / (len(records) / FPS)
+
+
+@pytest.mark.parametrize("share", [0.15, 0.25])
+def test_device_budget_meets_its_share_of_the_device(share: float) -> None:
+    """One price on device time (docs/budget.md): all modules together meet the device share, once
+    settled, within 5 %; the common multiplier moved, each module's own lambda did not."""
+    scene = budget_scene()
+    _, free = run(scene, Config(), seconds=12.0, pose=True)
+    _, records = run(scene, Config(budget={"device": BudgetSpec(share=share)}), seconds=12.0, pose=True)
+    target = share * 1000.0
+    assert device_ms_per_s(free) > 1.2 * target  # the budget binds: unbudgeted, heedful spends more
+    rate = device_ms_per_s(records[int(3 * FPS) :])  # settled: after the first 3 s
+    assert abs(rate - target) <= 0.05 * target, (rate, target)
+    assert runs(records) > 0 and runs(records, "pose") > 0  # both modules keep running
+    lams = [r.decisions["detector"].lam for r in records]
+    assert max(lams) > 1.5 * lams[0]  # the common price rose above the base
+
+
+def test_device_budget_is_checked() -> None:
+    with pytest.raises(ValueError, match="Config.budget.gpu: no such budget"):
+        Config(budget={"gpu": BudgetSpec(share=0.5)})
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_detector_never_sleeps_past_its_max_age(variant: str) -> None:
+    """heedful's detector age trigger: at a prohibitive price a still scene is re-detected every
+    ``detection.max_age_s`` (the paper variant has no such trigger)."""
+    config = Config(
+        variant=variant, worth={"detector": 1e9, "pose": 2.0}, detection=DetectionRewardParams(max_age_s=0.5)
+    )
+    _, records = run(SyntheticScene(actors=still_objects(2)), config, seconds=4.0)
+    times = [r.t for r in records if "detector" in r.ran]
+    if variant == "paper":
+        assert len(times) <= 2, times  # the first frame (and a background change at most)
+        return
+    gaps = np.diff(times)
+    assert len(times) >= 7 and np.all(gaps > 0.5) and np.all(gaps < 0.5 + 1.5 / FPS), gaps
+    assert all(
+        r.decisions["detector"].g1_reason == "detector stale" for r in records[1:] if "detector" in r.ran
+    )
+
+
+def test_a_pose_run_holds_one_frame_of_crops_and_everyone_is_posed() -> None:
+    """heedful's pose run holds the crops that fit in ``pose.max_run_frames`` frame periods (at
+    30 FPS and 40 ms a crop: one); five people entering at once are posed one per run, each within
+    five runs, never-posed people first (docs/rewards.md, "One run at a time")."""
+    people = [
+        Actor(
+            "person",
+            (20 + 120 * i, 100),
+            (80, 200),
+            velocity=(10.0 * i, 0.0),
+            class_id=0,
+            color=(40 * i, 200, 60),
+        )
+        for i in range(5)
+    ]
+    scene = SyntheticScene(actors=people)
+    _, records = run(scene, Config(), seconds=3.0, pose=True)
+    assert all(len(r.pose_targets) <= 1 for r in records)
+    first = {}
+    for r in records:
+        for tid in r.pose_targets:
+            first.setdefault(tid, r.index)
+    assert len(first) == 5 and max(first.values()) <= 6, first
+    # uncapped, the first run holds everyone
+    _, uncapped = run(scene, Config(pose=PoseRewardParams(max_run_frames=None)), seconds=0.2, pose=True)
+    assert len(uncapped[0].pose_targets) == 5
 
 
 # -- records --------------------------------------------------------------------------------------

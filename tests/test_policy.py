@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heedful.config import Config
+from heedful.config import Config, PoseRewardParams
 from heedful.pipeline import Pipeline
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 
@@ -95,7 +95,9 @@ def test_a_box_growing_by_extent_makes_the_carried_pose_stale() -> None:
 
 def test_each_persons_run_is_priced_by_the_keypoints_it_produces() -> None:
     scene = _people_scene()
-    pipe = Pipeline(TruthDetector(scene), TruthPose(scene), Config())
+    # no cap on a run's crops: everyone is posed on the first frame
+    config = Config(pose=PoseRewardParams(max_run_frames=None))
+    pipe = Pipeline(TruthDetector(scene), TruthPose(scene), config)
     frames = list(scene.frames(1.0))
     rec = pipe.step(frames[0])
     assert rec.pose_targets  # everyone posed on the first frame
@@ -121,3 +123,27 @@ def test_each_persons_run_is_priced_by_the_keypoints_it_produces() -> None:
     np.testing.assert_array_equal(
         paper.policy._price_scale(paper.memory.slots(ids.tolist())), np.ones(len(ids))
     )
+
+
+def test_the_learned_drift_scales_the_detectors_track_gain() -> None:
+    """``detection.learn_drift``: exact detections of still boxes (residuals far below what the
+    motion model predicts) drive each track's drift scale down, and the detector's per-track gain
+    with it; off (the default), the scale is learned but not used."""
+    from heedful.config import DetectionRewardParams
+
+    scene = SyntheticScene(actors=[Actor("cup", (100, 100), (60, 80), class_id=41, color=(200, 60, 60))])
+    gains = {}
+    for learn in (False, True):
+        config = Config(detection=DetectionRewardParams(learn_drift=learn), lambdas={"detector": 0.01})
+        pipe = Pipeline(TruthDetector(scene), None, config)
+        records = [pipe.step(f) for f in scene.frames(2.0)]
+        assert pipe.policy.drift.global_scale < 0.2  # learned either way
+        gains[learn] = np.mean([r.decisions["detector"].terms["tracks"] for r in records[30:]])
+    assert gains[True] < 0.5 * gains[False], gains
+
+
+def test_a_config_flag_must_be_a_boolean() -> None:
+    from heedful.config import ConfigError, config_from_dict
+
+    with pytest.raises(ConfigError, match="detection.learn_drift must be true or false"):
+        config_from_dict({"detection": {"learn_drift": "yes"}})

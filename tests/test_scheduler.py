@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from heedful.scheduler import BudgetController, Decision, decide, decide_targets, select_within_budget
+from heedful.scheduler import (
+    BudgetController,
+    Decision,
+    cap_targets,
+    decide,
+    decide_targets,
+    select_within_budget,
+)
 
 
 @pytest.mark.parametrize(
@@ -25,6 +32,28 @@ def test_decide_targets() -> None:
     got = decide_targets(gains, cost, 1.0, np.array([False, False, False, True]))
     np.testing.assert_array_equal(got, [True, False, True, True])
     assert decide_targets(np.zeros(0), np.zeros(0), 1.0, np.zeros(0, bool)).shape == (0,)
+
+
+@pytest.mark.parametrize(
+    ("cap", "want"),
+    [
+        (None, [True, False, True, True, True]),
+        (10, [True, False, True, True, True]),
+        (4, [True, False, True, True, True]),
+        (2, [False, False, True, False, True]),  # the two highest priorities among the chosen
+        (1, [False, False, False, False, True]),
+        (0, [False, False, False, False, False]),
+    ],
+)
+def test_cap_targets_keeps_the_highest_priorities(cap: int | None, want: list[bool]) -> None:
+    run = np.array([True, False, True, True, True])
+    priority = np.array([1.0, 99.0, 5.0, 2.0, 7.0])  # the unchosen one is never added
+    np.testing.assert_array_equal(cap_targets(run, priority, cap), want)
+
+
+def test_cap_targets_breaks_ties_by_order() -> None:
+    got = cap_targets(np.ones(4, bool), np.array([1.0, 3.0, 3.0, 3.0]), 2)
+    np.testing.assert_array_equal(got, [False, True, True, False])
 
 
 def _d(name: str, reward: float, cost: float, g1: bool = False) -> Decision:

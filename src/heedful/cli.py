@@ -30,6 +30,8 @@ def _config_data(args: argparse.Namespace) -> dict[str, Any]:
         budget = getattr(args, f"budget_{module}")
         if budget is not None:
             data.setdefault("budget", {})[module] = _budget(budget, f"--budget-{module}")
+    if getattr(args, "budget", None) is not None:
+        data.setdefault("budget", {})["device"] = _budget(args.budget, "--budget")
     return data
 
 
@@ -335,6 +337,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--pose-mode", choices=("person", "frame"), default=None)
     run.add_argument("--lambda-detector", type=float, default=None, help="nats per ms")
     run.add_argument("--lambda-pose", type=float, default=None, help="nats per ms")
+    run.add_argument(
+        "--budget",
+        default=None,
+        help="the device's budget for all modules together: ms of compute per s of video, or a share "
+        "of the device's time like 50%% (one price on device time, docs/budget.md)",
+    )
     run.add_argument("--budget-detector", default=None, help="ms per s of video, or a share like 30%%")
     run.add_argument("--budget-pose", default=None, help="ms per s of video, or a share like 30%%")
     run.add_argument("--fps", type=float, default=None, help="re-time the source to F frames per second")

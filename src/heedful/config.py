@@ -78,10 +78,18 @@ class DetectionRewardParams:
     reference_cr: float = 0.02  # background change ratio taken as "something is moving out there"
     typical_box_fraction: float = 0.25  # size of a newly found box, as a fraction of the frame
     new_object_relevance: float = 1.0  # relevance prior of an object not yet seen
+    # heedful: the detector runs at least this often (s) while a track exists (None: no limit)
+    max_age_s: float | None = 2.0
+    # heedful: scale each track's predicted box variance by the drift learned from the detector's
+    # residuals (rewards/learned.py). Off by default: measured on the development split, it
+    # lowered box AP (docs/rewards.md, "Learned online")
+    learn_drift: bool = False
 
     def __post_init__(self) -> None:
         _positive(self, "discovery_rate_hz", "change_rate_hz", allow_zero=True)
         _positive(self, "typical_box_fraction", "reference_cr")
+        if self.max_age_s is not None:
+            _positive(self, "max_age_s")
         if not 0 <= self.new_object_relevance <= 1:
             raise ConfigError(
                 f"DetectionRewardParams.new_object_relevance must be in [0, 1], got {self.new_object_relevance!r}"
@@ -98,6 +106,10 @@ class PoseRewardParams:
     sigma_floor_fraction: float = 0.5  # heedful: ... nor better than this fraction of sigma_base
     extrapolation_horizon_s: float = 0.5  # heedful: confidences extrapolated at most this far
     max_age_s: float | None = 1.0  # heedful: re-pose a person whose pose is older (None: never)
+    # heedful: a pose run holds at most the crops that fit in this many frame periods (at least
+    # one), so that it never holds the device (and the detector queued behind it) for long; the
+    # people with the most to gain go first (docs/rewards.md, "One run at a time"). None: no cap
+    max_run_frames: float | None = 1.0
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
     # heedful: mean square of a keypoint's carry error per px^2 of box-size change since the run
@@ -126,6 +138,8 @@ class PoseRewardParams:
         _positive(self, "extrapolation_horizon_s")
         if self.max_age_s is not None:
             _positive(self, "max_age_s")
+        if self.max_run_frames is not None:
+            _positive(self, "max_run_frames")
 
 
 @dataclass(frozen=True)
@@ -146,6 +160,8 @@ class BudgetSpec:
 
 
 VARIANTS = ("heedful", "paper")
+# a module's own compute, or the device all modules share (``share``: of the device's time)
+BUDGETS = ("detector", "pose", "device")
 POSE_MODES = ("person", "frame")
 
 
@@ -179,6 +195,10 @@ class Config:
             if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
                 raise ConfigError(f"Config.worth.{name} must be a finite number > 0 (nats), got {value!r}")
         for name, spec in self.budget.items():
+            if name not in BUDGETS:
+                raise ConfigError(
+                    f"Config.budget.{name}: no such budget (budgets are for {', '.join(BUDGETS)})"
+                )
             if not isinstance(spec, BudgetSpec):
                 raise ConfigError(f"Config.budget.{name} must be a BudgetSpec, got {spec!r}")
 
@@ -236,6 +256,8 @@ def _value(hint: Any, value: Any, path: str) -> Any:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{path} must be an integer, got {value!r}")
         return value
+    if hint is bool and not isinstance(value, bool):
+        raise ConfigError(f"{path} must be true or false, got {value!r}")
     if hint is str and not isinstance(value, str):
         raise ConfigError(f"{path} must be a string, got {value!r}")
     return value

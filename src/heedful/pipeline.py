@@ -270,7 +270,7 @@ class Pipeline:
         fused before the frame closes, as :meth:`step`'s)."""
         hook = getattr(self.policy, "detector_submitted", None)
         if hook is not None:
-            hook()
+            hook(ctx.t)
         ctx.charged_ms["detector"] = ctx.charged_ms.get("detector", 0.0) + self.detector.cost_ms
         return DetectorJob(ctx.frame.index, ctx.t, self.tracker.snapshot() if late else None)
 
@@ -287,6 +287,9 @@ class Pipeline:
                 )
             tr.restore(job.snapshot)
         result = tr.update(detections, job.t, size)
+        fused = getattr(self.policy, "detections_fused", None)
+        if fused is not None:  # the run's residuals and births: what the value model learns from
+            fused(result)
         if late > 0:
             moving = np.array([ctx.moving.get(int(i), True) for i in tr.ids], dtype=bool)
             if len(tr):

@@ -20,11 +20,13 @@ import numpy as np
 from heedful.rewards import detection as det_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.rewards.common import reward
-from heedful.scheduler import BudgetController, Decision, decide, decide_targets
+from heedful.rewards.learned import ArrivalScale, DriftScale
+from heedful.scheduler import BudgetController, Decision, cap_targets, decide, decide_targets
 from heedful.tracking import kalman
 
 if TYPE_CHECKING:
     from heedful.pipeline import FrameContext, Pipeline
+    from heedful.tracking.tracker import UpdateResult
 
 
 class Policy:
@@ -73,7 +75,22 @@ class HeedfulPolicy(Policy):
             for name, spec in cfg.budget.items()
             if name in self._lams
         }
+        # one price on device time (docs/budget.md): a multiplier on every module's lambda, set
+        # by a controller on the compute of all modules together; 1 without a device budget
+        self.device_price = 1.0
+        spec = cfg.budget.get("device")
+        self.device_budget = (
+            None
+            if spec is None
+            else BudgetController(target_ms_per_s=spec.ms_per_s or 1000.0 * (spec.share or 1.0), lam=1.0)
+        )
         self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
+        self._expected_at_start = 0.0  # ... when the run in flight started
+        self._detector_started: float | None = None  # time of the last detector start
+        self._detector_fused = 0  # detector results fused so far
+        # learned online from the detector's own runs (heedful variant; docs/rewards.md)
+        self.drift = DriftScale()
+        self.arrivals = ArrivalScale()
         self._new_object_info: dict[tuple[int, int], float] = {}  # frame size -> nats of a new box
         self._persons_at_last_pose: set[int] = set()
 
@@ -85,20 +102,27 @@ class HeedfulPolicy(Policy):
     def detector(self, ctx: FrameContext) -> Decision:
         pipe = self.pipe
         cfg, tr, analysis = pipe.config, pipe.tracker, ctx.analysis
-        g1, why = (
-            (True, "first frame") if analysis.first else (bool(analysis.bg_changed), "background change")
-        )
+        paper = cfg.variant == "paper"
+        g1, why = (True, "first frame") if analysis.first else self._detector_trigger(ctx)
         rel = pipe.relevance_of(tr.ids)
         _, hph, r = kalman.project_blocks(tr.mean, tr.prior_blocks, cfg.tracker.kalman)
         terms: dict[str, float] = {}
-        if cfg.variant == "paper":
+        if paper:
             terms["tracks"] = float(det_rewards.gain_paper(hph, r, rel).sum())
-        else:  # weighted by the chance the track is real: its last detection score (docs/rewards.md)
+        else:  # weighted by the chance the track is real: its last detection score; the predicted
+            # variance scaled by the drift learned from the detector's residuals (docs/rewards.md)
+            if cfg.detection.learn_drift:
+                hph = hph * self.drift.scales(tr.ids)[:, None]
             terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
-            terms["discovery"] = self._discovery_gain(ctx)
+            terms["discovery"] = self._discovery_gain(ctx) * self.arrivals.scale
         gain = sum(terms.values())
         cost = pipe.detector.cost_ms
-        lam = self._lams["detector"]
+        lam = self._lams["detector"] * self.device_price
+        if g1 and why == "detector stale" and self.device_budget is not None:
+            # under a device budget the age trigger is priced: it raises the run's value to the
+            # base price, so that it runs unless the budget has raised the price of device time
+            g1, terms["stale"] = False, max(self._lams["detector"] * cost * (1.0 + 1e-6) - gain, 0.0)
+            gain = sum(terms.values())
         rho = reward(gain, lam, cost)
         return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
 
@@ -119,9 +143,37 @@ class HeedfulPolicy(Policy):
             self._new_object_info[(frame.width, frame.height)] = info
         return det_rewards.discovery_gain(self._expected_arrivals, info, p.new_object_relevance)
 
-    def detector_submitted(self) -> None:
-        """The detector was started: what entered unseen is about to be seen."""
+    def _detector_trigger(self, ctx: FrameContext) -> tuple[bool, str]:
+        """The detector's hard trigger after the first frame. Paper: a background change (Eq. G1).
+        heedful: a background change is priced by the discovery term instead, and the trigger is
+        the detector's maximum age, ``detection.max_age_s`` since its last start while a track
+        exists (so that no track is carried forever, whatever the prices)."""
+        cfg = self.pipe.config
+        if cfg.variant == "paper":
+            return bool(ctx.analysis.bg_changed), "background change"
+        limit = cfg.detection.max_age_s
+        started = self._detector_started
+        if limit is not None and started is not None and len(self.pipe.tracker) and ctx.t - started > limit:
+            return True, "detector stale"
+        return False, ""
+
+    def detector_submitted(self, t: float | None = None) -> None:
+        """The detector was started (at ``t``): what entered unseen is about to be seen."""
+        self._expected_at_start = self._expected_arrivals
         self._expected_arrivals = 0.0
+        if t is not None:
+            self._detector_started = t
+
+    def detections_fused(self, result: UpdateResult) -> None:
+        """A detector result was fused: its residuals and births are the labels the drift and
+        arrival scales learn from (heedful variant; the first run only starts the tracks)."""
+        if self.pipe.config.variant == "paper":
+            return
+        self.drift.observe(result.residuals)
+        self.drift.forget(result.died)
+        if self._detector_fused > 0:
+            self.arrivals.observe(self._expected_at_start, len(result.born))
+        self._detector_fused += 1
 
     # -- pose -------------------------------------------------------------------------------
     def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
@@ -144,9 +196,13 @@ class HeedfulPolicy(Policy):
             tid in self._persons_at_last_pose for tid in ctx.died
         )
         cost = pipe.pose.cost_ms
-        lam = self._lams["pose"]
+        lam = self._lams["pose"] * self.device_price
         run_cost = cost * self._price_scale(slots)  # (n,) ms each person's run is priced at
         price = lam * run_cost  # (n,) nats each person's run must beat
+        if self.device_budget is not None and stale.any():
+            # under a device budget the staleness trigger is priced (as the detector's age trigger)
+            gains = np.where(stale, np.maximum(gains, self._lams["pose"] * run_cost * (1.0 + 1e-6)), gains)
+            stale = np.zeros_like(stale)
         any_new, any_stale = bool(new.any()), bool(stale.any())
         if cfg.pose_mode == "frame":
             g1 = any_new or left or any_stale
@@ -160,6 +216,12 @@ class HeedfulPolicy(Policy):
             run = np.full(len(ids), decide(rho, g1) and len(ids) > 0)
         else:
             run = decide_targets(gains, run_cost, lam, new | stale)
+            if cfg.variant == "heedful":  # one run at a time: the best targets first
+                run = cap_targets(
+                    run,
+                    self._priority(ctx, slots, gains - price, run_cost, new, stale),
+                    self._max_targets(cost),
+                )
             g1 = any_new or any_stale
             why = "person entered" if any_new else ("pose stale" if any_stale else "")
             # the frame's reward: the summed reward of the people chosen, else the best one's
@@ -179,6 +241,34 @@ class HeedfulPolicy(Policy):
             self._persons_at_last_pose = persons
         gain = float(sum(g_list))
         return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+
+    def _priority(
+        self,
+        ctx: FrameContext,
+        slots: np.ndarray,
+        reward: np.ndarray,
+        run_cost: np.ndarray,
+        new: np.ndarray,
+        stale: np.ndarray,
+    ) -> np.ndarray:
+        """Who goes first when a run holds fewer people than were chosen: people never posed, then
+        people whose pose is stale (the oldest first, so that none waits forever), then the rest
+        by reward per ms (docs/rewards.md, "One run at a time")."""
+        table = self.pipe.memory.table
+        age = (
+            np.zeros(len(slots)) if table is None else np.where(slots >= 0, ctx.t - table.t_last[slots], 0.0)
+        )
+        per_ms = np.clip(reward / np.maximum(run_cost, 1e-9), -1e6, 1e6)
+        return np.where(new, 4e6, np.where(stale, 2e6 + np.minimum(age, 1e6), per_ms))
+
+    def _max_targets(self, crop_ms: float) -> int | None:
+        """The crops one pose run may hold: those of ``crop_ms`` each that fit in
+        ``pose.max_run_frames`` frame periods, at least one (None: no cap, or no period known)."""
+        frames = self.pipe.config.pose.max_run_frames
+        period_ms = self.pipe.timebase.mean_dt * 1000.0
+        if frames is None or not np.isfinite(period_ms) or period_ms <= 0:
+            return None
+        return max(int(frames * period_ms // max(crop_ms, 1e-9)), 1)
 
     def _price_scale(self, slots: np.ndarray) -> np.ndarray:
         """heedful: each person's run priced by the keypoints it is expected to produce (the summed
@@ -286,6 +376,8 @@ class HeedfulPolicy(Policy):
         if ctx.dt is None:
             return
         pipe = self.pipe
+        if self.device_budget is not None:
+            self.device_price = self.device_budget.update(ctx.dt, float(sum(charged_ms.values())))
         for name, ctrl in self.budgets.items():
             spec = pipe.config.budget[name]
             if spec.share is not None:

@@ -2,7 +2,8 @@
 
 Eq. "selector": pi*[k] = argmax_a sum_j a_j rho_j s.t. a_j >= G1_j. With independent rewards
 this decomposes: module j runs iff rho_j > 0 or G1_j = 1 (:func:`decide`). The same rule per
-target (one pose crop per person) is :func:`decide_targets`; :func:`select_within_budget` is the
+target (one pose crop per person) is :func:`decide_targets`, and :func:`cap_targets` keeps the
+best of them when a run may hold only so many; :func:`select_within_budget` is the
 budget-constrained variant for several modules on one device. None of them touch the rewards.
 
 :class:`BudgetController` replaces a fixed lambda by one adjusted online so that a module's
@@ -57,6 +58,19 @@ def decide_targets(gains: np.ndarray, cost_ms: np.ndarray, lam: float, g1: np.nd
     """Per-target selection: target s is run iff gain_s - lambda C_s > 0 or G1_s."""
     rewards = np.asarray(gains, float) - lam * np.asarray(cost_ms, float)
     return np.asarray(g1, bool) | (rewards > 0)
+
+
+def cap_targets(run: np.ndarray, priority: np.ndarray, max_targets: int | None) -> np.ndarray:
+    """The chosen targets of ``run`` cut to the ``max_targets`` of highest ``priority`` (ties: the
+    first); every chosen one when ``max_targets`` is None or not exceeded."""
+    run = np.asarray(run, bool)
+    if max_targets is None or int(run.sum()) <= max_targets:
+        return run
+    chosen = np.flatnonzero(run)
+    order = np.argsort(-np.asarray(priority, float)[chosen], kind="stable")
+    out = np.zeros_like(run)
+    out[chosen[order[: max(int(max_targets), 0)]]] = True
+    return out
 
 
 def select_within_budget(decisions: list[Decision], budget_ms: float) -> list[Decision]:

@@ -6,7 +6,8 @@ dict (undefined ratios, 0 / 0, are None):
 
 - cost: ``latency_ms`` (the paper's: the loop time charged on every frame plus the inference time
   of every run started, over the number of frames), ``compute_ms_per_s`` (inference ms per second
-  of video), ``compute_ms_per_s_by_module``, ``loop_ms_per_s`` (the loop time charged, per second),
+  of video), ``compute_ms_per_s_by_module``, ``compute_ms_per_s_settled`` (after the first 3 s:
+  what a budget is judged by), ``loop_ms_per_s`` (the loop time charged, per second),
   ``total_ms_per_s`` (the two together: the benchmark's compute axis), ``runs`` (per module, the
   frames on which a run of it started);
 - scheduling: ``activation_recall`` (needed frames the module was started on), ``keyframe_accuracy``
@@ -207,6 +208,19 @@ def _staleness(frames: Sequence[SimFrame]) -> dict[str, list[float]]:
     return {"detector": det, "pose": pose}
 
 
+SETTLE_S = 3.0  # a budget is judged once settled: after the stream's first 3 s
+
+
+def _settled_rate(t: np.ndarray, run: dict[str, np.ndarray], settle_s: float) -> float | None:
+    """Module compute per second of video after the first ``settle_s`` seconds (None when the
+    stream is not that long): what a budget is judged by."""
+    late = t >= t[0] + settle_s
+    if late.sum() < 2:
+        return None
+    span = float(t[late][-1] - t[late][0]) * len(t[late]) / max(len(t[late]) - 1, 1)
+    return _ratio(float(sum(r[late].sum() for r in run.values())), span)
+
+
 def evaluate(
     frames: Sequence[SimFrame],
     trace: Trace,
@@ -248,6 +262,7 @@ def evaluate(
         "latency_ms": float(sched.sum() + sum(compute.values())) / n,
         "compute_ms_per_s": _ratio(sum(compute.values()), duration),
         "compute_ms_per_s_by_module": {m: _ratio(compute[m], duration) for m in MODULES},
+        "compute_ms_per_s_settled": _settled_rate(t, run, SETTLE_S),
         "loop_ms_per_s": _ratio(float(sched.sum()), duration),
         "total_ms_per_s": _ratio(sum(compute.values()) + float(sched.sum()), duration),
         "needs": {m: int(needed[m].sum()) for m in MODULES},

@@ -40,7 +40,7 @@ from heedful.bench.scoring import stream_scores
 from heedful.bench.streams import write_streams
 from heedful.bench.trace import Trace
 from heedful.bench.trace_modules import TraceDetector, TracePose
-from heedful.config import Config
+from heedful.config import BudgetSpec, Config
 from heedful.io.sources import open_source
 from heedful.modules.base import PoseModule
 from heedful.pipeline import Pipeline
@@ -65,6 +65,7 @@ POLICIES = (
 SWEEPS: dict[str, list[str]] = {
     "heedful": [f"heedful@{w:g}" for w in (1.0, 2.0, 4.0, 8.0, 16.0)],
     "heedful-uniform": [f"heedful-uniform@{w:g}" for w in (1.0, 2.0, 4.0, 8.0, 16.0)],
+    "heedful-budget": [f"heedful-budget-{p}" for p in (25, 50, 75)],
     "interval": [f"interval-{n}" for n in (1, 2, 3, 5, 10, 20)],
     "diff": [f"diff-{x:g}" for x in (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)],
     "detect-when-lost": [
@@ -93,11 +94,15 @@ def frames_of(trace: Trace) -> Iterator[Frame]:
 def config_for(policy: str, base: Config) -> Config:
     """heedful's variants: ``heedful-paper`` (the paper's rewards), ``heedful-frame`` (whole-frame
     pose decisions), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
-    takes it, e.g. ``heedful-uniform@W``). ``heedful-uniform`` changes no parameter, only the
+    takes it, e.g. ``heedful-uniform@W``), ``heedful-budget-P`` (P % of the device's time for all
+    modules together, docs/budget.md). ``heedful-uniform`` changes no parameter, only the
     relevance model (:func:`relevance_for`)."""
     name, _, knob = policy.partition("@")
     cfg = base
-    if name == "heedful-paper":
+    if name.startswith("heedful-budget-"):  # heedful-budget-P: P % of the device for all modules
+        share = float(name.removeprefix("heedful-budget-")) / 100.0
+        cfg = cfg.replace(budget={**cfg.budget, "device": BudgetSpec(share=share)})
+    elif name == "heedful-paper":
         cfg = cfg.replace(variant="paper")
     elif name == "heedful-frame":
         cfg = cfg.replace(pose_mode="frame")

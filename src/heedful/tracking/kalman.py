@@ -121,10 +121,10 @@ def _squared_sizes(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
 
 def measurement_noise(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
     """(n, 4, 4) measurement noise R of the detector for boxes of the tracks' current size."""
-    return _diagonal(_measurement_variances(mean, p))
+    return _diagonal(measurement_variances(mean, p))
 
 
-def _measurement_variances(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
+def measurement_variances(mean: np.ndarray, p: KalmanParams) -> np.ndarray:
     """R's diagonal, (n, 4): the detector's variance of (cx, cy, w, h)."""
     return _squared_sizes(mean, p) * p.std_weight_position**2
 
@@ -223,7 +223,7 @@ def update_blocks(
     """:func:`update` on covariances in block form (module docstring)."""
     z = np.asarray(measurement, dtype=np.float64).reshape(-1, 4)
     pp, pv, vv = blocks[:, 0], blocks[:, 1], blocks[:, 2]
-    r = _measurement_variances(mean, p)
+    r = measurement_variances(mean, p)
     s_inv = 1.0 / (pp + r)  # S^-1: S = H P H^T + R is diagonal
     kp, kv = pp * s_inv, pv * s_inv  # the gain's two rows per block: P H^T S^-1
     innovation = z - mean[:, :4]
@@ -242,7 +242,7 @@ def project_blocks(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`project` for covariances in block form, with ``H P H^T`` (the position variances)
     and ``R`` given as their (n, 4) diagonals: both are diagonal."""
-    return mean[:, :4], blocks[:, 0], _measurement_variances(mean, p)
+    return mean[:, :4], blocks[:, 0], measurement_variances(mean, p)
 
 
 def entropy_blocks(blocks: np.ndarray) -> np.ndarray:

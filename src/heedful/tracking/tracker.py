@@ -38,12 +38,30 @@ class TrackerParams:
 
 
 @dataclass
+class Residuals:
+    """The matched tracks' innovations of one detector run, per (cx, cy, w, h): the squared
+    residual of the detection against the predicted box, the prediction's variance (H P H^T's
+    diagonal) and the detector's (R's diagonal). A free label for anything that models how far a
+    carried box drifts (heedful.policy learns its drift scale from them, docs/rewards.md)."""
+
+    ids: np.ndarray  # (k,) track ids
+    squared: np.ndarray  # (k, 4)
+    predicted_var: np.ndarray  # (k, 4)
+    measurement_var: np.ndarray  # (k, 4)
+
+    @classmethod
+    def empty(cls) -> Residuals:
+        return cls(np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 4)))
+
+
+@dataclass
 class UpdateResult:
     """What one detector run did to the tracks."""
 
     matched: list[tuple[int, int]]  # (track id, detection index)
     born: list[int]
     died: list[int]
+    residuals: Residuals = field(default_factory=Residuals.empty)
 
 
 class Tracker:
@@ -126,8 +144,15 @@ class Tracker:
             rows, cols = _assign(iou)
             keep = iou[rows, cols] >= p.match_iou
             rows, cols = rows[keep], cols[keep]
+            residuals = Residuals.empty()
             if len(rows):
                 z = xyxy_to_xywh_center(detections.xyxy[cols])
+                residuals = Residuals(
+                    self.ids[rows].copy(),
+                    (z - self.mean[rows, :4]) ** 2,
+                    self.blocks[rows, 0].copy(),
+                    kalman.measurement_variances(self.mean[rows], p.kalman),
+                )
                 if len(rows) == n:  # every track matched: rows is 0..n-1 (sorted), no gather
                     self.mean, self.blocks = kalman.update_blocks(self.mean, self.blocks, z, p.kalman)
                 else:
@@ -142,6 +167,7 @@ class Tracker:
             matched = list(zip(self.ids[rows].tolist(), cols.tolist()))
         else:
             rows = cols = np.zeros(0, dtype=np.int64)
+            residuals = Residuals.empty()
         unmatched_tracks = np.ones(n, dtype=bool)
         unmatched_tracks[rows] = False
         self.misses[unmatched_tracks] += 1
@@ -155,7 +181,7 @@ class Tracker:
         unmatched_dets[cols] = False
         fresh = np.flatnonzero(unmatched_dets & (detections.score >= p.new_track_score))
         born = self._birth(detections[fresh], t) if len(fresh) else []
-        return UpdateResult(matched, born, died)
+        return UpdateResult(matched, born, died, residuals)
 
     def drop_outside(self, image_size: tuple[int, int]) -> list[int]:
         """Remove tracks whose predicted box has left the image; returns their ids."""

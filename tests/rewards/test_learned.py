@@ -1,0 +1,77 @@
+"""heedful.rewards.learned: the drift and arrival scales learn what the runs show."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heedful.rewards.learned import ArrivalScale, DriftScale
+from heedful.tracking.tracker import Residuals
+
+
+def _residuals(
+    rng: np.random.Generator, ids: list[int], true_scale: list[float], hph: float = 4.0, r: float = 1.0
+) -> Residuals:
+    """Residuals drawn as a filter whose predicted variance is ``true_scale`` times too small would see them."""
+    k = len(ids)
+    var = np.array(true_scale)[:, None] * hph + r
+    y = rng.normal(size=(k, 4)) * np.sqrt(var)
+    return Residuals(np.array(ids), y**2, np.full((k, 4), hph), np.full((k, 4), r))
+
+
+@pytest.mark.parametrize("true_scale", [0.1, 1.0, 6.0])
+def test_the_drift_scale_converges_to_the_true_one(true_scale: float) -> None:
+    rng = np.random.default_rng(0)
+    drift = DriftScale()
+    seen = []
+    for _ in range(400):
+        drift.observe(_residuals(rng, [1], [true_scale]))
+        seen.append(drift.scales(np.array([1]))[0])
+    settled = float(np.exp(np.mean(np.log(seen[200:]))))  # geometric mean once settled
+    assert settled == pytest.approx(true_scale, rel=0.35), settled
+    assert drift.global_scale == pytest.approx(true_scale, rel=0.5)
+
+
+def test_each_track_learns_its_own_drift_and_new_tracks_start_from_the_global_one() -> None:
+    rng = np.random.default_rng(1)
+    drift = DriftScale()
+    for _ in range(300):
+        drift.observe(_residuals(rng, [1, 2], [0.1, 8.0]))
+    still, moving = drift.scales(np.array([1, 2]))
+    assert still < 0.3 < 3.0 < moving
+    assert still < drift.global_scale < moving  # the global scale: between the two
+    assert drift.scales(np.array([7]))[0] == drift.global_scale  # never measured
+    drift.forget([2])
+    assert drift.scales(np.array([2]))[0] == drift.global_scale
+
+
+def test_an_outlier_moves_the_scale_by_a_bounded_step() -> None:
+    drift = DriftScale()
+    huge = Residuals(np.array([1]), np.full((1, 4), 1e9), np.ones((1, 4)), np.ones((1, 4)))
+    drift.observe(huge)
+    assert drift.scales(np.array([1]))[0] == pytest.approx(np.e)  # max_step 1: a factor e at most
+    for _ in range(20):
+        drift.observe(huge)
+    assert drift.scales(np.array([1]))[0] == 16.0  # bounded
+    drift.observe(Residuals.empty())  # nothing matched: nothing learned
+    assert drift.scales(np.array([1]))[0] == 16.0
+
+
+def test_drift_scale_checks_its_parameters() -> None:
+    with pytest.raises(ValueError, match="bounds"):
+        DriftScale(prior=100.0)
+    with pytest.raises(ValueError, match="rate"):
+        DriftScale(rate=0.0)
+
+
+def test_the_arrival_scale_falls_when_runs_find_nothing_and_recovers_when_they_do() -> None:
+    arrivals = ArrivalScale()
+    assert arrivals.scale == 1.0  # the prior: as many found as expected
+    for _ in range(60):
+        arrivals.observe(expected=2.0, found=0)  # a changing background, nothing new
+    assert arrivals.scale < 0.05
+    for _ in range(120):
+        arrivals.observe(expected=0.5, found=1)  # people keep arriving: more than expected
+    assert arrivals.scale == pytest.approx(2.0, rel=0.1)
+    with pytest.raises(ValueError, match="decay"):
+        ArrivalScale(decay=0.0)
