@@ -83,9 +83,8 @@ def run_clip(
             r = frontier_row(merged, key, policy)
             if r is not None:
                 row[axis] = {k: r[k] for k in ("heedful", "envelope", "delta", "tolerance", "oracle_gap")}
-        for k in ("mota", "idf1", "hota"):
-            if m.get(k) is not None:
-                row[k] = m[k]
+        if m.get("mota") is not None:  # against the human labels
+            row["labels"] = {k: m.get(k) for k in ("mota", "idf1", "hota")}
         rows[policy] = row
     return rows
 

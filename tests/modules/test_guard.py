@@ -56,8 +56,11 @@ def run(
     seconds: float = 2.0,
     guard: GuardParams | None = None,
     lambdas: dict[str, float] | None = None,
+    pose_params: PoseRewardParams | None = None,
 ) -> tuple[Pipeline, list[FrameRecord]]:
     config = Config(lambdas=EVERY_FRAME if lambdas is None else lambdas, guard=guard or GuardParams())
+    if pose_params is not None:
+        config = config.replace(pose=pose_params)
     pipe = Pipeline(detector, pose, config)  # type: ignore[arg-type]
     records = [pipe.step(frame) for frame in sc.frames(seconds)]
     assert [r.index for r in records] == list(range(int(seconds * FPS))), "a record for every frame"
@@ -286,9 +289,11 @@ def test_detector_garbage_is_repaired_or_rejected(variant: str, kind: str, reaso
 def test_pose_garbage_is_repaired_or_rejected(variant: str, kind: str, reason: str) -> None:
     sc = scene(people=2)
     pose = FaultInjector(TruthPose(sc), "garbage", calls={1}, garbage=variant)
-    # the people are posed on entry (frame 0, both at once) and then only when stale
+    # the people are posed on entry (frame 0, both at once: no cap on a run's crops) and then
+    # only when stale
     lambdas = {"detector": 0.0}
-    pipe, records = run(sc, TruthDetector(sc), pose, seconds=1.5, lambdas=lambdas)
+    uncapped = PoseRewardParams(max_run_frames=None)
+    pipe, records = run(sc, TruthDetector(sc), pose, seconds=1.5, lambdas=lambdas, pose_params=uncapped)
     (fault,) = faults(records)
     assert fault["kind"] == kind and fault["reason"].startswith(reason) and fault["frame"] == 0
     assert records[0].pose_targets == [1, 2]
