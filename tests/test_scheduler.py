@@ -135,12 +135,26 @@ def test_budget_controller_direction_and_first_rate() -> None:
     c = BudgetController(target_ms_per_s=100.0, lam=1.0)
     lam = c.update(0.1, 50.0)  # 500 ms/s: too much compute raises the price
     assert c.rate == pytest.approx(500.0)
-    assert lam == pytest.approx(math.exp(2.0 * 0.1 * math.log(5.0)))
+    assert lam == pytest.approx(math.exp(2.0 * 0.1 * 4.0))  # the relative error 500/100 - 1, at its cap 4
     c2 = BudgetController(target_ms_per_s=100.0, lam=1.0)
     assert c2.update(0.1, 1.0) < 1.0  # 10 ms/s: too little lowers it
     # EMA with window 1 s: a = dt / window
     c2.update(0.1, 50.0)
     assert c2.rate == pytest.approx(10.0 + 0.1 * (500.0 - 10.0))
+
+
+def test_budget_controller_holds_the_mean_rate_not_the_geometric_one() -> None:
+    """A module whose compute swings (runs are lumpy) is held at the budget in the mean: the price
+    a run must beat is lambda times its cost, and the module's rate falls as lambda rises."""
+    rng = np.random.default_rng(0)
+    c = BudgetController(target_ms_per_s=100.0, lam=1.0)
+    spent = []
+    for _ in range(30_000):  # 1000 s at 30 FPS: a run of 40 ms when its random gain beats the price
+        ms = 40.0 if rng.exponential(1.0) > 3.0 * c.lam else 0.0
+        spent.append(ms)
+        c.update(1.0 / 30.0, ms)
+    rate = sum(spent[3000:]) / (len(spent[3000:]) / 30.0)
+    assert rate == pytest.approx(100.0, rel=0.03)
 
 
 def test_budget_controller_ignores_non_positive_dt_and_clips() -> None:

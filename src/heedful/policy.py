@@ -13,7 +13,7 @@ budget controller.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -121,7 +121,9 @@ class HeedfulPolicy(Policy):
         if g1 and why == "detector stale" and self.device_budget is not None:
             # under a device budget the age trigger is priced: it raises the run's value to the
             # base price, so that it runs unless the budget has raised the price of device time
-            g1, terms["stale"] = False, max(self._lams["detector"] * cost * (1.0 + 1e-6) - gain, 0.0)
+            overdue = self._overdue(ctx.t - (self._detector_started or ctx.t), cfg.detection.max_age_s)
+            floor = self._lams["detector"] * cost * (1.0 + 1e-6) * overdue
+            g1, terms["stale"] = False, max(floor - gain, 0.0)
             gain = sum(terms.values())
         rho = reward(gain, lam, cost)
         return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
@@ -156,6 +158,17 @@ class HeedfulPolicy(Policy):
         if limit is not None and started is not None and len(self.pipe.tracker) and ctx.t - started > limit:
             return True, "detector stale"
         return False, ""
+
+    @staticmethod
+    def _overdue(age: float | np.ndarray, limit: float | None) -> Any:
+        """How overdue a stale module is: its age over its maximum age (>= 1 once stale). Under a
+        device budget a stale module's value is raised to its base price times this, so that it
+        runs once the price of device time is below it: at any finite price, eventually."""
+        if limit is None or limit <= 0:
+            return np.ones_like(np.asarray(age, float)) if np.ndim(age) else 1.0
+        return (
+            np.maximum(np.asarray(age, float) / limit, 1.0) if np.ndim(age) else max(float(age) / limit, 1.0)
+        )
 
     def detector_submitted(self, t: float | None = None) -> None:
         """The detector was started (at ``t``): what entered unseen is about to be seen."""
@@ -201,7 +214,11 @@ class HeedfulPolicy(Policy):
         price = lam * run_cost  # (n,) nats each person's run must beat
         if self.device_budget is not None and stale.any():
             # under a device budget the staleness trigger is priced (as the detector's age trigger)
-            gains = np.where(stale, np.maximum(gains, self._lams["pose"] * run_cost * (1.0 + 1e-6)), gains)
+            table = pipe.memory.table
+            assert table is not None  # a stale person has a pose run on record
+            age = np.where(stale, ctx.t - table.t_last[np.maximum(slots, 0)], 0.0)
+            floor = self._lams["pose"] * run_cost * (1.0 + 1e-6) * self._overdue(age, cfg.pose.max_age_s)
+            gains = np.where(stale, np.maximum(gains, floor), gains)
             stale = np.zeros_like(stale)
         any_new, any_stale = bool(new.any()), bool(stale.any())
         if cfg.pose_mode == "frame":

@@ -99,8 +99,8 @@ class BudgetController:
 
     The module's compute rate u (ms per s of video) is an exponential moving average over a
     window of ``window_s`` seconds of video; every frame, log lambda moves by
-    ``gain_per_s * dt * log(u / target)``: too much compute raises the price, too little lowers
-    it. Working in log space keeps lambda positive and the step relative, so the loop is stable
+    ``gain_per_s * dt * min(u / target - 1, max_error)``: too much compute raises the price, too
+    little lowers it, and at equilibrium the mean rate is the target. Working in log space keeps lambda positive and the step relative, so the loop is stable
     for lambdas of any magnitude (a detector's fraction of a nat per ms or a pose model's tens).
     """
 
@@ -110,6 +110,7 @@ class BudgetController:
     window_s: float = 1.0
     lam_min: float = 1e-6
     lam_max: float = 1e6
+    max_error: float = 4.0
     rate: float = float("nan")
 
     def __post_init__(self) -> None:
@@ -128,7 +129,12 @@ class BudgetController:
         else:
             a = min(dt / self.window_s, 1.0)
             self.rate += a * (inst - self.rate)
-        error = np.log(max(self.rate, 1e-3 * self.target_ms_per_s) / self.target_ms_per_s)
+        # the relative error, not its log: the integral then holds the *mean* rate at the target.
+        # With log(u / target), the controller held the geometric mean there, and as lumpy runs
+        # make the rate swing the arithmetic mean (what a budget means) overshot it: 316 ms/s for
+        # a 250 ms/s device budget on one-by-one-person. Capped above so that one burst cannot
+        # throw lambda off by orders of magnitude.
+        error = min(self.rate / self.target_ms_per_s - 1.0, self.max_error)
         # clipped in log space: a long step (a stream gap) must not overflow exp
         log_lam = np.log(self.lam) + self.gain_per_s * dt * error
         self.lam = float(np.exp(np.clip(log_lam, np.log(self.lam_min), np.log(self.lam_max))))
