@@ -353,16 +353,14 @@ def device_ms_per_s(records: list[FrameRecord]) -> float:
 @pytest.mark.parametrize("share", [0.15, 0.25])
 def test_device_budget_meets_its_share_of_the_device(share: float) -> None:
     """One price on device time (docs/budget.md): all modules together meet the device share, once
-    settled; the common multiplier moved. The scheduler issue's target is 5 %: at 15 % of the device
-    this lumpy scene (a 20 ms detector and a 40 ms crop against 4.5 ms of budget a frame) settles
-    5.2 % under it, so the bound here is 6 % and the 5 % target is open (docs/results.md)."""
+    settled, within 5 % (the scheduler issue's target); the common multiplier moved."""
     scene = budget_scene()
     _, free = run(scene, Config(), seconds=12.0, pose=True)
     _, records = run(scene, Config(budget={"device": BudgetSpec(share=share)}), seconds=12.0, pose=True)
     target = share * 1000.0
     assert device_ms_per_s(free) > 1.2 * target  # the budget binds: unbudgeted, heedful spends more
     rate = device_ms_per_s(records[int(3 * FPS) :])  # settled: after the first 3 s
-    assert abs(rate - target) <= 0.06 * target, (rate, target)
+    assert abs(rate - target) <= 0.05 * target, (rate, target)
     assert runs(records) > 0 and runs(records, "pose") > 0  # both modules keep running
     lams = [r.decisions["detector"].lam for r in records]
     assert max(lams) > 1.5 * lams[0]  # the common price rose above the base

@@ -125,10 +125,13 @@ class BudgetController:
             return self.lam
         inst = min(ms_used / dt, 1e300)  # a step below float resolution must not make the rate inf
         if not np.isfinite(self.rate):
-            self.rate = inst
-        else:
-            a = min(dt / self.window_s, 1.0)
-            self.rate += a * (inst - self.rate)
+            # the prior: on budget. Starting from the first frame's own rate (a first frame runs
+            # every module: 97 ms in 33 ms is ~2900 ms/s) threw the price up by orders of magnitude
+            # at start-up, and a short clip ended before it came back (seated-webcam: 104 ms/s
+            # spent of a 250 ms/s device budget)
+            self.rate = self.target_ms_per_s
+        a = min(dt / self.window_s, 1.0)
+        self.rate += a * (inst - self.rate)
         # the relative error, not its log: the integral then holds the *mean* rate at the target.
         # With log(u / target), the controller held the geometric mean there, and as lumpy runs
         # make the rate swing the arithmetic mean (what a budget means) overshot it: 316 ms/s for
