@@ -13,7 +13,7 @@ budget controller.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -121,7 +121,9 @@ class HeedfulPolicy(Policy):
         if g1 and why == "detector stale" and self.device_budget is not None:
             # under a device budget the age trigger is priced: it raises the run's value to the
             # base price, so that it runs unless the budget has raised the price of device time
-            overdue = self._overdue(ctx.t - (self._detector_started or ctx.t), cfg.detection.max_age_s)
+            limit = cfg.detection.max_age_s
+            assert limit is not None  # the trigger fired: there is a limit
+            overdue = float(self._overdue(ctx.t - (self._detector_started or ctx.t), limit))
             floor = self._lams["detector"] * cost * (1.0 + 1e-6) * overdue
             g1, terms["stale"] = False, max(floor - gain, 0.0)
             gain = sum(terms.values())
@@ -160,15 +162,11 @@ class HeedfulPolicy(Policy):
         return False, ""
 
     @staticmethod
-    def _overdue(age: float | np.ndarray, limit: float | None) -> Any:
+    def _overdue(age: float | np.ndarray, limit: float) -> np.ndarray:
         """How overdue a stale module is: its age over its maximum age (>= 1 once stale). Under a
         device budget a stale module's value is raised to its base price times this, so that it
         runs once the price of device time is below it: at any finite price, eventually."""
-        if limit is None or limit <= 0:
-            return np.ones_like(np.asarray(age, float)) if np.ndim(age) else 1.0
-        return (
-            np.maximum(np.asarray(age, float) / limit, 1.0) if np.ndim(age) else max(float(age) / limit, 1.0)
-        )
+        return np.maximum(np.asarray(age, float) / limit, 1.0)
 
     def detector_submitted(self, t: float | None = None) -> None:
         """The detector was started (at ``t``): what entered unseen is about to be seen."""
@@ -204,7 +202,8 @@ class HeedfulPolicy(Policy):
             np.array([tid in pending for tid in id_list], dtype=bool) if pending else np.zeros(len(ids), bool)
         )
         new = (slots < 0) & ~running
-        stale = self._stale(ctx, slots, running)
+        age = self._pose_age(ctx, slots)
+        stale = self._stale(slots, running, age)
         left = bool(self._persons_at_last_pose - persons) and any(
             tid in self._persons_at_last_pose for tid in ctx.died
         )
@@ -214,9 +213,7 @@ class HeedfulPolicy(Policy):
         price = lam * run_cost  # (n,) nats each person's run must beat
         if self.device_budget is not None and stale.any():
             # under a device budget the staleness trigger is priced (as the detector's age trigger)
-            table = pipe.memory.table
-            assert table is not None  # a stale person has a pose run on record
-            age = np.where(stale, ctx.t - table.t_last[np.maximum(slots, 0)], 0.0)
+            assert cfg.pose.max_age_s is not None  # a stale person is older than it
             floor = self._lams["pose"] * run_cost * (1.0 + 1e-6) * self._overdue(age, cfg.pose.max_age_s)
             gains = np.where(stale, np.maximum(gains, floor), gains)
             stale = np.zeros_like(stale)
@@ -236,7 +233,7 @@ class HeedfulPolicy(Policy):
             if cfg.variant == "heedful":  # one run at a time: the best targets first
                 run = cap_targets(
                     run,
-                    self._priority(ctx, slots, gains - price, run_cost, new, stale),
+                    self._priority(age, gains - price, run_cost, new, stale),
                     self._max_targets(cost),
                 )
             g1 = any_new or any_stale
@@ -259,22 +256,13 @@ class HeedfulPolicy(Policy):
         gain = float(sum(g_list))
         return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
 
+    @staticmethod
     def _priority(
-        self,
-        ctx: FrameContext,
-        slots: np.ndarray,
-        reward: np.ndarray,
-        run_cost: np.ndarray,
-        new: np.ndarray,
-        stale: np.ndarray,
+        age: np.ndarray, reward: np.ndarray, run_cost: np.ndarray, new: np.ndarray, stale: np.ndarray
     ) -> np.ndarray:
         """Who goes first when a run holds fewer people than were chosen: people never posed, then
         people whose pose is stale (the oldest first, so that none waits forever), then the rest
         by reward per ms (docs/rewards.md, "One run at a time")."""
-        table = self.pipe.memory.table
-        age = (
-            np.zeros(len(slots)) if table is None else np.where(slots >= 0, ctx.t - table.t_last[slots], 0.0)
-        )
         per_ms = np.clip(reward / np.maximum(run_cost, 1e-9), -1e6, 1e6)
         return np.where(new, 4e6, np.where(stale, 2e6 + np.minimum(age, 1e6), per_ms))
 
@@ -301,15 +289,24 @@ class HeedfulPolicy(Policy):
         have = (slots >= 0) & ~table.empty[slots]
         return np.where(have, table.confidence_sum[slots] / ref, 1.0)
 
-    def _stale(self, ctx: FrameContext, slots: np.ndarray, running: np.ndarray) -> np.ndarray:
+    def _pose_age(self, ctx: FrameContext, slots: np.ndarray) -> np.ndarray:
+        """(n,) seconds since each person's last pose run (0 for people never posed)."""
+        table = self.pipe.memory.table
+        known = slots >= 0
+        age = np.zeros(len(slots))
+        if table is not None and known.any():
+            age[known] = ctx.t - table.t_last[slots[known]]
+        return age
+
+    def _stale(self, slots: np.ndarray, running: np.ndarray, age: np.ndarray) -> np.ndarray:
         """heedful's staleness trigger: people whose last pose run is older than ``pose.max_age_s``
-        (docs/rewards.md) and not running now; never in the paper variant."""
-        pipe = self.pipe
-        limit = pipe.config.pose.max_age_s
-        table = pipe.memory.table
-        if pipe.config.variant != "heedful" or limit is None or table is None:
+        (docs/rewards.md, ``age``: :meth:`_pose_age`) and not running now; never in the paper
+        variant."""
+        cfg = self.pipe.config
+        limit = cfg.pose.max_age_s
+        if cfg.variant != "heedful" or limit is None or self.pipe.memory.table is None:
             return np.zeros(len(slots), dtype=bool)
-        return (slots >= 0) & ~running & (ctx.t - table.t_last[slots] > limit)
+        return (slots >= 0) & ~running & (age > limit)
 
     def pose_gains(self, ctx: FrameContext, idx: np.ndarray, slots: np.ndarray | None = None) -> np.ndarray:
         """Per-person pose gain (nats) of the people at tracker rows ``idx``, this policy's variant

@@ -10,7 +10,7 @@ from heedful.bench.costs import load_profile
 from heedful.bench.crop_poses import cache_path
 from heedful.bench.frontier import frontier_table
 from heedful.bench.mot import MotSequence, load_mot_sequence, parse_gt_option
-from heedful.bench.pool import default_workers
+from heedful.bench.pool import check_workers, default_workers
 from heedful.bench.report import markdown, plot_curves, plot_timeline
 from heedful.bench.run import POLICIES, SWEEPS, bench_trace, machine
 from heedful.bench.trace_io import cached_trace
@@ -81,9 +81,7 @@ def run_bench(
     dupes = sorted({s for s in stems if stems.count(s) > 1})
     if dupes:
         raise ValueError(f"two --source clips share the stem {dupes[0]!r}: results are keyed by stem")
-    n_workers = default_workers() if workers is None else workers
-    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
-        raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
+    n_workers = default_workers() if workers is None else check_workers(workers)  # before any tracing
     labels = load_labels(gt, stems)  # before any tracing: a bad label folder fails at once
     profile = load_profile(costs_file)
     out_dir = Path(out)

@@ -39,6 +39,13 @@ def _call(job: tuple[Any, ...]) -> Any:
     return _CONTEXT.run(*job)
 
 
+def check_workers(workers: object) -> int:
+    """``workers`` if it is an integer >= 1, else ValueError naming it."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    return workers
+
+
 def default_workers() -> int:
     """One worker per core this process may use (at least 1)."""
     try:
@@ -51,10 +58,8 @@ class Runner:
     """Runs jobs on ``context`` in ``workers`` processes (1: in this process)."""
 
     def __init__(self, context: Context, workers: int = 1) -> None:
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         self.context = context
-        self.workers = workers
+        self.workers = check_workers(workers)
         self._pool: ProcessPoolExecutor | None = None
 
     def map(self, jobs: Sequence[tuple[Any, ...]], done: Callable[[], None] | None = None) -> list[Any]:

@@ -291,9 +291,7 @@ class ClipReplays:
                 charge_scheduler=self.charge_scheduler, seed=None if self.seeds == 1 else s,
                 pose_module=pose_module, schedule=None if plan is None else plan[s],
             )  # fmt: skip
-            if pose_module is not None:
-                assert self._crops is not None
-                self._crops.commit()
+            if pose_module is not None:  # (each output was committed as stored)
                 hits, misses = hits + pose_module.cache.hits, misses + pose_module.cache.misses
                 pose_module.cache.hits = pose_module.cache.misses = 0
                 self._model = pose_module.model  # built once, shared by this process's replays

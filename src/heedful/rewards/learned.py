@@ -30,6 +30,12 @@ from heedful.tracking.tracker import Residuals
 MEASURED_DIMS = 4  # cx, cy, w, h: the expected normalised innovation squared of a consistent filter
 
 
+def _nis(residuals: Residuals, alpha: np.ndarray) -> np.ndarray:
+    """(k,) each track's normalised innovation squared with its predicted variance scaled by alpha."""
+    var = alpha[:, None] * residuals.predicted_var + residuals.measurement_var
+    return np.sum(residuals.squared / np.maximum(var, 1e-12), axis=1)
+
+
 @dataclass
 class DriftScale:
     """Per-track scale on the predicted box variance, learned from the detections' residuals."""
@@ -67,19 +73,10 @@ class DriftScale:
         if not len(residuals.ids):
             return
         alpha = self.scales(residuals.ids)
-        nis = np.sum(
-            residuals.squared
-            / np.maximum(alpha[:, None] * residuals.predicted_var + residuals.measurement_var, 1e-12),
-            axis=1,
-        )
-        for tid, a, v in zip(residuals.ids.tolist(), alpha.tolist(), nis.tolist()):
+        for tid, a, v in zip(residuals.ids.tolist(), alpha.tolist(), _nis(residuals, alpha).tolist()):
             self._tracks[int(tid)] = self._step(a, v)
         g = self.global_scale
-        nis_g = np.sum(
-            residuals.squared / np.maximum(g * residuals.predicted_var + residuals.measurement_var, 1e-12),
-            axis=1,
-        )
-        self.global_scale = self._step(g, float(np.mean(nis_g)))
+        self.global_scale = self._step(g, float(np.mean(_nis(residuals, np.full(len(alpha), g)))))
 
     def forget(self, ids: list[int]) -> None:
         for tid in ids:

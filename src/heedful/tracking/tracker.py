@@ -140,11 +140,11 @@ class Tracker:
         if n and m:
             iou *= self.class_id[:, None] == detections.class_id[None, :]  # 0 across classes
         matched: list[tuple[int, int]] = []
+        residuals = Residuals.empty()  # unless tracks are matched below
         if n and m:
             rows, cols = _assign(iou)
             keep = iou[rows, cols] >= p.match_iou
             rows, cols = rows[keep], cols[keep]
-            residuals = Residuals.empty()
             if len(rows):
                 z = xyxy_to_xywh_center(detections.xyxy[cols])
                 residuals = Residuals(
@@ -167,7 +167,6 @@ class Tracker:
             matched = list(zip(self.ids[rows].tolist(), cols.tolist()))
         else:
             rows = cols = np.zeros(0, dtype=np.int64)
-            residuals = Residuals.empty()
         unmatched_tracks = np.ones(n, dtype=bool)
         unmatched_tracks[rows] = False
         self.misses[unmatched_tracks] += 1
