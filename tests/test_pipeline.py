@@ -366,6 +366,27 @@ def test_device_budget_meets_its_share_of_the_device(share: float) -> None:
     assert max(lams) > 1.5 * lams[0]  # the common price rose above the base
 
 
+def test_under_a_dear_device_a_stale_detector_waits_until_it_is_that_overdue() -> None:
+    """Under a device budget the detector's age trigger is priced: its value floor is the base
+    price times age / max_age, so with device time five times dearer (the price pinned at 5) it
+    re-runs once it is five max ages old, counted from its start on the first frame at t = 0."""
+    from heedful.scheduler import BudgetController
+
+    config = Config(
+        worth={"detector": 1e6, "pose": 2.0},  # only the age floor can make it worth running
+        detection=DetectionRewardParams(max_age_s=0.5),
+        budget={"device": BudgetSpec(share=0.5)},
+    )
+    pipe = Pipeline(TruthDetector(budget_scene(), prior_ms=DET_MS), None, config)
+    frames = list(budget_scene().frames(5.0))
+    records = [pipe.step(frames[0])]
+    pipe.policy.device_budget = BudgetController(500.0, lam=5.0, lam_min=5.0, lam_max=5.0)
+    records += [pipe.step(f) for f in frames[1:]]
+    times = [r.t for r in records if "detector" in r.ran]
+    assert times[0] == 0.0 and len(times) >= 2, times
+    assert 2.5 <= times[1] <= 2.5 + 2.0 / FPS, times
+
+
 def test_device_budget_is_checked() -> None:
     with pytest.raises(ValueError, match="Config.budget.gpu: no such budget"):
         Config(budget={"gpu": BudgetSpec(share=0.5)})

@@ -121,9 +121,9 @@ class HeedfulPolicy(Policy):
         if g1 and why == "detector stale" and self.device_budget is not None:
             # under a device budget the age trigger is priced: it raises the run's value to the
             # base price, so that it runs unless the budget has raised the price of device time
-            limit = cfg.detection.max_age_s
-            assert limit is not None  # the trigger fired: there is a limit
-            overdue = float(self._overdue(ctx.t - (self._detector_started or ctx.t), limit))
+            limit, started = cfg.detection.max_age_s, self._detector_started
+            assert limit is not None and started is not None  # the trigger fired: both are known
+            overdue = float(self._overdue(ctx.t - started, limit))
             floor = self._lams["detector"] * cost * (1.0 + 1e-6) * overdue
             g1, terms["stale"] = False, max(floor - gain, 0.0)
             gain = sum(terms.values())
