@@ -15,7 +15,9 @@ import pytest
 
 from heedful.config import BudgetSpec, Config, DetectionRewardParams, PoseRewardParams
 from heedful.pipeline import FrameRecord, Pipeline
+from heedful.rewards.accuracy import track_loss
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
+from heedful.tracking import kalman
 from heedful.types import Frame
 
 FPS = 30.0
@@ -182,6 +184,32 @@ def test_fast_object_makes_the_detector_run_more_than_a_slow_one(variant: str) -
         assert all(track_ids(r) == {1} for r in records)
         counts[speed] = runs(records)
     assert counts[120.0] > counts[5.0], counts
+
+
+def test_heedfuls_detector_value_is_the_box_ap_credit_a_run_restores_over_its_horizon() -> None:
+    """The detector's value in accuracy (docs/rewards.md, "Value in accuracy"): on a frame decided
+    by hand, the tracks' term equals the held horizon times the credit one detection would
+    restore, from the tracker's own prior; the horizon is the learned gap between starts (or the
+    frames held, when longer)."""
+    mover = Actor("box", (100, 150), (60, 60), velocity=(90.0, 30.0), class_id=1, color=(230, 230, 40))
+    scene = SyntheticScene(actors=[mover])
+    pipe = Pipeline(TruthDetector(scene, prior_ms=DET_MS), None, Config())
+    frames = list(scene.frames(3.0))
+    for frame in frames[:-1]:
+        pipe.step(frame)
+    policy = pipe.policy
+    held = policy._held_frames + 1  # the frame about to be decided is held too
+    gap = policy.detector_gap.frames
+    assert gap is not None and gap >= 1.0  # the detector ran more than once: a gap was learned
+    ctx = pipe.begin(frames[-1])
+    tr = pipe.tracker
+    _, hph, r = kalman.project_blocks(tr.mean, tr.prior_blocks, pipe.config.tracker.kalman)
+    weight = pipe.relevance_of(tr.ids) * tr.score
+    expected = max(held, gap) * track_loss(tr.mean[:, 2:4], hph, r, weight).sum()
+    decision = policy.detector(ctx)
+    assert expected > 0 and decision.terms["tracks"] == pytest.approx(expected)
+    # the value is in box-AP credit: bounded by one object-frame per track and frame of horizon
+    assert decision.terms["tracks"] <= max(held, gap) * len(tr)
 
 
 # -- pose -----------------------------------------------------------------------------------------

@@ -69,6 +69,9 @@ class MotionNoise:
         return noise, damping
 
 
+DETECTOR_VALUES = ("accuracy", "information")
+
+
 @dataclass(frozen=True)
 class DetectionRewardParams:
     """heedful's scene-discovery term (docs/rewards.md)."""
@@ -84,8 +87,15 @@ class DetectionRewardParams:
     # residuals (rewards/learned.py). Off by default: measured on the development split, it
     # lowered box AP (docs/rewards.md, "Learned online")
     learn_drift: bool = False
+    # heedful: what a detector run is worth: "accuracy", the object-frames of box-AP credit it
+    # restores (rewards/accuracy.py), or "information", the nats it teaches (mutual information)
+    value: str = "accuracy"
 
     def __post_init__(self) -> None:
+        if self.value not in DETECTOR_VALUES:
+            raise ConfigError(
+                f"DetectionRewardParams.value must be one of {DETECTOR_VALUES}, got {self.value!r}"
+            )
         _positive(self, "discovery_rate_hz", "change_rate_hz", allow_zero=True)
         _positive(self, "typical_box_fraction", "reference_cr")
         if self.max_age_s is not None:
@@ -160,6 +170,9 @@ class BudgetSpec:
 
 
 VARIANTS = ("heedful", "paper")
+# default worth per module and unit (docs/rewards.md): nats for the information gains (per
+# keypoint for pose), object-frames of box-AP credit for the detector valued in accuracy
+DEFAULT_WORTH = {"detector-information": 4.0, "detector-accuracy": 1.0, "pose": 2.0}
 # a module's own compute, or the device all modules share (``share``: of the device's time)
 BUDGETS = ("detector", "pose", "device")
 POSE_MODES = ("person", "frame")
@@ -171,8 +184,10 @@ class Config:
 
     variant: str = "heedful"
     pose_mode: str = "person"
-    lambdas: dict[str, float] = field(default_factory=dict)  # nats per ms; unset: from ``worth``
-    worth: dict[str, float] = field(default_factory=lambda: {"detector": 4.0, "pose": 2.0})
+    lambdas: dict[str, float] = field(default_factory=dict)  # value per ms; unset: from ``worth``
+    # what a run must be worth, per module (unset: :data:`DEFAULT_WORTH`): nats (per keypoint for
+    # pose), or for heedful's detector valued in accuracy, object-frames of box-AP credit
+    worth: dict[str, float] = field(default_factory=dict)
     budget: dict[str, BudgetSpec] = field(default_factory=dict)
     scene: SceneParams = field(default_factory=SceneParams)
     tracker: TrackerParams = field(default_factory=TrackerParams)
@@ -193,7 +208,7 @@ class Config:
                 )
         for name, value in self.worth.items():
             if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
-                raise ConfigError(f"Config.worth.{name} must be a finite number > 0 (nats), got {value!r}")
+                raise ConfigError(f"Config.worth.{name} must be a finite number > 0, got {value!r}")
         for name, spec in self.budget.items():
             if name not in BUDGETS:
                 raise ConfigError(
@@ -211,8 +226,22 @@ class Config:
         """lambda_j: the configured one, else worth_j (per keypoint for pose) over the nominal cost."""
         if module in self.lambdas:
             return float(self.lambdas[module])
-        worth = self.worth.get(module, 4.0) * (keypoints if module == "pose" else 1)
+        worth = self.worth_of(module) * (keypoints if module == "pose" else 1)
         return float(worth / max(nominal_cost_ms, 1e-6))
+
+    @property
+    def detector_value(self) -> str:
+        """The unit of the detector's gain: "accuracy" (heedful's default) or "information"
+        (the paper's variant always, heedful's with ``detection.value = "information"``)."""
+        return "information" if self.variant == "paper" else self.detection.value
+
+    def worth_of(self, module: str) -> float:
+        """worth_j: the configured one, else the default for the unit of module j's gain."""
+        if module in self.worth:
+            return float(self.worth[module])
+        if module == "detector":
+            return DEFAULT_WORTH["detector-" + self.detector_value]
+        return DEFAULT_WORTH.get(module, DEFAULT_WORTH["detector-information"])
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)

@@ -17,10 +17,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from heedful.rewards import accuracy as acc_rewards
 from heedful.rewards import detection as det_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.rewards.common import reward
-from heedful.rewards.learned import ArrivalScale, DriftScale
+from heedful.rewards.learned import ArrivalScale, DriftScale, RunGap
 from heedful.scheduler import BudgetController, Decision, cap_targets, decide, decide_targets
 from heedful.tracking import kalman
 
@@ -85,6 +86,7 @@ class HeedfulPolicy(Policy):
             else BudgetController(target_ms_per_s=spec.ms_per_s or 1000.0 * (spec.share or 1.0), lam=1.0)
         )
         self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
+        self._arrivals_t: float | None = None  # the frame they were last integrated on
         self._expected_at_start = 0.0  # ... when the run in flight started
         self._detector_started: float | None = None  # time of the last detector start
         self._detector_fused = 0  # detector results fused so far
@@ -92,6 +94,13 @@ class HeedfulPolicy(Policy):
         self.drift = DriftScale()
         self.arrivals = ArrivalScale()
         self._new_object_info: dict[tuple[int, int], float] = {}  # frame size -> nats of a new box
+        self._new_object_credit: dict[tuple[int, int], float] = {}  # frame size -> credit of one
+        # the detector valued in accuracy: frames held since the last fused detection (and the
+        # time of the last one counted)
+        self._held_frames = 0
+        self._held_t: float | None = None
+        self._frames_since_start = 0
+        self.detector_gap = RunGap()  # frames between detector starts, learned online
         self._persons_at_last_pose: set[int] = set()
 
     @property
@@ -113,9 +122,12 @@ class HeedfulPolicy(Policy):
             # variance scaled by the drift learned from the detector's residuals (docs/rewards.md)
             if cfg.detection.learn_drift:
                 hph = hph * self.drift.scales(tr.ids)[:, None]
-            terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
-            terms["discovery"] = self._discovery_gain(ctx) * self.arrivals.scale
-        gain = sum(terms.values())
+            if cfg.detection.value == "accuracy":
+                terms = self._held_value(ctx, hph, r, rel * tr.score)
+            else:
+                terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
+                terms["discovery"] = self._discovery_gain(ctx) * self.arrivals.scale
+        gain = max(sum(terms.values()), 0.0)
         cost = pipe.detector.cost_ms
         lam = self._lams["detector"] * self.device_price
         if g1 and why == "detector stale" and self.device_budget is not None:
@@ -130,14 +142,51 @@ class HeedfulPolicy(Policy):
         rho = reward(gain, lam, cost)
         return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
 
-    def _discovery_gain(self, ctx: FrameContext) -> float:
+    def _held_value(
+        self, ctx: FrameContext, hph: np.ndarray, r: np.ndarray, weight: np.ndarray
+    ) -> dict[str, float]:
+        """The detector's value in accuracy (docs/rewards.md, "Value in accuracy"): per term, this
+        frame's loss L in object-frames of box-AP credit times the T frames held since the last
+        fused detection (rewards/accuracy.py: held_value). The terms: the tracks' (a detection's
+        gain in expected credit over the held boxes) and the unseen objects' (the arrivals
+        expected since the detector last started, scaled by those its runs really found, each
+        worth a detection's credit)."""
         p = self.pipe.config.detection
         frame = ctx.frame
-        if ctx.dt is not None:
+        size = (frame.width, frame.height)
+        credit = self._new_object_credit.get(size)
+        if credit is None:  # the credit of a detection of a typical new box: once per frame size
+            wh = np.array([[p.typical_box_fraction * frame.width, p.typical_box_fraction * frame.height]])
+            state = np.concatenate([np.zeros((1, 2)), wh, np.zeros((1, 4))], axis=1)
+            r_typ = kalman.measurement_variances(state, self.pipe.config.tracker.kalman)
+            self._new_object_credit[size] = credit = float(acc_rewards.box_credit(wh, r_typ)[0])
+        loss = {
+            "tracks": float(acc_rewards.track_loss(self.pipe.tracker.mean[:, 2:4], hph, r, weight).sum()),
+            "discovery": self._expected_unseen(ctx) * self.arrivals.scale * p.new_object_relevance * credit,
+        }
+        if ctx.t != self._held_t:  # once per frame
+            self._held_t = ctx.t
+            self._held_frames += 1
+            self._frames_since_start += 1
+        horizon = max(self._held_frames, self.detector_gap.frames or 0.0)
+        return {name: acc_rewards.held_value(horizon, value) for name, value in loss.items()}
+
+    def _expected_unseen(self, ctx: FrameContext) -> float:
+        """Unseen arrivals expected since the detector last started: the arrival rate integrated
+        over the frames since (once per frame)."""
+        p = self.pipe.config.detection
+        if ctx.dt is not None and ctx.t != self._arrivals_t:
+            self._arrivals_t = ctx.t
             rate = det_rewards.arrival_rate(
                 ctx.analysis.bg_cr, p.discovery_rate_hz, p.change_rate_hz, p.reference_cr
             )
             self._expected_arrivals += rate * ctx.dt
+        return self._expected_arrivals
+
+    def _discovery_gain(self, ctx: FrameContext) -> float:
+        p = self.pipe.config.detection
+        frame = ctx.frame
+        self._expected_unseen(ctx)
         info = self._new_object_info.get((frame.width, frame.height))
         if info is None:  # depends on the frame size only: computed once per size
             frac = p.typical_box_fraction
@@ -172,6 +221,9 @@ class HeedfulPolicy(Policy):
         """The detector was started (at ``t``): what entered unseen is about to be seen."""
         self._expected_at_start = self._expected_arrivals
         self._expected_arrivals = 0.0
+        if self._detector_started is not None:
+            self.detector_gap.observe(self._frames_since_start)
+        self._frames_since_start = 0
         if t is not None:
             self._detector_started = t
 
@@ -180,6 +232,7 @@ class HeedfulPolicy(Policy):
         arrival scales learn from (heedful variant; the first run only starts the tracks)."""
         if self.pipe.config.variant == "paper":
             return
+        self._held_frames = 0  # the held estimates start again from here
         self.drift.observe(result.residuals)
         self.drift.forget(result.died)
         if self._detector_fused > 0:

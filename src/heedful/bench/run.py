@@ -63,8 +63,9 @@ POLICIES = (
     "detect-when-lost",
 )
 SWEEPS: dict[str, list[str]] = {
-    "heedful": [f"heedful@{w:g}" for w in (1.0, 2.0, 4.0, 8.0, 16.0)],
-    "heedful-uniform": [f"heedful-uniform@{w:g}" for w in (1.0, 2.0, 4.0, 8.0, 16.0)],
+    # the detector's worth in object-frames of box-AP credit (the default 1; pose's scaled with it)
+    "heedful": [f"heedful@{w:g}" for w in (0.25, 0.5, 1.0, 2.0, 4.0)],
+    "heedful-uniform": [f"heedful-uniform@{w:g}" for w in (0.25, 0.5, 1.0, 2.0, 4.0)],
     "heedful-budget": [f"heedful-budget-{p}" for p in (25, 50, 75)],
     "interval": [f"interval-{n}" for n in (1, 2, 3, 5, 10, 20)],
     "diff": [f"diff-{x:g}" for x in (0.005, 0.01, 0.02, 0.05, 0.1, 0.2)],
@@ -93,7 +94,8 @@ def frames_of(trace: Trace) -> Iterator[Frame]:
 
 def config_for(policy: str, base: Config) -> Config:
     """heedful's variants: ``heedful-paper`` (the paper's rewards), ``heedful-frame`` (whole-frame
-    pose decisions), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
+    pose decisions), ``heedful-information`` (the detector valued in nats, not accuracy),
+    ``heedful-drift`` (its box drift learned online), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
     takes it, e.g. ``heedful-uniform@W``), ``heedful-budget-P`` (P % of the device's time for all
     modules together, docs/budget.md). ``heedful-uniform`` changes no parameter, only the
     relevance model (:func:`relevance_for`)."""
@@ -106,9 +108,13 @@ def config_for(policy: str, base: Config) -> Config:
         cfg = cfg.replace(variant="paper")
     elif name == "heedful-frame":
         cfg = cfg.replace(pose_mode="frame")
+    elif name == "heedful-information":  # the detector valued in nats (the previous default)
+        cfg = cfg.replace(detection=dataclasses.replace(cfg.detection, value="information"))
+    elif name == "heedful-drift":  # the detector's drift learned from its residuals
+        cfg = cfg.replace(detection=dataclasses.replace(cfg.detection, learn_drift=True))
     if knob:
-        scale = float(knob) / base.worth.get("detector", 4.0)
-        cfg = cfg.replace(worth={k: v * scale for k, v in base.worth.items()})
+        scale = float(knob) / base.worth_of("detector")
+        cfg = cfg.replace(worth={k: base.worth_of(k) * scale for k in ("detector", "pose")})
     return cfg
 
 

@@ -106,3 +106,21 @@ class ArrivalScale:
         the tracks this run started."""
         self.found = self.decay * self.found + max(int(found), 0)
         self.expected = self.decay * self.expected + max(float(expected), 0.0)
+
+
+@dataclass
+class RunGap:
+    """The frames between a module's starts, an exponential moving average (``weight`` per new
+    gap; None until the first gap): how long an estimate is held if the module does not run now,
+    the horizon of the detector's value in accuracy (rewards/accuracy.py: held_value)."""
+
+    weight: float = 0.2
+    frames: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 < self.weight <= 1:
+            raise ValueError(f"RunGap.weight must be in (0, 1], got {self.weight}")
+
+    def observe(self, frames: int) -> None:
+        gap = float(max(frames, 1))
+        self.frames = gap if self.frames is None else self.frames + self.weight * (gap - self.frames)

@@ -1,0 +1,78 @@
+"""The detector's value in accuracy (rewards/accuracy.py) on box errors whose IoU is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heedful.rewards.accuracy import (
+    COCO_IOU_THRESHOLDS,
+    box_credit,
+    held_value,
+    iou_of_errors,
+    track_loss,
+)
+from heedful.rewards.learned import RunGap
+
+
+def test_iou_of_known_errors() -> None:
+    wh = np.array([[30.0, 90.0]])
+    # a shift by a third of the width: overlap 2/3, union 4/3 of the box: IoU 1/2
+    shifted = iou_of_errors(wh, np.array([[[10.0, 0.0, 0.0, 0.0]]]))
+    # the same centre, twice the width: IoU 1/2; a box that shrank to nothing: 0
+    wider = iou_of_errors(wh, np.array([[[0.0, 0.0, 30.0, 0.0]]]))
+    gone = iou_of_errors(wh, np.array([[[0.0, 0.0, -40.0, 0.0]]]))
+    exact = iou_of_errors(wh, np.zeros((1, 1, 4)))
+    assert shifted[0, 0] == pytest.approx(0.5) and wider[0, 0] == pytest.approx(0.5)
+    assert gone[0, 0] == 0.0 and exact[0, 0] == pytest.approx(1.0)
+
+
+def test_box_credit_counts_the_coco_thresholds_passed() -> None:
+    wh = np.array([[40.0, 100.0], [200.0, 500.0]])
+    assert np.allclose(box_credit(wh, np.zeros((2, 4))), 1.0)  # held exactly: every threshold
+    stds = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0]
+    credit = np.array([box_credit(wh, np.full((2, 4), s * s)) for s in stds])
+    assert (np.diff(credit, axis=0) <= 1e-12).all() and credit[-1, 0] < 0.1  # falls with the error
+    assert (credit[:, 1] >= credit[:, 0]).all() and credit[-1, 1] > 0.5  # a big box tolerates more
+    # scale free: a box k times bigger with errors k times bigger earns the same credit
+    k = 3.0
+    assert box_credit(wh * k, np.full((2, 4), 4.0 * k * k)) == pytest.approx(
+        box_credit(wh, np.full((2, 4), 4.0))
+    )
+    # deterministic: the same variances give the same credit
+    assert (box_credit(wh, np.full((2, 4), 9.0)) == box_credit(wh, np.full((2, 4), 9.0))).all()
+    assert len(COCO_IOU_THRESHOLDS) == 10 and box_credit(np.zeros((0, 2)), np.zeros((0, 4))).shape == (0,)
+
+
+def test_box_credit_matches_a_known_shift() -> None:
+    """A pure horizontal shift of a fixed size d gives IoU (w - d) / (w + d): with the x variance
+    tiny around it the credit is the share of thresholds that IoU passes."""
+    w, d = 60.0, 6.0  # IoU = 54 / 66 = 0.818: passes 0.50 ... 0.80, 7 of 10
+    err = np.array([[[d, 0.0, 0.0, 0.0]]])
+    iou = float(iou_of_errors(np.array([[w, 80.0]]), err)[0, 0])
+    assert iou == pytest.approx((w - d) / (w + d))
+    assert float(np.mean(iou >= COCO_IOU_THRESHOLDS)) == pytest.approx(0.7)
+
+
+def test_track_loss_is_what_a_detection_restores() -> None:
+    wh = np.array([[40.0, 100.0]] * 3)
+    r = (wh[:, [0, 1, 0, 1]] / 20.0) ** 2  # the detector's noise: std w/20, h/20
+    hph = np.array([[0.0] * 4, [9.0] * 4, [100.0] * 4])
+    loss = track_loss(wh, hph, r, np.ones(3))
+    assert loss[0] == 0.0 and 0 < loss[1] < loss[2] <= 1.0  # grows with the held variance
+    assert track_loss(wh, hph, r, np.array([1.0, 0.5, 0.25]))[2] == pytest.approx(0.25 * loss[2])
+    # bounded: one object can never be worth more than one object-frame however lost it is
+    assert track_loss(wh[:1], np.full((1, 4), 1e8), r[:1], np.ones(1))[0] <= 1.0
+
+
+def test_held_value_and_the_learned_gap() -> None:
+    assert held_value(3, 0.5) == 1.5 and held_value(0, 0.5) == 0.5 and held_value(4, -1.0) == 0.0
+    gap = RunGap(weight=0.5)
+    assert gap.frames is None
+    gap.observe(4)
+    gap.observe(2)
+    assert gap.frames == pytest.approx(3.0)
+    gap.observe(0)  # a gap is at least one frame
+    assert gap.frames == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="weight"):
+        RunGap(weight=0.0)
