@@ -78,7 +78,11 @@ def run_clip(
     rows: dict[str, Any] = {}
     for policy in policies:
         m = clip["policies"][policy]
-        row = {"total_ms_per_s": m["total_ms_per_s"], "runs": m.get("runs")}
+        row = {
+            "total_ms_per_s": m["total_ms_per_s"],
+            "settled_ms_per_s": m.get("compute_ms_per_s_settled"),
+            "runs": m.get("runs"),
+        }
         for axis, key in AXES.items():
             r = frontier_row(merged, key, policy)
             if r is not None:
