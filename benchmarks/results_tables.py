@@ -4,7 +4,9 @@
 
 Prints, in markdown: the frontier table of every clip at every rate (heedful's default against the
 envelope of the simple schedules and against the clairvoyant frontier, at heedful's compute), a
-count of the verdicts, and per clip the main policies' figures. Copy the output into
+count of the verdicts, the scheduler issue's targets (budget tracking once settled, the worth
+sweep's monotonicity, heedful's compute over the oracle's at equal accuracy, the labelled clips'
+MOTA and IDF1 against ``always``), and per clip the main policies' figures. Copy the output into
 docs/results.md; every figure there comes from it. ``--curves`` also draws each clip's
 ``curve_<clip>.png`` again beside its results.json (heedful.bench.report.plot_curves), e.g. after
 a change to the plot.
@@ -62,6 +64,76 @@ def _violations(runs: list[tuple[Path, dict[str, Any]]]) -> list[str]:
     return out
 
 
+BUDGETS = (25, 50, 75)  # heedful-budget-P: P % of the device, judged on the settled compute
+
+
+def _sweep_point(clip: dict[str, Any], name: str) -> dict[str, Any] | None:
+    for family in clip.get("curves", {}).values():
+        for point in family:
+            if point.get("policy") == name:
+                return point
+    return clip["policies"].get(name)
+
+
+def _oracle_compute(frontier: list[dict[str, Any]], key: str, value: float) -> float | None:
+    """The least total compute at which the oracle frontier reaches ``value`` on ``key`` (linear
+    between its points, which rise with compute); None when it never does."""
+    pts = sorted((c["total_ms_per_s"], c[key]) for c in frontier if c.get(key) is not None)
+    best = None
+    for (x0, y0), (x1, y1) in zip([(0.0, 0.0), *pts], pts):
+        if y1 >= value and best is None:
+            best = x1 if y1 == y0 or value <= y0 else x0 + (x1 - x0) * (value - y0) / (y1 - y0)
+    return best
+
+
+def _targets(runs: list[tuple[Path, dict[str, Any]]]) -> None:
+    """The scheduler issue's targets, per clip and rate: the budget points' settled compute
+    against their targets, the worth sweep's monotonicity, the compute the oracle needs for
+    heedful's accuracy, and on the labelled clips MOTA / IDF1 against ``always``."""
+    print("\n| clip | rate | budget 25 / 50 / 75 %: settled ms/s (error) | sweep drops beyond tolerance "
+          "| heedful / oracle compute at heedful's box AP, pose AP | detector frames | MOTA, IDF1 (always) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for path, res in runs:
+        rate = _rate(res, path)
+        for stem, clip in res["clips"].items():
+            cells = []
+            for share in BUDGETS:
+                m = _sweep_point(clip, f"heedful-budget-{share}")
+                got = None if m is None else m.get("compute_ms_per_s_settled")
+                target = 10.0 * share
+                cells.append("-" if got is None else f"{got:.0f} ({100 * (got / target - 1):+.0f} %)")
+            sweep = sorted(clip.get("curves", {}).get("heedful", []), key=lambda c: c["total_ms_per_s"])
+            drops = []
+            for axis, key in AXES.items():
+                for lo, hi in zip(sweep, sweep[1:]):
+                    a, b = lo.get(key), hi.get(key)
+                    if a is None or b is None:
+                        continue
+                    tol = max(lo.get("ci95", {}).get(key, 0.0), hi.get("ci95", {}).get(key, 0.0))
+                    if b < a - tol:
+                        drops.append(f"{axis} {lo['policy']}->{hi['policy']} {b - a:+.3f}")
+            h = clip["policies"]["heedful"]
+            ratios = []
+            for key in ("stream_ap", "stream_pose_ap"):
+                need = None
+                if h.get(key) is not None:
+                    need = _oracle_compute(clip.get("curves", {}).get("oracle-frontier", []), key, h[key])
+                ratios.append("-" if need is None or need <= 0 else f"{h['total_ms_per_s'] / need:.2f}x")
+            runs_ = h.get("runs", {}).get("detector")
+            det = "-" if runs_ is None else f"{runs_:.0f} / {clip['frames']}"
+            always = clip["policies"].get("always", {})
+            mot = "-"
+            if h.get("mota") is not None:
+                mot = (
+                    f"{h['mota']:.3f}, {h['idf1']:.3f} ({always.get('mota', float('nan')):.3f}, "
+                    f"{always.get('idf1', float('nan')):.3f})"
+                )
+            print(
+                f"| {stem} | {rate} | {' / '.join(cells)} | {'; '.join(drops) or 'none'} | "
+                f"{', '.join(ratios)} | {det} | {mot} |"
+            )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", nargs="+", type=Path)
@@ -97,6 +169,7 @@ def main() -> int:
         counts = {v: verdicts[(axis, v)] for v in ("above", "on", "below")}
         print(f"- {label}: above {counts['above']}, on {counts['on']}, below {counts['below']}")
     print(f"- oracle frontier below a policy or sweep point (beyond 1e-9): {_violations(runs)}")
+    _targets(runs)
     for path, res in runs:
         rate = _rate(res, path)
         for stem, clip in res["clips"].items():

@@ -90,11 +90,20 @@ class DetectionRewardParams:
     # heedful: what a detector run is worth: "accuracy", the object-frames of box-AP credit it
     # restores (rewards/accuracy.py), or "information", the nats it teaches (mutual information)
     value: str = "accuracy"
+    # heedful, valued in accuracy: the IoU thresholds a held box is credited at, from the lowest
+    # to the highest in steps of 0.05 (COCO's 0.50-0.95; 0.5 and 0.5 for a tracking user's MOTA)
+    credit_iou_min: float = 0.5
+    credit_iou_max: float = 0.95
 
     def __post_init__(self) -> None:
         if self.value not in DETECTOR_VALUES:
             raise ConfigError(
                 f"DetectionRewardParams.value must be one of {DETECTOR_VALUES}, got {self.value!r}"
+            )
+        if not 0 < self.credit_iou_min <= self.credit_iou_max <= 1:
+            raise ConfigError(
+                "DetectionRewardParams needs 0 < credit_iou_min <= credit_iou_max <= 1, got "
+                f"{self.credit_iou_min!r}, {self.credit_iou_max!r}"
             )
         _positive(self, "discovery_rate_hz", "change_rate_hz", allow_zero=True)
         _positive(self, "typical_box_fraction", "reference_cr")

@@ -159,9 +159,13 @@ class HeedfulPolicy(Policy):
             wh = np.array([[p.typical_box_fraction * frame.width, p.typical_box_fraction * frame.height]])
             state = np.concatenate([np.zeros((1, 2)), wh, np.zeros((1, 4))], axis=1)
             r_typ = kalman.measurement_variances(state, self.pipe.config.tracker.kalman)
-            self._new_object_credit[size] = credit = float(acc_rewards.box_credit(wh, r_typ)[0])
+            thresholds = self._iou_thresholds()
+            self._new_object_credit[size] = credit = float(acc_rewards.box_credit(wh, r_typ, thresholds)[0])
+        tracks = acc_rewards.track_loss(
+            self.pipe.tracker.mean[:, 2:4], hph, r, weight, self._iou_thresholds()
+        )
         loss = {
-            "tracks": float(acc_rewards.track_loss(self.pipe.tracker.mean[:, 2:4], hph, r, weight).sum()),
+            "tracks": float(tracks.sum()),
             "discovery": self._expected_unseen(ctx) * self.arrivals.scale * p.new_object_relevance * credit,
         }
         if ctx.t != self._held_t:  # once per frame
@@ -170,6 +174,10 @@ class HeedfulPolicy(Policy):
             self._frames_since_start += 1
         horizon = max(self._held_frames, self.detector_gap.frames or 0.0)
         return {name: acc_rewards.held_value(horizon, value) for name, value in loss.items()}
+
+    def _iou_thresholds(self) -> np.ndarray:
+        p = self.pipe.config.detection
+        return acc_rewards.iou_thresholds(p.credit_iou_min, p.credit_iou_max)
 
     def _expected_unseen(self, ctx: FrameContext) -> float:
         """Unseen arrivals expected since the detector last started: the arrival rate integrated

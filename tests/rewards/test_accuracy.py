@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from heedful.config import ConfigError, DetectionRewardParams
 from heedful.rewards.accuracy import (
     COCO_IOU_THRESHOLDS,
     box_credit,
     held_value,
     iou_of_errors,
+    iou_thresholds,
     track_loss,
 )
 from heedful.rewards.learned import RunGap
@@ -76,3 +78,21 @@ def test_held_value_and_the_learned_gap() -> None:
     assert gap.frames == pytest.approx(2.0)
     with pytest.raises(ValueError, match="weight"):
         RunGap(weight=0.0)
+
+
+def test_a_tracking_user_credits_a_box_once_it_overlaps_by_half() -> None:
+    """``detection.credit_iou_min/max`` = 0.5: a held box is worth its object whenever its IoU is
+    at least 0.5 (MOTA and IDF1's test), so a drift that costs COCO credit costs it nothing."""
+    wh, var = np.array([[40.0, 100.0]]), np.full((1, 4), 4.0)  # 2 px errors: IoU about 0.85-0.9
+    assert iou_thresholds().tolist() == pytest.approx(COCO_IOU_THRESHOLDS.tolist())
+    half = iou_thresholds(0.5, 0.5)
+    assert half.tolist() == [0.5]
+    assert box_credit(wh, var, half)[0] == pytest.approx(1.0) and box_credit(wh, var)[0] < 0.9
+    assert box_credit(wh, np.full((1, 4), 400.0), half)[0] < 0.5  # 20 px off a 40 px box: lost
+    for lowest, highest in ((0.0, 0.5), (0.6, 0.5), (0.5, 1.2)):
+        with pytest.raises(ValueError, match="IoU thresholds"):
+            iou_thresholds(lowest, highest)
+    with pytest.raises(ConfigError, match="credit_iou_min"):
+        DetectionRewardParams(credit_iou_min=0.9, credit_iou_max=0.5)
+    with pytest.raises(ConfigError, match="value must be one of"):
+        DetectionRewardParams(value="nats")

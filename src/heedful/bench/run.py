@@ -95,7 +95,8 @@ def frames_of(trace: Trace) -> Iterator[Frame]:
 def config_for(policy: str, base: Config) -> Config:
     """heedful's variants: ``heedful-paper`` (the paper's rewards), ``heedful-frame`` (whole-frame
     pose decisions), ``heedful-information`` (the detector valued in nats, not accuracy),
-    ``heedful-drift`` (its box drift learned online), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
+    ``heedful-drift`` (its box drift learned online), ``heedful-mot`` (boxes credited at IoU 0.5
+    only, a tracking user's test), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
     takes it, e.g. ``heedful-uniform@W``), ``heedful-budget-P`` (P % of the device's time for all
     modules together, docs/budget.md). ``heedful-uniform`` changes no parameter, only the
     relevance model (:func:`relevance_for`)."""
@@ -110,6 +111,10 @@ def config_for(policy: str, base: Config) -> Config:
         cfg = cfg.replace(pose_mode="frame")
     elif name == "heedful-information":  # the detector valued in nats (the previous default)
         cfg = cfg.replace(detection=dataclasses.replace(cfg.detection, value="information"))
+    elif name == "heedful-mot":  # boxes credited once they overlap by half (MOTA, IDF1's test)
+        cfg = cfg.replace(
+            detection=dataclasses.replace(cfg.detection, credit_iou_min=0.5, credit_iou_max=0.5)
+        )
     elif name == "heedful-drift":  # the detector's drift learned from its residuals
         cfg = cfg.replace(detection=dataclasses.replace(cfg.detection, learn_drift=True))
     if knob:

@@ -57,20 +57,35 @@ def iou_of_errors(wh: np.ndarray, err: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
-def box_credit(wh: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """(n,) expected share of the COCO IoU thresholds passed by boxes of size ``wh`` (n, 2) whose
-    centre/size errors are independent Gaussians of variances ``var`` (n, 4): cx, cy, w, h."""
+def iou_thresholds(lowest: float = 0.5, highest: float = 0.95) -> np.ndarray:
+    """The IoU thresholds a box is credited at: COCO's 0.50, 0.55, ..., 0.95 by default; a
+    tracking user who counts a box once it overlaps by half (MOTA, IDF1) sets both to 0.5."""
+    if not 0 < lowest <= highest <= 1:
+        raise ValueError(f"IoU thresholds need 0 < lowest <= highest <= 1, got {lowest}, {highest}")
+    return np.linspace(lowest, highest, int(round((highest - lowest) / 0.05)) + 1)
+
+
+def box_credit(wh: np.ndarray, var: np.ndarray, thresholds: np.ndarray = COCO_IOU_THRESHOLDS) -> np.ndarray:
+    """(n,) expected share of the IoU ``thresholds`` (COCO's) passed by boxes of size ``wh``
+    (n, 2) whose centre/size errors are independent Gaussians of variances ``var`` (n, 4): cx,
+    cy, w, h."""
     wh = np.maximum(np.asarray(wh, float).reshape(-1, 2), 1e-6)
     var = np.maximum(np.asarray(var, float).reshape(-1, 4), 0.0)
     if not len(wh):
         return np.zeros(0)
     err = _Z[None, :, :] * np.sqrt(var)[:, None, :]
     iou = iou_of_errors(wh, err)
-    passed = iou[..., None] >= COCO_IOU_THRESHOLDS
+    passed = iou[..., None] >= np.asarray(thresholds, float)
     return passed.mean(axis=(1, 2))
 
 
-def track_loss(wh: np.ndarray, hph: np.ndarray, r: np.ndarray, weight: np.ndarray) -> np.ndarray:
+def track_loss(
+    wh: np.ndarray,
+    hph: np.ndarray,
+    r: np.ndarray,
+    weight: np.ndarray,
+    thresholds: np.ndarray = COCO_IOU_THRESHOLDS,
+) -> np.ndarray:
     """(n,) object-frames of credit one detection would restore now, per track, times ``weight``
     (relevance times the chance the track is real): ``credit(posterior) - credit(prior)``, with the
     prior ``hph`` and the detector noise ``r`` given as (n, 4) diagonals."""
@@ -79,7 +94,7 @@ def track_loss(wh: np.ndarray, hph: np.ndarray, r: np.ndarray, weight: np.ndarra
     if not len(hph):
         return np.zeros(0)
     post = hph * r / (hph + r)
-    gain = box_credit(wh, post) - box_credit(wh, hph)
+    gain = box_credit(wh, post, thresholds) - box_credit(wh, hph, thresholds)
     return np.asarray(weight, float) * np.maximum(gain, 0.0)
 
 
