@@ -219,4 +219,10 @@ def test_worth_based_default_lambda() -> None:
     assert configured.lam("detector", 20.0) == 0.01 and configured.lam("pose", 30.0, 17) == c.lam(
         "pose", 30.0, 17
     )
-    assert Config().lam("detector", 10.0) == pytest.approx(Config().worth["detector"] / 10.0)
+    # unset: the default worth of the detector's unit (object-frames of box-AP credit in heedful,
+    # nats in the paper variant and with detection.value = "information")
+    assert Config().worth == {} and Config().lam("detector", 10.0) == pytest.approx(1.0 / 10.0)
+    assert Config(variant="paper").lam("detector", 10.0) == pytest.approx(4.0 / 10.0)
+    info = Config(detection=DetectionRewardParams(value="information"))
+    assert info.detector_value == "information" and info.worth_of("detector") == 4.0
+    assert Config().worth_of("pose") == 2.0 and Config(variant="paper").detector_value == "information"

@@ -68,13 +68,14 @@ def test_person_who_appears_is_selected_on_that_frame() -> None:
 
 
 def _entering_gains(reshape_var: float) -> list[float]:
-    """The pose gain of a person walking in from the left edge (its box grows by extent for 2 s),
-    posed once when it appears (the price is prohibitive afterwards), articulation drift off."""
+    """The pose gain of a person walking in from the left edge (its box grows by extent for 2 s,
+    detected on every frame), posed once when it appears (the price is prohibitive afterwards),
+    articulation drift off."""
     from heedful.config import PoseRewardParams
 
     scene = SyntheticScene(actors=[Actor("person", (-80.0, 120.0), (80, 200), (40.0, 0.0))])
     pose = PoseRewardParams(reshape_var=reshape_var, max_age_s=None, drift_moving=0.0, drift_still=0.0)
-    cfg = Config(lambdas={"pose": 1e6}, pose=pose)
+    cfg = Config(lambdas={"pose": 1e6, "detector": 1e-9}, pose=pose)  # the box measured every frame
     pipe = Pipeline(TruthDetector(scene), TruthPose(scene), cfg)
     gains = []
     for frame in scene.frames(2.0):

@@ -136,7 +136,7 @@ def test_budget_controller_direction_and_first_rate() -> None:
     lam = c.update(0.1, 50.0)  # 500 ms/s: too much compute raises the price
     # the rate starts at the target (the prior) and moves by a = dt / window = 0.1 toward 500
     assert c.rate == pytest.approx(100.0 + 0.1 * (500.0 - 100.0))
-    assert lam == pytest.approx(math.exp(2.0 * 0.1 * (140.0 / 100.0 - 1.0)))  # the relative error
+    assert lam == pytest.approx(math.exp(c.gain_per_s * 0.1 * (140.0 / 100.0 - 1.0)))  # the relative error
     c2 = BudgetController(target_ms_per_s=100.0, lam=1.0)
     assert c2.update(0.1, 1.0) < 1.0  # 10 ms/s: too little lowers it
     c2.update(0.1, 50.0)
@@ -147,7 +147,7 @@ def test_budget_controller_caps_the_error_of_a_burst() -> None:
     c = BudgetController(target_ms_per_s=10.0, lam=1.0, window_s=0.1)
     lam = c.update(0.1, 100.0)  # a = 1: the rate jumps to 1000 ms/s, 99 times the target's error
     assert c.rate == pytest.approx(1000.0)
-    assert lam == pytest.approx(math.exp(2.0 * 0.1 * 4.0))  # capped at 4
+    assert lam == pytest.approx(math.exp(c.gain_per_s * 0.1 * 4.0))  # capped at 4
 
 
 def test_budget_controller_holds_the_mean_rate_not_the_geometric_one() -> None:

@@ -48,7 +48,9 @@ class Recorder:
 def test_a_quick_call_runs_pinned_to_the_callers_cpu_and_the_caller_gets_its_mask_back() -> None:
     own = set(os.sched_getaffinity(0))
     module = Recorder()
-    guard = GuardedModule(module, GuardParams())
+    # "quick" up to 1 s: an instant call stays under it on a loaded machine (the default 5 ms
+    # wall limit is not, when CI shares the cores: the call then ran unpinned and this failed)
+    guard = GuardedModule(module, GuardParams(colocate_max_ms=1000.0))
     try:
         for i in range(3):
             assert guard.call(i / 30, FRAME).output is not None
@@ -63,12 +65,13 @@ def test_a_quick_call_runs_pinned_to_the_callers_cpu_and_the_caller_gets_its_mas
 def test_a_slow_call_is_followed_by_an_unpinned_one() -> None:
     own = set(os.sched_getaffinity(0))
     module = Recorder()
-    guard = GuardedModule(module, GuardParams(colocate_max_ms=5.0))
+    # limits wide enough that an instant call is quick and a 400 ms one slow on a loaded machine
+    guard = GuardedModule(module, GuardParams(colocate_max_ms=100.0))
     try:
         guard.call(0.0, FRAME)
         guard.call(0.1, FRAME)
         assert len(module.masks[1]) == 1  # quick before: pinned
-        module.sleep_s = 0.03  # 30 ms: over the 5 ms limit
+        module.sleep_s = 0.4  # 400 ms: over the 100 ms limit
         guard.call(0.2, FRAME)
         module.sleep_s = 0.0
         guard.call(0.3, FRAME)
