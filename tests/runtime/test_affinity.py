@@ -95,7 +95,9 @@ def test_no_colocation_when_disabled() -> None:
 
 def test_a_hung_call_is_unpinned_so_it_does_not_share_the_loops_cpu() -> None:
     module = Recorder()
-    guard = GuardedModule(module, GuardParams(timeout_s=0.2))
+    guard = GuardedModule(
+        module, GuardParams(timeout_s=0.2, colocate_max_ms=1000.0)
+    )  # quick even when loaded
     try:
         guard.call(0.0, FRAME)
         module.block = True
