@@ -66,8 +66,9 @@ def main() -> None:
         r = trace(args.clip, args.frames, variant)
         for row, (mod, label) in enumerate((("det", "detector"), ("pose", "pose"))):
             ax = axes[2 * col + row]
-            ax.plot(r["t"], r[f"{mod}_gain"], label="gain G (nats)", lw=1)
-            ax.plot(r["t"], r[f"{mod}_price"], label="price lambda C (nats)", lw=1, ls="--")
+            unit = "object-frames" if (variant, mod) == ("heedful", "det") else "nats"  # docs/rewards.md
+            ax.plot(r["t"], r[f"{mod}_gain"], label=f"gain G ({unit})", lw=1)
+            ax.plot(r["t"], r[f"{mod}_price"], label=f"price lambda C ({unit})", lw=1, ls="--")
             run = r[f"{mod}_run"] > 0
             g1 = r[f"{mod}_g1"] > 0
             top = np.nanmax(np.r_[r[f"{mod}_gain"], r[f"{mod}_price"], 1.0])
