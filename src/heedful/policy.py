@@ -53,7 +53,8 @@ class Policy:
 
 
 class HeedfulPolicy(Policy):
-    """The method: run a module iff its information gain exceeds its priced cost, or G1."""
+    """The method: run a module iff its gain exceeds its priced cost, or G1 (the detector's gain in
+    box-AP credit in heedful's default, in nats in the paper variant; the pose gain in nats)."""
 
     name = "heedful"
 
@@ -146,11 +147,12 @@ class HeedfulPolicy(Policy):
         self, ctx: FrameContext, hph: np.ndarray, r: np.ndarray, weight: np.ndarray
     ) -> dict[str, float]:
         """The detector's value in accuracy (docs/rewards.md, "Value in accuracy"): per term, this
-        frame's loss L in object-frames of box-AP credit times the T frames held since the last
-        fused detection (rewards/accuracy.py: held_value). The terms: the tracks' (a detection's
-        gain in expected credit over the held boxes) and the unseen objects' (the arrivals
-        expected since the detector last started, scaled by those its runs really found, each
-        worth a detection's credit)."""
+        frame's loss L in object-frames of box-AP credit times the horizon, the frames the
+        estimates would otherwise be held: the gap between detector starts learned online, or the
+        frames held since the last fused detection when longer (rewards/accuracy.py: held_value).
+        The terms: the tracks' (a detection's gain in expected credit over the held boxes) and the
+        unseen objects' (the arrivals expected since the detector last started, scaled by those
+        its runs really found, each worth a detection's credit)."""
         p = self.pipe.config.detection
         frame = ctx.frame
         size = (frame.width, frame.height)
