@@ -6,7 +6,8 @@ module (for the pose module also the people to run on). The loop, the tracker an
 while skipped are the pipeline's and shared by every policy, so baselines differ from heedful only
 in their decisions (``heedful.bench.policies``).
 
-:class:`HeedfulPolicy` prices information: rewards from ``rewards/`` (both variants), the
+:class:`HeedfulPolicy` prices what a run would add (box-AP credit for heedful's detector,
+information otherwise): rewards from ``rewards/`` (both variants), the
 selector of ``scheduler.py`` (per person or per frame), lambdas from the config, ``worth`` or a
 budget controller.
 """
