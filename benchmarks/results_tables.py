@@ -20,7 +20,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from heedful.bench.frontier import AXES, envelope_at
+from heedful.bench.frontier import AXES, compute_to_reach, envelope_at
 from heedful.bench.report import FRONTIER_AXES, _f, plot_curves, yardstick_cells
 
 MAIN = ("heedful", "heedful-paper", "parallel", "interval-3", "diff-0.02", "detect-when-lost", "oracle")
@@ -75,17 +75,6 @@ def _sweep_point(clip: dict[str, Any], name: str) -> dict[str, Any] | None:
     return clip["policies"].get(name)
 
 
-def _oracle_compute(frontier: list[dict[str, Any]], key: str, value: float) -> float | None:
-    """The least total compute at which the oracle frontier reaches ``value`` on ``key`` (linear
-    between its points, which rise with compute); None when it never does."""
-    pts = sorted((c["total_ms_per_s"], c[key]) for c in frontier if c.get(key) is not None)
-    best = None
-    for (x0, y0), (x1, y1) in zip([(0.0, 0.0), *pts], pts):
-        if y1 >= value and best is None:
-            best = x1 if y1 == y0 or value <= y0 else x0 + (x1 - x0) * (value - y0) / (y1 - y0)
-    return best
-
-
 def _targets(runs: list[tuple[Path, dict[str, Any]]]) -> None:
     """The scheduler issue's targets, per clip and rate: the budget points' settled compute
     against their targets, the worth sweep's monotonicity, the compute the oracle needs for
@@ -114,10 +103,12 @@ def _targets(runs: list[tuple[Path, dict[str, Any]]]) -> None:
                         drops.append(f"{axis} {lo['policy']}->{hi['policy']} {b - a:+.3f}")
             h = clip["policies"]["heedful"]
             ratios = []
+            oracle = clip.get("curves", {}).get("oracle-frontier", [])
             for key in ("stream_ap", "stream_pose_ap"):
                 need = None
                 if h.get(key) is not None:
-                    need = _oracle_compute(clip.get("curves", {}).get("oracle-frontier", []), key, h[key])
+                    points = [(c["total_ms_per_s"], c[key], 0.0) for c in oracle if c.get(key) is not None]
+                    need = compute_to_reach(points, h[key])
                 ratios.append("-" if need is None or need <= 0 else f"{h['total_ms_per_s'] / need:.2f}x")
             runs_ = h.get("runs", {}).get("detector")
             det = "-" if runs_ is None else f"{runs_:.0f} / {clip['frames']}"

@@ -7,7 +7,14 @@ from typing import Any
 
 import pytest
 
-from heedful.bench.frontier import baseline_points, envelope_at, frontier_row, frontier_table, pareto
+from heedful.bench.frontier import (
+    baseline_points,
+    compute_to_reach,
+    envelope_at,
+    frontier_row,
+    frontier_table,
+    pareto,
+)
 
 # -- pareto / envelope_at ---------------------------------------------------------------------------
 
@@ -45,6 +52,18 @@ def test_a_dominated_point_does_not_change_the_envelope() -> None:
     for x in (50.0, 150.0, 200.0, 250.0, 400.0):
         assert envelope_at(dominated, x) == pytest.approx(envelope_at(points, x))
     assert envelope_at(dominated, 200.0) == pytest.approx((0.7, 0.04))
+
+
+def test_compute_to_reach_inverts_the_envelope_and_ignores_dominated_points() -> None:
+    """The least compute at which the envelope reaches an accuracy: a dominated point in between
+    (150, 0.3) must not move it (0.6 is reached at 125 on the line from (100, 0.5) to (200, 0.9),
+    not at 175 on a segment from the dominated point)."""
+    points = [(100.0, 0.5, 0.0), (150.0, 0.3, 0.0), (200.0, 0.9, 0.0)]
+    assert compute_to_reach(points, 0.6) == pytest.approx(125.0)
+    assert compute_to_reach(points, 0.25) == pytest.approx(50.0)  # on the anchor's segment
+    assert envelope_at(points, compute_to_reach(points, 0.8))[0] == pytest.approx(0.8)
+    assert compute_to_reach(points, 0.95) is None and compute_to_reach([], 0.1) is None
+    assert compute_to_reach([(0.0, 0.2, 0.0), (100.0, 0.6, 0.0)], 0.1) == pytest.approx(0.0)
 
 
 def test_a_point_at_zero_compute_replaces_the_anchor() -> None:

@@ -60,6 +60,19 @@ def envelope_at(points: Sequence[tuple[float, float, float]], x: float) -> tuple
     return float(np.interp(x, xs, ys)), float(np.interp(x, xs, cs))
 
 
+def compute_to_reach(points: Sequence[tuple[float, float, float]], y: float) -> float | None:
+    """The least compute at which the envelope of ``points`` (:func:`envelope_at`: the same Pareto
+    front, anchored at zero) reaches accuracy ``y``; None when it never does."""
+    front = pareto([p for p in points if np.isfinite(p[0]) and np.isfinite(p[1])])
+    if not front or y > front[-1][1]:
+        return None
+    xs = [0.0] + [p[0] for p in front]
+    ys = [0.0] + [p[1] for p in front]
+    if front[0][0] <= 0.0:  # a point at zero compute replaces the anchor
+        xs, ys = xs[1:], ys[1:]
+    return float(np.interp(y, ys, xs))  # the front's accuracy rises with compute: invertible
+
+
 def _point(m: dict[str, Any], key: str) -> tuple[float, float, float] | None:
     x, y = m.get(X), m.get(key)
     if x is None or y is None:
