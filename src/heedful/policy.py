@@ -97,6 +97,10 @@ class HeedfulPolicy(Policy):
         self.arrivals = ArrivalScale()
         self._new_object_info: dict[tuple[int, int], float] = {}  # frame size -> nats of a new box
         self._new_object_credit: dict[tuple[int, int], float] = {}  # frame size -> credit of one
+        # the IoU thresholds a held box is credited at (the config is frozen: once)
+        self._iou_thresholds = acc_rewards.iou_thresholds(
+            cfg.detection.credit_iou_min, cfg.detection.credit_iou_max
+        )
         # the detector valued in accuracy: frames held since the last fused detection (and the
         # time of the last one counted)
         self._held_frames = 0
@@ -159,14 +163,11 @@ class HeedfulPolicy(Policy):
         size = (frame.width, frame.height)
         credit = self._new_object_credit.get(size)
         if credit is None:  # the credit of a detection of a typical new box: once per frame size
-            wh = np.array([[p.typical_box_fraction * frame.width, p.typical_box_fraction * frame.height]])
-            state = np.concatenate([np.zeros((1, 2)), wh, np.zeros((1, 4))], axis=1)
+            state = self._typical_new_box(frame.width, frame.height)
             r_typ = kalman.measurement_variances(state, self.pipe.config.tracker.kalman)
-            thresholds = self._iou_thresholds()
-            self._new_object_credit[size] = credit = float(acc_rewards.box_credit(wh, r_typ, thresholds)[0])
-        tracks = acc_rewards.track_loss(
-            self.pipe.tracker.mean[:, 2:4], hph, r, weight, self._iou_thresholds()
-        )
+            credit = float(acc_rewards.box_credit(state[:, 2:4], r_typ, self._iou_thresholds)[0])
+            self._new_object_credit[size] = credit
+        tracks = acc_rewards.track_loss(self.pipe.tracker.mean[:, 2:4], hph, r, weight, self._iou_thresholds)
         loss = {
             "tracks": float(tracks.sum()),
             "discovery": self._expected_unseen(ctx) * self.arrivals.scale * p.new_object_relevance * credit,
@@ -177,10 +178,6 @@ class HeedfulPolicy(Policy):
             self._frames_since_start += 1
         horizon = max(self._held_frames, self.detector_gap.frames or 0.0)
         return {name: acc_rewards.held_value(horizon, value) for name, value in loss.items()}
-
-    def _iou_thresholds(self) -> np.ndarray:
-        p = self.pipe.config.detection
-        return acc_rewards.iou_thresholds(p.credit_iou_min, p.credit_iou_max)
 
     def _expected_unseen(self, ctx: FrameContext) -> float:
         """Unseen arrivals expected since the detector last started: the arrival rate integrated
@@ -194,14 +191,19 @@ class HeedfulPolicy(Policy):
             self._expected_arrivals += rate * ctx.dt
         return self._expected_arrivals
 
+    def _typical_new_box(self, width: int, height: int) -> np.ndarray:
+        """(1, 8) the filter state of a newly found box of ``detection.typical_box_fraction`` of the
+        frame (size only: centre and velocities 0), for the discovery terms of both values."""
+        frac = self.pipe.config.detection.typical_box_fraction
+        return np.array([[0.0, 0.0, frac * width, frac * height, 0.0, 0.0, 0.0, 0.0]])
+
     def _discovery_gain(self, ctx: FrameContext) -> float:
         p = self.pipe.config.detection
         frame = ctx.frame
         self._expected_unseen(ctx)
         info = self._new_object_info.get((frame.width, frame.height))
         if info is None:  # depends on the frame size only: computed once per size
-            frac = p.typical_box_fraction
-            box = np.array([[0.0, 0.0, frac * frame.width, frac * frame.height, 0, 0, 0, 0]])
+            box = self._typical_new_box(frame.width, frame.height)
             r_typ = kalman.measurement_noise(box, self.pipe.config.tracker.kalman)[0]
             info = det_rewards.new_object_information(frame.width, frame.height, r_typ)
             self._new_object_info[(frame.width, frame.height)] = info
