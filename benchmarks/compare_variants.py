@@ -18,7 +18,9 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dev_split import AXES, DEV, _verdict  # noqa: E402
+from dev_split import AXES, DEV  # noqa: E402
+
+from heedful.bench.frontier import verdict  # noqa: E402
 
 LABELS = {"box_ap": "box AP", "box_ap_person": "person box AP", "pose_ap": "pose AP", "idf1": "IDF1"}
 
@@ -27,7 +29,7 @@ def _cell(row: dict[str, Any], axis: str) -> tuple[str, str | None]:
     r = row.get(axis)
     if not isinstance(r, dict) or r.get("delta") is None:
         return "-", None
-    v = _verdict(r).lower()
+    v = verdict(r)
     return f"{r['heedful']:.3f} ({r['delta']:+.3f}, {'**below**' if v == 'below' else v})", v
 
 

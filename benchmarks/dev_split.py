@@ -24,7 +24,7 @@ from typing import Any
 
 from heedful.bench.command import _pose_factory, default_cache
 from heedful.bench.crop_poses import cache_path
-from heedful.bench.frontier import frontier_row
+from heedful.bench.frontier import frontier_row, verdict
 from heedful.bench.mot import load_mot_sequence
 from heedful.bench.pool import default_workers
 from heedful.bench.run import bench_trace
@@ -93,11 +93,6 @@ def run_clip(
     return rows
 
 
-def _verdict(r: dict[str, Any]) -> str:
-    tol = r["tolerance"] or 0.0
-    return "above" if r["delta"] > tol else ("on" if r["delta"] >= -tol else "BELOW")
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results", help="a full bench's results.json (its baselines are kept)")
@@ -118,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         out[stem] = rows = run_clip(stem, stored, policies, cache, args.workers, args.max_frames)
         for policy, row in rows.items():
             cells = [
-                f"{axis} {r['heedful']:.3f} {r['delta']:+.3f} {_verdict(r)}"
+                f"{axis} {r['heedful']:.3f} {r['delta']:+.3f} {verdict(r).upper() if verdict(r) == 'below' else verdict(r)}"
                 for axis, r in row.items()
                 if isinstance(r, dict) and r.get("delta") is not None
             ]

@@ -20,19 +20,10 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from heedful.bench.frontier import AXES, compute_to_reach, envelope_at
+from heedful.bench.frontier import AXES, compute_to_reach, envelope_at, verdict
 from heedful.bench.report import FRONTIER_AXES, _f, plot_curves, yardstick_cells
 
 MAIN = ("heedful", "heedful-paper", "parallel", "interval-3", "diff-0.02", "detect-when-lost", "oracle")
-
-
-def _verdict(row: dict[str, Any]) -> str:
-    delta, tol = row.get("delta"), row.get("tolerance")
-    if delta is None:
-        return "-"
-    if tol is not None and abs(delta) <= tol:
-        return "on"
-    return "above" if delta > 0 else "below"
 
 
 def _rate(results: dict[str, Any], path: Path) -> str:
@@ -147,7 +138,7 @@ def main() -> int:
                 row = clip.get("frontier", {}).get(axis)
                 if row is None:
                     continue
-                v = _verdict(row)
+                v = verdict(row)
                 verdicts[(axis, v)] += 1
                 print(
                     f"| {stem} | {rate} | {clip.get('labels')} | {label} | {_f(row['heedful'], 3)} | "

@@ -14,6 +14,7 @@ from heedful.bench.frontier import (
     frontier_row,
     frontier_table,
     pareto,
+    verdict,
 )
 
 # -- pareto / envelope_at ---------------------------------------------------------------------------
@@ -169,3 +170,12 @@ def test_frontier_table_has_idf1_only_when_the_policy_has_it() -> None:
     assert labelled["idf1"]["delta"] == pytest.approx(0.5)
     box_only = frontier_table(_clip(_m(200.0, stream_ap=0.7)))
     assert set(box_only) == {"box_ap"}
+
+
+def test_verdict_is_on_within_the_tolerance_else_the_deltas_sign() -> None:
+    assert verdict({"delta": 0.03, "tolerance": 0.05}) == "on"
+    assert verdict({"delta": -0.05, "tolerance": 0.05}) == "on"  # the boundary is on
+    assert verdict({"delta": 0.06, "tolerance": 0.05}) == "above"
+    assert verdict({"delta": -0.06, "tolerance": 0.05}) == "below"
+    assert verdict({"delta": 0.01, "tolerance": None}) == "above"  # no interval: the sign decides
+    assert verdict({"delta": None, "tolerance": 0.05}) == "-"

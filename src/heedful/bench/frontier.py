@@ -114,6 +114,17 @@ def frontier_row(clip: dict[str, Any], key: str, policy: str = "heedful") -> dic
     }
 
 
+def verdict(row: dict[str, Any]) -> str:
+    """A frontier row's verdict: "on" the envelope when its delta is within the tolerance, else
+    "above" or "below" by the delta's sign; "-" without a delta."""
+    delta, tol = row.get("delta"), row.get("tolerance")
+    if delta is None:
+        return "-"
+    if tol is not None and abs(delta) <= tol:
+        return "on"
+    return "above" if delta > 0 else "below"
+
+
 def frontier_table(clip: dict[str, Any], policy: str = "heedful") -> dict[str, Any]:
     """``{axis: row}`` for every axis the clip has a figure on (``idf1`` only where labelled)."""
     out = {}

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from heedful.bench.frontier import pareto
+from heedful.bench.frontier import pareto, verdict
 from heedful.runtime.replay import SimFrame
 
 TABLE_POLICIES = ("parallel", "oracle", "heedful")
@@ -54,17 +54,12 @@ def frontier_markdown(clips: dict[str, Any]) -> list[str]:
             if row is None:
                 continue
             delta, tol = row.get("delta"), row.get("tolerance")
-            if delta is None:
-                verdict = "-"
-            elif tol is not None and abs(delta) <= tol:
-                verdict = "on"
-            else:
-                verdict = "above" if delta > 0 else "**below**"
+            v = verdict(row)
             trunc = " (truncated)" if clip.get("truncated") else ""
             lines.append(
                 f"| {stem}{trunc} | {clip.get('labels', 'reference')} | {label} | {_f(row['heedful'], 3)} | "
                 f"{_f(row['total_ms_per_s'], 0)} | {_f(row.get('envelope'), 3)} | {_f(delta, 3)} | "
-                f"{_f(tol, 3)} | {verdict} | {_f(row.get('oracle_frontier'), 3)} | {_f(row.get('oracle_gap'), 3)} |"
+                f"{_f(tol, 3)} | {'**below**' if v == 'below' else v} | {_f(row.get('oracle_frontier'), 3)} | {_f(row.get('oracle_gap'), 3)} |"
             )
     return lines
 
