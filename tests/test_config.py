@@ -210,7 +210,7 @@ def test_bad_files(tmp_path: Path, name: str, text: str | None, match: str) -> N
 
 
 def test_worth_based_default_lambda() -> None:
-    c = Config(worth={"detector": 4.0, "pose": 3.0})
+    c = Config(worth={"detector": 4.0, "pose": 3.0}, pose=PoseRewardParams(value="information"))
     assert c.lam("detector", 20.0) == pytest.approx(0.2)  # 4 nats per 20 ms
     assert c.lam("pose", 30.0, keypoints=17) == pytest.approx(3.0 * 17 / 30.0)  # worth per keypoint
     assert c.lam("detector", 0.0) == pytest.approx(4.0 / 1e-6)  # zero cost guarded
@@ -221,8 +221,23 @@ def test_worth_based_default_lambda() -> None:
     )
     # unset: the default worth of the detector's unit (object-frames of box-AP credit in heedful,
     # nats in the paper variant and with detection.value = "information")
-    assert Config().worth == {} and Config().lam("detector", 10.0) == pytest.approx(1.0 / 10.0)
+    assert Config().worth == {} and Config().lam("detector", 10.0) == pytest.approx(0.5 / 10.0)
     assert Config(variant="paper").lam("detector", 10.0) == pytest.approx(4.0 / 10.0)
     info = Config(detection=DetectionRewardParams(value="information"))
     assert info.detector_value == "information" and info.worth_of("detector") == 4.0
-    assert Config().worth_of("pose") == 2.0 and Config(variant="paper").detector_value == "information"
+    assert Config(variant="paper").detector_value == "information"
+    # pose valued in accuracy (heedful's default) has no worth of its own: the detector's price
+    # per ms; in nats (the paper variant, pose.value = "information") 2 nats per keypoint
+    assert Config().pose_value == "accuracy" and Config().worth_of("pose") is None
+    assert Config().lam("pose", 76.0, 133, detector_ms=20.0) == pytest.approx(Config().lam("detector", 20.0))
+    with pytest.raises(ValueError, match="detector_ms"):
+        Config().lam("pose", 76.0)
+    assert Config(worth={"pose": 2.0}).lam("pose", 80.0, 133, detector_ms=20.0) == pytest.approx(2.0 / 80.0)
+    assert (
+        Config(variant="paper").pose_value == "information"
+        and Config(variant="paper").worth_of("pose") == 2.0
+    )
+    with pytest.raises(ConfigError, match="PoseRewardParams.value"):
+        PoseRewardParams(value="nats")
+    with pytest.raises(ConfigError, match="credit_share"):
+        Config(credit_share="objects")

@@ -15,7 +15,7 @@ import pytest
 
 from heedful.config import BudgetSpec, Config, DetectionRewardParams, PoseRewardParams
 from heedful.pipeline import FrameRecord, Pipeline
-from heedful.rewards.accuracy import track_loss
+from heedful.rewards.accuracy import metric_shares, track_loss
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 from heedful.tracking import kalman
 from heedful.types import Frame
@@ -212,6 +212,38 @@ def test_heedfuls_detector_value_is_the_box_ap_credit_a_run_restores_over_its_ho
     assert decision.terms["tracks"] <= max(held, gap) * len(tr)
 
 
+def test_each_boxs_credit_counts_as_its_share_of_the_class_mean_box_ap() -> None:
+    """``credit_share: metric`` (the default): COCO's box AP is a mean over classes of a mean
+    over each class' boxes, so a mover alone in its class counts for half the frame's AP and
+    each of two cups for a quarter; with ``credit_share: target`` every box counts 1."""
+    actors = [
+        Actor("box", (100, 150), (60, 60), velocity=(90.0, 30.0), class_id=1, color=(230, 230, 40)),
+        Actor("cup", (400, 80), (50, 70), class_id=41, color=(200, 60, 60)),
+        Actor("cup", (500, 300), (50, 70), class_id=41, color=(60, 60, 200)),
+    ]
+    scene = SyntheticScene(actors=actors)
+    terms = {}
+    for share in ("metric", "target"):
+        pipe = Pipeline(TruthDetector(scene, prior_ms=DET_MS), None, Config(credit_share=share))
+        frames = list(scene.frames(2.0))
+        for frame in frames[:-1]:
+            pipe.step(frame)
+        policy = pipe.policy
+        horizon = max(policy._held_frames + 1, policy.detector_gap.frames or 0.0)
+        ctx = pipe.begin(frames[-1])
+        tr = pipe.tracker
+        assert len(tr) == 3
+        _, hph, r = kalman.project_blocks(tr.mean, tr.prior_blocks, pipe.config.tracker.kalman)
+        weight = pipe.relevance_of(tr.ids) * tr.score
+        shares = metric_shares(tr.class_id) if share == "metric" else np.ones(3)
+        expected = horizon * track_loss(tr.mean[:, 2:4], hph, r, weight * shares).sum()
+        terms[share] = policy.detector(ctx).terms
+        assert expected > 0 and terms[share]["tracks"] == pytest.approx(expected)
+    np.testing.assert_allclose(metric_shares(np.array([1, 41, 41])), [0.5, 0.25, 0.25])
+    # an unseen object would be one more of the frame's targets: 1 / (tracks + 1) of a frame
+    assert terms["metric"]["discovery"] < terms["target"]["discovery"]
+
+
 # -- pose -----------------------------------------------------------------------------------------
 
 
@@ -243,7 +275,12 @@ def test_person_entering_triggers_pose_on_first_tracked_frame(variant: str, pose
     assert later and not any(pid in r.pose_targets for r in later)
 
 
-def test_still_person_is_skipped_while_moving_people_are_posed() -> None:
+@pytest.mark.parametrize(("value", "bound"), [("information", 0.25), ("accuracy", 0.4)])
+def test_still_person_is_skipped_while_moving_people_are_posed(value: str, bound: float) -> None:
+    """Valued in nats (``pose.value: information``) a still person's gain grows with the log of
+    its pose's age; in keypoint-AP credit (the default) its credit decays slowly but the frames
+    it is held grow, so it is re-posed now and then: under 0.25 and 0.4 of the moving people's
+    runs."""
     scene = SyntheticScene(
         actors=[
             Actor("person", (60, 120), (90, 220), class_id=0, color=(200, 60, 60)),
@@ -252,13 +289,14 @@ def test_still_person_is_skipped_while_moving_people_are_posed() -> None:
         ]
     )
     # the gain's own discrimination, without the staleness trigger (tested below)
-    _, records = run(scene, Config(pose=PoseRewardParams(max_age_s=None)), seconds=6.0, pose=True)
+    config = Config(pose=PoseRewardParams(max_age_s=None, value=value))
+    _, records = run(scene, config, seconds=6.0, pose=True)
     assert all(track_ids(r, "person") == {1, 2, 3} for r in records)
     posed = Counter(t for r in records for t in r.pose_targets)
     chosen = Counter(t for r in records for t, d in r.decisions["pose"].per_target.items() if d["run"])
     assert posed == chosen
     # the still person (id 1): posed on entry and refreshed now and then, far less than the others
-    assert 1 <= posed[1] <= 0.25 * min(posed[2], posed[3]), posed
+    assert 1 <= posed[1] <= bound * min(posed[2], posed[3]), posed
     # on most frames where the pose module runs, it runs on moving people and skips the still one
     pose_frames = [r for r in records[1:] if r.pose_targets]
     skipped = sum(1 not in r.pose_targets for r in pose_frames)
@@ -392,6 +430,22 @@ def test_device_budget_meets_its_share_of_the_device(share: float) -> None:
     assert runs(records) > 0 and runs(records, "pose") > 0  # both modules keep running
     lams = [r.decisions["detector"].lam for r in records]
     assert max(lams) > 1.5 * lams[0]  # the common price rose above the base
+
+
+@pytest.mark.parametrize("share", [0.1, 0.25])
+def test_a_device_budget_the_scene_cannot_spend_is_spent_by_age(share: float) -> None:
+    """An empty scene offers the detector almost nothing (the discovery prior, and the arrivals
+    its runs never find teach it less): unbudgeted it runs every max age. Under a device budget
+    its value is at least the base price times its age over its maximum age, so the controller,
+    lowering the price of device time, spends the budget by age: within 5 % once settled."""
+    scene = SyntheticScene(actors=[])
+    _, free = run(scene, Config(), seconds=10.0, pose=True)
+    _, records = run(scene, Config(budget={"device": BudgetSpec(share=share)}), seconds=10.0, pose=True)
+    target = share * 1000.0
+    assert device_ms_per_s(free) < 0.5 * target  # the scene's value alone spends less than half
+    rate = device_ms_per_s(records[int(3 * FPS) :])
+    assert abs(rate - target) <= 0.05 * target, (rate, target)
+    assert any(r.decisions["detector"].terms.get("age", 0.0) > 0 for r in records)
 
 
 def test_under_a_dear_device_a_stale_detector_waits_until_it_is_that_overdue() -> None:

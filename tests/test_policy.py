@@ -96,8 +96,9 @@ def test_a_box_growing_by_extent_makes_the_carried_pose_stale() -> None:
 
 def test_each_persons_run_is_priced_by_the_keypoints_it_produces() -> None:
     scene = _people_scene()
-    # no cap on a run's crops: everyone is posed on the first frame
-    config = Config(pose=PoseRewardParams(max_run_frames=None))
+    # no cap on a run's crops: everyone is posed on the first frame; priced per keypoint when
+    # the pose gain is in nats (valued in accuracy a run is priced per person: the test below)
+    config = Config(pose=PoseRewardParams(max_run_frames=None, value="information"))
     pipe = Pipeline(TruthDetector(scene), TruthPose(scene), config)
     frames = list(scene.frames(1.0))
     rec = pipe.step(frames[0])
@@ -148,3 +149,63 @@ def test_a_config_flag_must_be_a_boolean() -> None:
 
     with pytest.raises(ConfigError, match="detection.learn_drift must be true or false"):
         config_from_dict({"detection": {"learn_drift": "yes"}})
+
+
+def _two_people() -> SyntheticScene:
+    return SyntheticScene(
+        actors=[
+            Actor("person", (80, 120), (80, 200), (0.0, 0.0), color=(200, 70, 70)),
+            Actor("person", (300, 100), (80, 210), (60.0, 0.0), color=(70, 200, 70)),
+        ]
+    )
+
+
+def _pose_gains(config: Config, seconds: float = 1.5) -> list[dict[int, float]]:
+    scene = _two_people()
+    pipe = Pipeline(TruthDetector(scene), TruthPose(scene), config)
+    return [
+        {tid: d["gain"] for tid, d in pipe.step(f).decisions["pose"].per_target.items()}
+        for f in scene.frames(seconds)
+    ]
+
+
+def test_pose_valued_in_accuracy_grows_with_the_frames_held_and_the_motion() -> None:
+    """The default pose value: person-frames of keypoint-AP credit a run restores, times the
+    frames the pose would be held. Posed once on entry (then priced out, detector on every
+    frame), the walker's value grows frame by frame and stays above the seated person's."""
+    base = Config(
+        lambdas={"detector": 0.0},
+        worth={"pose": 1e9},
+        pose=PoseRewardParams(max_age_s=None, max_run_frames=None),
+    )
+    gains = _pose_gains(base)
+    still, walker = [g[1] for g in gains[1:]], [g[2] for g in gains[1:]]
+    assert all(b >= a - 1e-12 for a, b in zip(walker, walker[1:]))  # held longer: worth more
+    assert walker[-1] > 0 and all(w > s for w, s in zip(walker[3:], still[3:]))
+    # the walker's held pose has lost its credit within a few frames (its value then grows with
+    # the frames held alone); the seated person's decays slowly
+    assert walker[7] > 3 * still[7]
+    # counted as its share of the frame's keypoint AP (the default), each of two people's value
+    # is half of what it is when every person-frame counts 1
+    targets = _pose_gains(base.replace(credit_share="target"))
+    for shared, whole in zip(gains[1:], targets[1:]):
+        for tid in shared:
+            assert shared[tid] == pytest.approx(0.5 * whole[tid], rel=1e-9, abs=1e-12)
+
+
+def test_pose_valued_in_accuracy_is_priced_per_person_at_the_detectors_price_per_ms() -> None:
+    scene = _two_people()
+    pipe = Pipeline(TruthDetector(scene), TruthPose(scene), Config())
+    frames = list(scene.frames(0.5))
+    for f in frames:
+        rec = pipe.step(f)
+    assert pipe.lams["pose"] == pytest.approx(pipe.lams["detector"])
+    ids = pipe.tracker.ids[pipe.person_index()].tolist()
+    np.testing.assert_array_equal(pipe.policy._price_scale(pipe.memory.slots(ids)), np.ones(len(ids)))
+    per = rec.decisions["pose"].per_target
+    for tid in ids:
+        assert per[tid]["reward"] == pytest.approx(per[tid]["gain"] - pipe.lams["pose"] * pipe.pose.cost_ms)
+    # a worth of its own: person-frames per run of the pose model's nominal cost
+    own = Pipeline(TruthDetector(scene), TruthPose(scene), Config(worth={"pose": 3.0}))
+    own.step(frames[0])
+    assert own.lams["pose"] == pytest.approx(3.0 / own.pose.cost.prior_ms)

@@ -70,6 +70,7 @@ class MotionNoise:
 
 
 DETECTOR_VALUES = ("accuracy", "information")
+POSE_VALUES = ("accuracy", "information")
 
 
 @dataclass(frozen=True)
@@ -135,8 +136,13 @@ class PoseRewardParams:
     # (a box that grew by extent, not by scale: a person entering or turning); 1/3 = E[u^2], u ~ U(0, 1)
     reshape_var: float = 1.0 / 3.0
     person_class: str = "person"
+    # heedful: what a pose run is worth: "accuracy", the person-frames of keypoint-AP (OKS) credit
+    # it restores (rewards/accuracy.py), or "information", the nats it teaches (the held entropy)
+    value: str = "accuracy"
 
     def __post_init__(self) -> None:
+        if self.value not in POSE_VALUES:
+            raise ConfigError(f"PoseRewardParams.value must be one of {POSE_VALUES}, got {self.value!r}")
         if not 0 < self.confidence_eps < 0.5:
             raise ConfigError(
                 f"PoseRewardParams.confidence_eps must be in (0, 0.5), got {self.confidence_eps!r}"
@@ -180,11 +186,14 @@ class BudgetSpec:
 
 VARIANTS = ("heedful", "paper")
 # default worth per module and unit (docs/rewards.md): nats for the information gains (per
-# keypoint for pose), object-frames of box-AP credit for the detector valued in accuracy
-DEFAULT_WORTH = {"detector-information": 4.0, "detector-accuracy": 1.0, "pose": 2.0}
+# keypoint for pose), object-frames of box-AP credit for the detector valued in accuracy; pose
+# valued in accuracy has none: its person-frames of keypoint-AP credit are priced per ms of device
+# time as the detector's object-frames are (one price on device time)
+DEFAULT_WORTH = {"detector-information": 4.0, "detector-accuracy": 0.5, "pose-information": 2.0}
 # a module's own compute, or the device all modules share (``share``: of the device's time)
 BUDGETS = ("detector", "pose", "device")
 POSE_MODES = ("person", "frame")
+CREDIT_SHARES = ("target", "metric")
 
 
 @dataclass(frozen=True)
@@ -195,7 +204,8 @@ class Config:
     pose_mode: str = "person"
     lambdas: dict[str, float] = field(default_factory=dict)  # value per ms; unset: from ``worth``
     # what a run must be worth, per module (unset: :data:`DEFAULT_WORTH`): nats (per keypoint for
-    # pose), or for heedful's detector valued in accuracy, object-frames of box-AP credit
+    # pose), or valued in accuracy, object-frames of box-AP credit (detector) and person-frames of
+    # keypoint-AP credit (pose, per person's run; unset: the detector's price per ms)
     worth: dict[str, float] = field(default_factory=dict)
     budget: dict[str, BudgetSpec] = field(default_factory=dict)
     scene: SceneParams = field(default_factory=SceneParams)
@@ -204,12 +214,20 @@ class Config:
     detection: DetectionRewardParams = field(default_factory=DetectionRewardParams)
     pose: PoseRewardParams = field(default_factory=PoseRewardParams)
     guard: GuardParams = field(default_factory=GuardParams)  # module faults (docs/reliability.md)
+    # heedful, modules valued in accuracy: what one target-frame of credit counts for: "target",
+    # one (an object or person held for a frame), or "metric", its share of one frame of its
+    # axis' AP (1 / (targets of its class x classes) for boxes, 1 / people for poses)
+    credit_share: str = "metric"
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ConfigError(f"Config.variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.pose_mode not in POSE_MODES:
             raise ConfigError(f"Config.pose_mode must be one of {POSE_MODES}, got {self.pose_mode!r}")
+        if self.credit_share not in CREDIT_SHARES:
+            raise ConfigError(
+                f"Config.credit_share must be one of {CREDIT_SHARES}, got {self.credit_share!r}"
+            )
         for name, lam in self.lambdas.items():
             if not (isinstance(lam, int | float) and np.isfinite(lam) and lam >= 0):
                 raise ConfigError(
@@ -231,11 +249,24 @@ class Config:
         """How far confidences are extrapolated: bounded in heedful's variant, not in the paper's."""
         return self.pose.extrapolation_horizon_s if self.variant == "heedful" else None
 
-    def lam(self, module: str, nominal_cost_ms: float, keypoints: float = 1) -> float:
-        """lambda_j: the configured one, else worth_j (per keypoint for pose) over the nominal cost."""
+    def lam(
+        self, module: str, nominal_cost_ms: float, keypoints: float = 1, detector_ms: float | None = None
+    ) -> float:
+        """lambda_j: the configured one, else worth_j (per keypoint for pose valued in information)
+        over the nominal cost; pose valued in accuracy with no worth of its own is priced per ms
+        as the detector's worth is (over its nominal cost ``detector_ms``): one price per ms of
+        device time (a configured ``lambdas.detector`` prices the detector alone)."""
         if module in self.lambdas:
             return float(self.lambdas[module])
-        worth = self.worth_of(module) * (keypoints if module == "pose" else 1)
+        worth = self.worth_of(module)
+        if worth is None:  # pose priced as the detector's worth per ms of device time
+            if detector_ms is None:
+                raise ValueError("pose valued in accuracy without a worth of its own needs detector_ms")
+            detector = self.worth_of("detector")
+            assert detector is not None  # the detector always has a worth
+            return float(detector / max(detector_ms, 1e-6))
+        if module == "pose" and self.pose_value == "information":
+            worth *= keypoints
         return float(worth / max(nominal_cost_ms, 1e-6))
 
     @property
@@ -244,13 +275,23 @@ class Config:
         (the paper's variant always, heedful's with ``detection.value = "information"``)."""
         return "information" if self.variant == "paper" else self.detection.value
 
-    def worth_of(self, module: str) -> float:
-        """worth_j: the configured one, else the default for the unit of module j's gain."""
+    @property
+    def pose_value(self) -> str:
+        """The unit of the pose gain: "accuracy" (heedful's default: person-frames of keypoint-AP
+        credit) or "information" (nats: the paper's variant always, heedful's with
+        ``pose.value = "information"``)."""
+        return "information" if self.variant == "paper" else self.pose.value
+
+    def worth_of(self, module: str) -> float | None:
+        """worth_j: the configured one, else the default for the unit of module j's gain (None for
+        pose valued in accuracy: priced per ms as the detector, :meth:`lam`)."""
         if module in self.worth:
             return float(self.worth[module])
         if module == "detector":
             return DEFAULT_WORTH["detector-" + self.detector_value]
-        return DEFAULT_WORTH.get(module, DEFAULT_WORTH["detector-information"])
+        if module == "pose":
+            return None if self.pose_value == "accuracy" else DEFAULT_WORTH["pose-information"]
+        return DEFAULT_WORTH["detector-information"]
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)

@@ -311,6 +311,9 @@ class Pipeline:
         sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
         pos = tr.blocks[rows, 0]  # position variances
         box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
+        hook = getattr(self.policy, "pose_submitted", None)
+        if hook is not None:  # before the run is recorded: the policy reads the ages it ends
+            hook(list(targets), ctx.t)
         self.pose_pending.update(targets)
         ctx.targets = list(targets)
         ctx.charged_ms["pose"] = ctx.charged_ms.get("pose", 0.0) + self.pose.cost_ms * len(targets)

@@ -6,8 +6,9 @@ module (for the pose module also the people to run on). The loop, the tracker an
 while skipped are the pipeline's and shared by every policy, so baselines differ from heedful only
 in their decisions (``heedful.bench.policies``).
 
-:class:`HeedfulPolicy` prices what a run would add (box-AP credit for heedful's detector,
-information otherwise): rewards from ``rewards/`` (both variants), the
+:class:`HeedfulPolicy` prices what a run would add (in heedful's default the box-AP and
+keypoint-AP credit it restores, each target's credit counted as its share of the frame's AP;
+information in the paper variant): rewards from ``rewards/`` (both variants), the
 selector of ``scheduler.py`` (per person or per frame), lambdas from the config, ``worth`` or a
 budget controller.
 """
@@ -54,8 +55,8 @@ class Policy:
 
 
 class HeedfulPolicy(Policy):
-    """The method: run a module iff its gain exceeds its priced cost, or G1 (the detector's gain in
-    box-AP credit in heedful's default, in nats in the paper variant; the pose gain in nats)."""
+    """The method: run a module iff its gain exceeds its priced cost, or G1 (the gains in box-AP
+    and keypoint-AP credit in heedful's default, in nats in the paper variant)."""
 
     name = "heedful"
 
@@ -64,15 +65,21 @@ class HeedfulPolicy(Policy):
         cfg = pipe.config
         self._lams = {"detector": cfg.lam("detector", pipe.detector.cost.prior_ms)}
         self._kp_ref: float | None = None
+        per_keypoint = cfg.pose_value == "information"
         if pipe.pose is not None:
             produced = getattr(pipe.pose, "produced_mask", None)
             count = pipe.pose.layout.num_keypoints if produced is None else int(np.sum(produced))
-            self._lams["pose"] = cfg.lam("pose", pipe.pose.cost.prior_ms, count)
-            # the keypoints (summed confidence) the pose lambda was priced for; heedful prices each
-            # person's run by the keypoints it will produce relative to these (docs/rewards.md)
-            self._kp_ref = None if "pose" in cfg.lambdas else float(count)
-        # worth-derived pose lambda: re-derived from the keypoints the backend really produces
-        self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas
+            self._lams["pose"] = cfg.lam("pose", pipe.pose.cost.prior_ms, count, pipe.detector.cost.prior_ms)
+            # valued in information: the keypoints (summed confidence) the pose lambda was priced
+            # for; heedful prices each person's run by the keypoints it will produce relative to
+            # these (docs/rewards.md). Valued in accuracy a run is priced per person (its crop)
+            self._kp_ref = None if "pose" in cfg.lambdas or not per_keypoint else float(count)
+        # worth-derived pose lambda per keypoint: re-derived from the keypoints the backend produces
+        self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas and per_keypoint
+        # valued in accuracy: the OKS thresholds a held pose is credited at (COCO's), the frames
+        # between a person's pose starts (learned online: the horizon of a pose run's value)
+        self._oks_thresholds = acc_rewards.COCO_IOU_THRESHOLDS
+        self.pose_gap = RunGap()
         self.budgets = {
             name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self._lams[name])
             for name, spec in cfg.budget.items()
@@ -136,14 +143,18 @@ class HeedfulPolicy(Policy):
         gain = max(sum(terms.values()), 0.0)
         cost = pipe.detector.cost_ms
         lam = self._lams["detector"] * self.device_price
-        if g1 and why == "detector stale" and self.device_budget is not None:
-            # under a device budget the age trigger is priced: it raises the run's value to the
-            # base price, so that it runs unless the budget has raised the price of device time
-            limit, started = cfg.detection.max_age_s, self._detector_started
-            assert limit is not None and started is not None  # the trigger fired: both are known
-            overdue = float(self._overdue(ctx.t - started, limit))
-            floor = self._lams["detector"] * cost * (1.0 + 1e-6) * overdue
-            g1, terms["stale"] = False, max(floor - gain, 0.0)
+        limit, started = cfg.detection.max_age_s, self._detector_started
+        if self.device_budget is not None and not paper and limit is not None and started is not None:
+            # under a device budget the age trigger is priced, at every age: the run's value is
+            # at least the base price times its age over its maximum age, so that a stale
+            # detector runs unless the budget has raised the price of device time, and a budget
+            # the scene's value cannot spend is spent by age (docs/budget.md)
+            floor = (
+                self._lams["detector"] * cost * (1.0 + 1e-6) * float(self._overdue(ctx.t - started, limit))
+            )
+            if g1 and why == "detector stale":
+                g1 = False
+            terms["age"] = max(floor - gain, 0.0)
             gain = sum(terms.values())
         rho = reward(gain, lam, cost)
         return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
@@ -167,10 +178,19 @@ class HeedfulPolicy(Policy):
             r_typ = kalman.measurement_variances(state, self.pipe.config.tracker.kalman)
             credit = float(acc_rewards.box_credit(state[:, 2:4], r_typ, self._iou_thresholds)[0])
             self._new_object_credit[size] = credit
-        tracks = acc_rewards.track_loss(self.pipe.tracker.mean[:, 2:4], hph, r, weight, self._iou_thresholds)
+        tr = self.pipe.tracker
+        new_share = 1.0
+        if self.pipe.config.credit_share == "metric":  # each box's share of the frame's AP
+            weight = weight * acc_rewards.metric_shares(tr.class_id)
+            new_share = 1.0 / (len(tr) + 1)
+        tracks = acc_rewards.track_loss(tr.mean[:, 2:4], hph, r, weight, self._iou_thresholds)
         loss = {
             "tracks": float(tracks.sum()),
-            "discovery": self._expected_unseen(ctx) * self.arrivals.scale * p.new_object_relevance * credit,
+            "discovery": self._expected_unseen(ctx)
+            * self.arrivals.scale
+            * p.new_object_relevance
+            * credit
+            * new_share,
         }
         if ctx.t != self._held_t:  # once per frame
             self._held_t = ctx.t
@@ -225,10 +245,11 @@ class HeedfulPolicy(Policy):
 
     @staticmethod
     def _overdue(age: float | np.ndarray, limit: float) -> np.ndarray:
-        """How overdue a stale module is: its age over its maximum age (>= 1 once stale). Under a
-        device budget a stale module's value is raised to its base price times this, so that it
-        runs once the price of device time is below it: at any finite price, eventually."""
-        return np.maximum(np.asarray(age, float) / limit, 1.0)
+        """How overdue a module is: its age over its maximum age (>= 1 once stale). Under a
+        device budget a module's value is raised to its base price times this, so that it runs
+        once the price of device time is below it: a stale one at any finite price, eventually,
+        and any one once the budget has made device time cheap enough (an under-spent budget)."""
+        return np.maximum(np.asarray(age, float), 0.0) / limit
 
     def detector_submitted(self, t: float | None = None) -> None:
         """The detector was started (at ``t``): what entered unseen is about to be seen."""
@@ -277,11 +298,13 @@ class HeedfulPolicy(Policy):
         lam = self._lams["pose"] * self.device_price
         run_cost = cost * self._price_scale(slots)  # (n,) ms each person's run is priced at
         price = lam * run_cost  # (n,) nats each person's run must beat
-        if self.device_budget is not None and stale.any():
-            # under a device budget the staleness trigger is priced (as the detector's age trigger)
-            assert cfg.pose.max_age_s is not None  # a stale person is older than it
-            floor = self._lams["pose"] * run_cost * (1.0 + 1e-6) * self._overdue(age, cfg.pose.max_age_s)
-            gains = np.where(stale, np.maximum(gains, floor), gains)
+        limit = cfg.pose.max_age_s
+        if self.device_budget is not None and cfg.variant == "heedful" and limit is not None:
+            # under a device budget the staleness trigger is priced at every age (as the
+            # detector's): a person posed before is worth at least the base price times its
+            # pose's age over the maximum age, unless its run is in flight
+            floor = self._lams["pose"] * run_cost * (1.0 + 1e-6) * self._overdue(age, limit)
+            gains = np.where((slots >= 0) & ~running, np.maximum(gains, floor), gains)
             stale = np.zeros_like(stale)
         any_new, any_stale = bool(new.any()), bool(stale.any())
         if cfg.pose_mode == "frame":
@@ -375,8 +398,9 @@ class HeedfulPolicy(Policy):
         return (slots >= 0) & ~running & (age > limit)
 
     def pose_gains(self, ctx: FrameContext, idx: np.ndarray, slots: np.ndarray | None = None) -> np.ndarray:
-        """Per-person pose gain (nats) of the people at tracker rows ``idx``, this policy's variant
-        (``slots``: their rows in the pose memory's table, looked up when not given)."""
+        """Per-person pose gain of the people at tracker rows ``idx``, this policy's variant and
+        unit (person-frames of keypoint-AP credit over the horizon, or nats; ``slots``: their rows
+        in the pose memory's table, looked up when not given)."""
         pipe = self.pipe
         assert pipe.pose is not None
         cfg, tr, pp, t = pipe.config, pipe.tracker, pipe.config.pose, ctx.t
@@ -407,6 +431,8 @@ class HeedfulPolicy(Policy):
             )
             s_hat = np.full((n, k), pp.prior_confidence)
             held_var = np.full((n, k), np.inf)
+            own_var = np.full((n, k), np.inf)  # valued in accuracy: an unknown pose has no credit
+            carry = np.zeros(n)
         # expected gain = P(the run finds the person) x information (docs/rewards.md)
         success = np.where(known, table.success_rate[slots], 1.0) if table is not None else np.ones(n)
         if len(rows):
@@ -422,24 +448,57 @@ class HeedfulPolicy(Policy):
             pos = tr.blocks[idx[rows], 0]  # position variances
             box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
             wh_rows = wh[rows]
-            held = pose_rewards.held_variance(
-                table.sigma_last[s],
+            grow = pose_rewards.carry_variance(
                 box_var - table.box_var_at_run[s],
                 drift * drift * (wh_rows[:, 0] * wh_rows[:, 1]) * np.maximum(t - table.t_last[s], 0.0),
                 pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
             )
+            own = table.sigma_last[s] ** 2
+            held = own + grow[:, None]
             conf = pipe.memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
             if len(rows) == n:  # everyone known (the usual frame): the batches are the arrays
-                produced, s_hat, held_var = table.produced[s], conf, held
+                produced, s_hat, held_var, own_var, carry = table.produced[s], conf, held, own, grow
             else:
                 produced[rows], s_hat[rows], held_var[rows] = table.produced[s], conf, held
+                own_var[rows], carry[rows] = own, grow
         base = pose_rewards.sigma_base(layout.sigma_array, w, h)
         box_ent = pose_rewards.box_entropy(w, h, sw, sh)
         if cfg.variant == "paper":
             sigma = pose_rewards.keypoint_sigma(s_hat, base)
             return pose_rewards.gain_paper(box_ent, sigma, produced, rel)
         sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
+        if cfg.pose_value == "accuracy":  # person-frames of keypoint-AP credit (docs/rewards.md)
+            weight = np.where(produced, s_hat, 0.0)  # how likely the reference holds each keypoint
+            loss = acc_rewards.pose_loss(own_var, carry, sigma * sigma, base, weight, self._oks_thresholds)
+            share = 1.0 / max(len(pipe.person_index()), 1) if cfg.credit_share == "metric" else 1.0
+            return success * rel * share * self._pose_horizon(ctx, slots) * loss
         return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
+
+    def _frames(self, seconds: np.ndarray) -> np.ndarray:
+        """Seconds as frame periods of the source (its mean frame time; 1 frame while unknown)."""
+        period = self.pipe.timebase.mean_dt
+        if not (np.isfinite(period) and period > 0):
+            return np.ones_like(seconds)
+        return seconds / period
+
+    def _pose_horizon(self, ctx: FrameContext, slots: np.ndarray) -> np.ndarray:
+        """(n,) frames each person's pose would be held if not re-posed now: the frames since its
+        last run, or the gap between a person's pose starts learned online when longer (at
+        least 1; rewards/accuracy.py: held_value's rule, per person)."""
+        held = self._frames(self._pose_age(ctx, slots))
+        return np.maximum(np.maximum(held, self.pose_gap.frames or 0.0), 1.0)
+
+    def pose_submitted(self, targets: list[int], t: float) -> None:
+        """A pose run was started on ``targets`` at ``t``: the frames since each one's last run
+        are what the pose horizon learns from (people never posed have none)."""
+        table = self.pipe.memory.table
+        if table is None:
+            return
+        slots = self.pipe.memory.slots(targets)
+        known = slots >= 0
+        if known.any():
+            for gap in self._frames(t - table.t_last[slots[known]]).tolist():
+                self.pose_gap.observe(int(round(gap)))
 
     def pose_completed(self, produced: float) -> None:
         """A pose run came back; ``produced`` is the summed keypoint confidence of its best person

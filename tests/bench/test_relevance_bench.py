@@ -217,13 +217,21 @@ def test_heedful_weights_its_gains_by_the_objective(cups: tuple[SyntheticScene, 
     }
     assert n["reading"] < n["generic"] < n["uniform"]
     # the first frames, before any decision differs, have the same state: the gains differ by r only
-    # (the person's term, r = 1, is the same; the cups' ~3 / 4 of it shrinks 100-fold)
+    # (the person's term, r = 1, is the same; the cups', the other class' half of the class-mean
+    # box AP each box's credit is a share of (Config.credit_share "metric"), shrinks 100-fold)
     assert [f.started for f in uniform[:4]] == [f.started for f in reading[:4]]
     d_uniform, d_reading = uniform[3].record.decisions["detector"], reading[3].record.decisions["detector"]
-    assert 0 < d_reading.terms["tracks"] < 0.3 * d_uniform.terms["tracks"]
+    assert 0 < d_reading.terms["tracks"] < 0.6 * d_uniform.terms["tracks"]
     assert d_reading.terms["discovery"] == pytest.approx(d_uniform.terms["discovery"])
-    # people keep r = 1: the pose module sees the same gains
-    assert [f.pose_started for f in reading] == [f.pose_started for f in uniform]
+    # people keep r = 1: until the detector's schedules part (after which the boxes the poses are
+    # carried with differ), the pose module sees the same gains and makes the same decisions
+    part = next(i for i, (u, g) in enumerate(zip(uniform, reading)) if u.started != g.started)
+    assert part >= 4 and any(f.pose_started for f in reading[:part])
+    for u, g in zip(uniform[:part], reading[:part]):
+        assert u.pose_started == g.pose_started
+        pu, pg = u.record.decisions.get("pose"), g.record.decisions.get("pose")
+        if pu is not None and pg is not None:
+            assert pg.gain == pytest.approx(pu.gain)
 
 
 def test_bench_reports_both_policies_and_the_relevant_set(

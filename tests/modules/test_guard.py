@@ -465,7 +465,8 @@ def test_staleness_and_guard_together() -> None:
     staleness trigger only asks for retries, it never bypasses the backoff."""
     sc = scene()
     pose = FaultInjector(TruthPose(sc), "raise", calls=range(2, 10_000))
-    config = Config(lambdas={"detector": 0.0}, pose=PoseRewardParams(max_age_s=0.2))
+    # pose priced out: only the staleness trigger asks for its runs
+    config = Config(lambdas={"detector": 0.0}, worth={"pose": 1e9}, pose=PoseRewardParams(max_age_s=0.2))
     pipe = Pipeline(TruthDetector(sc), pose, config)  # type: ignore[arg-type]
     records = [pipe.step(f) for f in sc.frames(4.0)]
     attempts = ran(records, "pose")

@@ -63,7 +63,8 @@ POLICIES = (
     "detect-when-lost",
 )
 SWEEPS: dict[str, list[str]] = {
-    # the detector's worth in object-frames of box-AP credit (the default 1; pose's scaled with it)
+    # the detector's worth in object-frames of box-AP credit (the default 1; pose's price per ms
+    # follows it)
     "heedful": [f"heedful@{w:g}" for w in (0.25, 0.5, 1.0, 2.0, 4.0)],
     "heedful-uniform": [f"heedful-uniform@{w:g}" for w in (0.25, 0.5, 1.0, 2.0, 4.0)],
     "heedful-budget": [f"heedful-budget-{p}" for p in (25, 50, 75)],
@@ -96,7 +97,8 @@ def config_for(policy: str, base: Config) -> Config:
     """heedful's variants: ``heedful-paper`` (the paper's rewards), ``heedful-frame`` (whole-frame
     pose decisions), ``heedful-information`` (the detector valued in nats, not accuracy),
     ``heedful-drift`` (its box drift learned online), ``heedful-mot`` (boxes credited at IoU 0.5
-    only, a tracking user's test), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
+    only, a tracking user's test), ``heedful-targets`` (each target-frame of credit counted as 1,
+    not as its share of the frame's AP), ``heedful-pose-information`` (the pose gain in nats), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
     takes it, e.g. ``heedful-uniform@W``), ``heedful-budget-P`` (P % of the device's time for all
     modules together, docs/budget.md). ``heedful-uniform`` changes no parameter, only the
     relevance model (:func:`relevance_for`)."""
@@ -115,11 +117,19 @@ def config_for(policy: str, base: Config) -> Config:
         cfg = cfg.replace(
             detection=dataclasses.replace(cfg.detection, credit_iou_min=0.5, credit_iou_max=0.5)
         )
+    elif name == "heedful-targets":  # each target-frame of credit counts 1 (not its AP share)
+        cfg = cfg.replace(credit_share="target")
+    elif name == "heedful-pose-information":  # the pose gain in nats (the previous default's)
+        cfg = cfg.replace(pose=dataclasses.replace(cfg.pose, value="information"))
     elif name == "heedful-drift":  # the detector's drift learned from its residuals
         cfg = cfg.replace(detection=dataclasses.replace(cfg.detection, learn_drift=True))
     if knob:
-        scale = float(knob) / base.worth_of("detector")
-        cfg = cfg.replace(worth={k: base.worth_of(k) * scale for k in ("detector", "pose")})
+        detector = cfg.worth_of("detector")
+        assert detector is not None  # the detector always has a worth
+        scale = float(knob) / detector
+        # pose valued in accuracy with no worth of its own follows the detector's price per ms
+        worth = {k: w * scale for k in ("detector", "pose") if (w := cfg.worth_of(k)) is not None}
+        cfg = cfg.replace(worth=worth)
     return cfg
 
 

@@ -102,3 +102,71 @@ def held_value(horizon: float, loss_now: float) -> float:
     """``H L``: the loss now over the ``horizon`` (H frames, at least 1) it will be held if the
     detector does not run now; never negative."""
     return max(float(horizon), 1.0) * max(loss_now, 0.0)
+
+
+# -- pose: keypoint-AP credit (person-frames) ------------------------------------------------------
+_CHI2_QUANTILES = 32  # quantiles of the shared error's squared length (chi-square, 2 dof)
+_U = -2.0 * np.log(1.0 - (np.arange(_CHI2_QUANTILES) + 0.5) / _CHI2_QUANTILES)
+
+
+def keypoint_credit(
+    own_var: np.ndarray,
+    shared_var: np.ndarray,
+    base: np.ndarray,
+    weight: np.ndarray,
+    thresholds: np.ndarray = COCO_IOU_THRESHOLDS,
+) -> np.ndarray:
+    """(n,) expected share of COCO's OKS ``thresholds`` (0.50-0.95) a held pose passes, per person.
+
+    COCO's OKS is the mean over the reference's keypoints of ``exp(-d^2 / (2 base^2))``, ``base``
+    = 2 k_d sqrt(area) (rewards/pose.py: sigma_base). A keypoint's error has two parts, both
+    Gaussian per coordinate: the run's own (``own_var`` (n, D), independent from keypoint to
+    keypoint: the model's jitter, from its confidence) and what the carry added since the run
+    (``shared_var`` (n,) px^2: box motion, drift, reshape), which moves the whole body together. Given the shared displacement ``c``, a keypoint's expected term is
+    ``b^2 / (b^2 + own) exp(-|c|^2 / (2 (b^2 + own)))``; ``|c|^2 / shared`` is chi-square with 2
+    degrees of freedom, taken at fixed quantiles (deterministic). ``weight`` (n, D): how likely the
+    reference holds each keypoint (its expected confidence, 0 where the model produces none);
+    a person with no weight has no credit."""
+    own = np.maximum(np.asarray(own_var, float), 0.0)
+    if not own.size:
+        return np.zeros(len(own))
+    b2 = np.maximum(np.asarray(base, float), 1e-9) ** 2
+    w = np.maximum(np.asarray(weight, float), 0.0)
+    total = w.sum(axis=-1)
+    spread = b2 + own  # (n, D)
+    scale = np.where(total[:, None] > 0, w * (b2 / spread), 0.0) / np.maximum(total, 1e-12)[:, None]
+    shared = np.maximum(np.asarray(shared_var, float).reshape(-1), 0.0)
+    # (n, S, D): each keypoint's term at each quantile of the shared displacement
+    expo = np.exp(-(shared[:, None, None] * _U[None, :, None]) / (2.0 * spread[:, None, :]))
+    oks = np.einsum("nsd,nd->ns", expo, scale)
+    passed = oks[..., None] >= np.asarray(thresholds, float)
+    return passed.mean(axis=(1, 2))
+
+
+def pose_loss(
+    own_var: np.ndarray,
+    shared_var: np.ndarray,
+    fresh_var: np.ndarray,
+    base: np.ndarray,
+    weight: np.ndarray,
+    thresholds: np.ndarray = COCO_IOU_THRESHOLDS,
+) -> np.ndarray:
+    """(n,) person-frames of keypoint-AP credit a pose run would restore now, per person:
+    ``credit(fresh) - credit(held)``, the held pose's error its run's own (``own_var``) plus the
+    carry's (``shared_var``), the fresh one's its expected own error (``fresh_var``); never
+    negative (:func:`keypoint_credit`)."""
+    fresh = keypoint_credit(fresh_var, np.zeros(len(fresh_var)), base, weight, thresholds)
+    held = keypoint_credit(own_var, shared_var, base, weight, thresholds)
+    return np.maximum(fresh - held, 0.0)
+
+
+def metric_shares(class_id: np.ndarray) -> np.ndarray:
+    """(n,) each target's share of one frame of its axis' AP: COCO's box AP is a mean over the
+    classes held of a mean over each class' targets, so one target-frame of credit moves it by
+    ``1 / (targets of its class x classes)`` of a frame; the same with one class (keypoint AP:
+    every person) gives ``1 / people``."""
+    cls = np.asarray(class_id).reshape(-1)
+    if not len(cls):
+        return np.zeros(0)
+    _, inverse, counts = np.unique(cls, return_inverse=True, return_counts=True)
+    return 1.0 / (counts[inverse] * len(counts))

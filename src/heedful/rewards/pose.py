@@ -145,16 +145,23 @@ def held_variance(
     drift_var: np.ndarray,
     reshape_var: np.ndarray | float = 0.0,
 ) -> np.ndarray:
-    """(n, D) per-coordinate variance of the carried pose: the run's own sigma^2 plus the box's
-    positional variance gained since the run, articulation drift and the carry's reshape error
-    (all three per person; see :func:`reshape_variance`)."""
-    grow = (
+    """(n, D) per-coordinate variance of the carried pose: the run's own sigma^2 plus the carry's
+    (:func:`carry_variance`)."""
+    sigma = np.asarray(sigma_at_run, float)
+    return sigma * sigma + carry_variance(box_var_growth, drift_var, reshape_var)[:, None]
+
+
+def carry_variance(
+    box_var_growth: np.ndarray, drift_var: np.ndarray, reshape_var: np.ndarray | float = 0.0
+) -> np.ndarray:
+    """(n,) per-coordinate variance (px^2) the carry added to a pose since its run, shared by the
+    person's keypoints: the box's positional variance gained since the run, articulation drift
+    and the carry's reshape error (see :func:`reshape_variance`)."""
+    return (
         np.maximum(np.asarray(box_var_growth, float), 0.0)
         + np.maximum(np.asarray(drift_var, float), 0.0)
         + np.maximum(np.asarray(reshape_var, float), 0.0)
     )
-    sigma = np.asarray(sigma_at_run, float)
-    return sigma * sigma + grow[:, None]
 
 
 def reshape_variance(wh_now: np.ndarray, wh_at_run: np.ndarray, weight: float = 1.0 / 3.0) -> np.ndarray:
