@@ -3,7 +3,8 @@
     python benchmarks/compare_variants.py --before heedful-information --after heedful \
         own=OUT_OWN.json 30fps=OUT_30.json ...
 
-Each file holds dev_split's rows (clip -> policy -> row); ``LABEL=PATH`` names its rate. Prints,
+Each file holds dev_split's rows (clip -> policy -> row); ``LABEL=PATH`` names its rate (a label
+given twice merges its files' rows: ``dev_split.py --stored`` reads a stored bench's). Prints,
 in markdown, every (split, clip, rate, axis) cell with both variants' value, delta to the
 baseline envelope and verdict, their compute, and the verdict counts per split and axis.
 """
@@ -42,9 +43,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| split | clip | rate | axis | {args.before} | {args.after} | compute ms/s |")
     print("|---|---|---|---|---|---|---|")
     counts: Counter[tuple[str, str, str, str]] = Counter()
-    for spec in args.files:
+    merged: dict[str, dict[str, dict[str, Any]]] = {}  # label -> clip -> policy -> row
+    for spec in args.files:  # a label given twice: its files' rows merged (e.g. two benches)
         label, _, path = spec.partition("=")
-        rows = json.loads(Path(path).read_text())
+        for clip, policies in json.loads(Path(path).read_text()).items():
+            merged.setdefault(label, {}).setdefault(clip, {}).update(policies)
+    for label, rows in merged.items():
         for clip, policies in rows.items():
             a, b = policies.get(args.before), policies.get(args.after)
             if a is None or b is None:

@@ -93,6 +93,29 @@ def run_clip(
     return rows
 
 
+def stored_rows(stored: dict[str, Any], policies: list[str], rename: dict[str, str]) -> dict[str, Any]:
+    """The rows of policies a stored bench already holds (no replay), named as ``rename`` says:
+    e.g. the previous default's ``heedful`` from an older results.json, beside a new one."""
+    rows: dict[str, Any] = {}
+    for policy in policies:
+        m = stored["policies"].get(policy)
+        if m is None:
+            continue
+        row: dict[str, Any] = {
+            "total_ms_per_s": m["total_ms_per_s"],
+            "settled_ms_per_s": m.get("compute_ms_per_s_settled"),
+            "runs": m.get("runs"),
+        }
+        for axis, key in AXES.items():
+            r = frontier_row(stored, key, policy)
+            if r is not None:
+                row[axis] = {k: r[k] for k in ("heedful", "envelope", "delta", "tolerance", "oracle_gap")}
+        if m.get("mota") is not None:
+            row["labels"] = {k: m.get(k) for k in ("mota", "idf1", "hota")}
+        rows[rename.get(policy, policy)] = row
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results", help="a full bench's results.json (its baselines are kept)")
@@ -103,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=default_workers())
     ap.add_argument("--max-frames", type=int, default=600, help="the frames the bench traced (default 600)")
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument("--stored", action="store_true", help="read the rows the results hold (no replay)")
+    ap.add_argument("--rename", default="", help="with --stored: OLD=NEW,... names for the rows")
     args = ap.parse_args(argv)
     results = json.loads(Path(args.results).read_text())
     cache = Path(args.cache) if args.cache else default_cache()
@@ -110,7 +135,11 @@ def main(argv: list[str] | None = None) -> int:
     policies = args.policies.split(",")
     for stem in _clips(results, args.split, args.clips):
         stored = results["clips"][stem]
-        out[stem] = rows = run_clip(stem, stored, policies, cache, args.workers, args.max_frames)
+        if args.stored:
+            rename = dict(item.split("=", 1) for item in args.rename.split(",") if item)
+            out[stem] = rows = stored_rows(stored, policies, rename)
+        else:
+            out[stem] = rows = run_clip(stem, stored, policies, cache, args.workers, args.max_frames)
         for policy, row in rows.items():
             cells = [
                 f"{axis} {r['heedful']:.3f} {r['delta']:+.3f} {verdict(r).upper() if verdict(r) == 'below' else verdict(r)}"
