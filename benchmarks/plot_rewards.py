@@ -66,7 +66,7 @@ def main() -> None:
         r = trace(args.clip, args.frames, variant)
         for row, (mod, label) in enumerate((("det", "detector"), ("pose", "pose"))):
             ax = axes[2 * col + row]
-            unit = "object-frames" if (variant, mod) == ("heedful", "det") else "nats"  # docs/rewards.md
+            unit = "frames of AP" if variant == "heedful" else "nats"  # docs/rewards.md
             ax.plot(r["t"], r[f"{mod}_gain"], label=f"gain G ({unit})", lw=1)
             ax.plot(r["t"], r[f"{mod}_price"], label=f"price lambda C ({unit})", lw=1, ls="--")
             run = r[f"{mod}_run"] > 0
