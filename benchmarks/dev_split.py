@@ -75,45 +75,35 @@ def run_clip(
     )  # fmt: skip
     merged = copy.deepcopy(stored)
     merged["policies"].update(clip["policies"])
-    rows: dict[str, Any] = {}
-    for policy in policies:
-        m = clip["policies"][policy]
-        row = {
-            "total_ms_per_s": m["total_ms_per_s"],
-            "settled_ms_per_s": m.get("compute_ms_per_s_settled"),
-            "runs": m.get("runs"),
-        }
-        for axis, key in AXES.items():
-            r = frontier_row(merged, key, policy)
-            if r is not None:
-                row[axis] = {k: r[k] for k in ("heedful", "envelope", "delta", "tolerance", "oracle_gap")}
-        if m.get("mota") is not None:  # against the human labels
-            row["labels"] = {k: m.get(k) for k in ("mota", "idf1", "hota")}
-        rows[policy] = row
-    return rows
+    return stored_rows(merged, policies)
 
 
-def stored_rows(stored: dict[str, Any], policies: list[str], rename: dict[str, str]) -> dict[str, Any]:
-    """The rows of policies a stored bench already holds (no replay), named as ``rename`` says:
-    e.g. the previous default's ``heedful`` from an older results.json, beside a new one."""
-    rows: dict[str, Any] = {}
-    for policy in policies:
-        m = stored["policies"].get(policy)
-        if m is None:
-            continue
-        row: dict[str, Any] = {
-            "total_ms_per_s": m["total_ms_per_s"],
-            "settled_ms_per_s": m.get("compute_ms_per_s_settled"),
-            "runs": m.get("runs"),
-        }
-        for axis, key in AXES.items():
-            r = frontier_row(stored, key, policy)
-            if r is not None:
-                row[axis] = {k: r[k] for k in ("heedful", "envelope", "delta", "tolerance", "oracle_gap")}
-        if m.get("mota") is not None:
-            row["labels"] = {k: m.get(k) for k in ("mota", "idf1", "hota")}
-        rows[rename.get(policy, policy)] = row
-    return rows
+def _row(clip: dict[str, Any], policy: str) -> dict[str, Any]:
+    """One policy's row: its compute and runs, its frontier row on every axis against the clip's
+    baselines, and its tracking figures against the human labels where the clip has them."""
+    m = clip["policies"][policy]
+    row: dict[str, Any] = {
+        "total_ms_per_s": m["total_ms_per_s"],
+        "settled_ms_per_s": m.get("compute_ms_per_s_settled"),
+        "runs": m.get("runs"),
+    }
+    for axis, key in AXES.items():
+        r = frontier_row(clip, key, policy)
+        if r is not None:
+            row[axis] = {k: r[k] for k in ("heedful", "envelope", "delta", "tolerance", "oracle_gap")}
+    if m.get("mota") is not None:  # against the human labels
+        row["labels"] = {k: m.get(k) for k in ("mota", "idf1", "hota")}
+    return row
+
+
+def stored_rows(
+    stored: dict[str, Any], policies: list[str], rename: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """The rows of the policies a clip's results hold (a replay's merged into the stored bench, or
+    the stored bench's own: no replay), named as ``rename`` says: e.g. the previous default's
+    ``heedful`` from an older results.json, beside a new one."""
+    rename = rename or {}
+    return {rename.get(p, p): _row(stored, p) for p in policies if p in stored["policies"]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,18 +123,19 @@ def main(argv: list[str] | None = None) -> int:
     cache = Path(args.cache) if args.cache else default_cache()
     out: dict[str, Any] = {}
     policies = args.policies.split(",")
+    rename = dict(item.split("=", 1) for item in args.rename.split(",") if item)
     for stem in _clips(results, args.split, args.clips):
         stored = results["clips"][stem]
         if args.stored:
-            rename = dict(item.split("=", 1) for item in args.rename.split(",") if item)
             out[stem] = rows = stored_rows(stored, policies, rename)
         else:
             out[stem] = rows = run_clip(stem, stored, policies, cache, args.workers, args.max_frames)
         for policy, row in rows.items():
             cells = [
-                f"{axis} {r['heedful']:.3f} {r['delta']:+.3f} {verdict(r).upper() if verdict(r) == 'below' else verdict(r)}"
+                f"{axis} {r['heedful']:.3f} {r['delta']:+.3f} {v.upper() if v == 'below' else v}"
                 for axis, r in row.items()
                 if isinstance(r, dict) and r.get("delta") is not None
+                for v in (verdict(r),)
             ]
             print(
                 f"{stem:18s} {policy:22s} {row['total_ms_per_s']:7.0f} ms/s | " + " | ".join(cells),

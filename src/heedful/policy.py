@@ -76,9 +76,8 @@ class HeedfulPolicy(Policy):
             self._kp_ref = None if "pose" in cfg.lambdas or not per_keypoint else float(count)
         # worth-derived pose lambda per keypoint: re-derived from the keypoints the backend produces
         self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas and per_keypoint
-        # valued in accuracy: the OKS thresholds a held pose is credited at (COCO's), the frames
-        # between a person's pose starts (learned online: the horizon of a pose run's value)
-        self._oks_thresholds = acc_rewards.COCO_IOU_THRESHOLDS
+        # valued in accuracy: the frames between a person's pose starts (learned online: the
+        # horizon of a pose run's value)
         self.pose_gap = RunGap()
         self.budgets = {
             name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self._lams[name])
@@ -469,7 +468,7 @@ class HeedfulPolicy(Policy):
         sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
         if cfg.pose_value == "accuracy":  # person-frames of keypoint-AP credit (docs/rewards.md)
             weight = np.where(produced, s_hat, 0.0)  # how likely the reference holds each keypoint
-            loss = acc_rewards.pose_loss(own_var, carry, sigma * sigma, base, weight, self._oks_thresholds)
+            loss = acc_rewards.pose_loss(own_var, carry, sigma * sigma, base, weight)  # COCO's OKS thresholds
             share = 1.0 / max(len(pipe.person_index()), 1) if cfg.credit_share == "metric" else 1.0
             return success * rel * share * self._pose_horizon(ctx, slots) * loss
         return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
