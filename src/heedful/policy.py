@@ -148,9 +148,7 @@ class HeedfulPolicy(Policy):
             # at least the base price times its age over its maximum age, so that a stale
             # detector runs unless the budget has raised the price of device time, and a budget
             # the scene's value cannot spend is spent by age (docs/budget.md)
-            floor = (
-                self._lams["detector"] * cost * (1.0 + 1e-6) * float(self._overdue(ctx.t - started, limit))
-            )
+            floor = float(self._age_floor("detector", cost, ctx.t - started, limit))
             if g1 and why == "detector stale":
                 g1 = False
             terms["age"] = max(floor - gain, 0.0)
@@ -242,13 +240,16 @@ class HeedfulPolicy(Policy):
             return True, "detector stale"
         return False, ""
 
-    @staticmethod
-    def _overdue(age: float | np.ndarray, limit: float) -> np.ndarray:
-        """How overdue a module is: its age over its maximum age (>= 1 once stale). Under a
-        device budget a module's value is raised to its base price times this, so that it runs
-        once the price of device time is below it: a stale one at any finite price, eventually,
-        and any one once the budget has made device time cheap enough (an under-spent budget)."""
-        return np.maximum(np.asarray(age, float), 0.0) / limit
+    def _age_floor(
+        self, module: str, cost: float | np.ndarray, age: float | np.ndarray, limit: float
+    ) -> np.ndarray:
+        """A module's value floor under a device budget: its base price (``cost`` ms at its own
+        lambda, just above) times how overdue it is, its ``age`` over its maximum age ``limit``
+        (>= 1 once stale), so that it runs once the price of device time is below it: a stale
+        one at any finite price, eventually, and any one once the budget has made device time
+        cheap enough (an under-spent budget; docs/budget.md)."""
+        overdue = np.maximum(np.asarray(age, float), 0.0) / limit
+        return self._lams[module] * np.asarray(cost, float) * (1.0 + 1e-6) * overdue
 
     def detector_submitted(self, t: float | None = None) -> None:
         """The detector was started (at ``t``): what entered unseen is about to be seen."""
@@ -282,13 +283,14 @@ class HeedfulPolicy(Policy):
         id_list = ids.tolist()
         persons = set(id_list)
         slots = pipe.memory.slots(id_list)  # -1: never posed
-        gains = self.pose_gains(ctx, idx, slots)
+        age = self._pose_age(ctx, slots)
+        horizon = self._pose_horizon(age)
+        gains = self.pose_gains(ctx, idx, slots, horizon)
         pending = pipe.pose_pending
         running = (
             np.array([tid in pending for tid in id_list], dtype=bool) if pending else np.zeros(len(ids), bool)
         )
         new = (slots < 0) & ~running
-        age = self._pose_age(ctx, slots)
         stale = self._stale(slots, running, age)
         left = bool(self._persons_at_last_pose - persons) and any(
             tid in self._persons_at_last_pose for tid in ctx.died
@@ -302,7 +304,7 @@ class HeedfulPolicy(Policy):
             # under a device budget the staleness trigger is priced at every age (as the
             # detector's): a person posed before is worth at least the base price times its
             # pose's age over the maximum age, unless its run is in flight
-            floor = self._lams["pose"] * run_cost * (1.0 + 1e-6) * self._overdue(age, limit)
+            floor = self._age_floor("pose", run_cost, age, limit)
             gains = np.where((slots >= 0) & ~running, np.maximum(gains, floor), gains)
             stale = np.zeros_like(stale)
         any_new, any_stale = bool(new.any()), bool(stale.any())
@@ -396,10 +398,17 @@ class HeedfulPolicy(Policy):
             return np.zeros(len(slots), dtype=bool)
         return (slots >= 0) & ~running & (age > limit)
 
-    def pose_gains(self, ctx: FrameContext, idx: np.ndarray, slots: np.ndarray | None = None) -> np.ndarray:
+    def pose_gains(
+        self,
+        ctx: FrameContext,
+        idx: np.ndarray,
+        slots: np.ndarray | None = None,
+        horizon: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Per-person pose gain of the people at tracker rows ``idx``, this policy's variant and
         unit (person-frames of keypoint-AP credit over the horizon, or nats; ``slots``: their rows
-        in the pose memory's table, looked up when not given)."""
+        in the pose memory's table, and ``horizon``: :meth:`_pose_horizon`, computed when not
+        given)."""
         pipe = self.pipe
         assert pipe.pose is not None
         cfg, tr, pp, t = pipe.config, pipe.tracker, pipe.config.pose, ctx.t
@@ -470,7 +479,9 @@ class HeedfulPolicy(Policy):
             weight = np.where(produced, s_hat, 0.0)  # how likely the reference holds each keypoint
             loss = acc_rewards.pose_loss(own_var, carry, sigma * sigma, base, weight)  # COCO's OKS thresholds
             share = 1.0 / max(len(pipe.person_index()), 1) if cfg.credit_share == "metric" else 1.0
-            return success * rel * share * self._pose_horizon(ctx, slots) * loss
+            if horizon is None:
+                horizon = self._pose_horizon(self._pose_age(ctx, slots))
+            return success * rel * share * horizon * loss
         return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
 
     def _frames(self, seconds: np.ndarray) -> np.ndarray:
@@ -480,11 +491,11 @@ class HeedfulPolicy(Policy):
             return np.ones_like(seconds)
         return seconds / period
 
-    def _pose_horizon(self, ctx: FrameContext, slots: np.ndarray) -> np.ndarray:
+    def _pose_horizon(self, age: np.ndarray) -> np.ndarray:
         """(n,) frames each person's pose would be held if not re-posed now: the frames since its
-        last run, or the gap between a person's pose starts learned online when longer (at
-        least 1; rewards/accuracy.py: held_value's rule, per person)."""
-        held = self._frames(self._pose_age(ctx, slots))
+        last run (``age``: :meth:`_pose_age`), or the gap between a person's pose starts learned
+        online when longer (at least 1; rewards/accuracy.py: held_value's rule, per person)."""
+        held = self._frames(age)
         return np.maximum(np.maximum(held, self.pose_gap.frames or 0.0), 1.0)
 
     def pose_submitted(self, targets: list[int], t: float) -> None:
