@@ -16,6 +16,7 @@ import pytest
 
 from heedful.cli import main
 from heedful.io.sinks import read_jsonl
+from heedful.types import KEYPOINT_MIN_CONF
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -69,9 +70,18 @@ def test_run_writes_every_output(bikes_run: tuple[Path, Path]) -> None:
     assert set(first["decisions"]["detector"]) >= {"g1", "gain", "cost_ms", "lambda", "reward", "run"}
     for rec in records:
         for track in rec["tracks"]:
-            assert set(track) >= {"id", "xyxy", "class", "score", "relevance", "observed"}
+            assert set(track) >= {"id", "xyxy", "class", "score", "relevance", "measured"}
         for pose in rec["poses"]:
-            assert set(pose) >= {"track_id", "layout", "keypoints", "estimated"}
+            assert set(pose) >= {"track_id", "layout", "keypoints", "measured", "age_ms"}
+            assert max(kp[2] for kp in pose["keypoints"]) > KEYPOINT_MIN_CONF  # none empty
+    # results land on a later frame than their source (the live runtime's workers): shown
+    # measured there, with their age, and estimated (carried) after
+    poses = [p for r in records for p in r["poses"]]
+    tracks = [t for r in records for t in r["tracks"]]
+    assert poses and 0 < sum(p["measured"] for p in poses) < len(poses)
+    assert all(p["age_ms"] > 0 for p in poses if not p["measured"])
+    assert 0 < sum(t["measured"] for t in tracks) < len(tracks)
+    assert all(("measured_xyxy" in t) == t["measured"] for t in tracks)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == len(records)
     assert summary["modules"]["detector"]["runs"] == sum("detector" in r["ran"] for r in records)

@@ -338,7 +338,7 @@ def test_estimated_poses_follow_the_box_between_runs() -> None:
     for r in skipped:
         out = r.to_dict()
         (p,) = out["poses"]
-        assert p["track_id"] == 1 and p["estimated"] is True
+        assert p["track_id"] == 1 and p["measured"] is False and p["age_ms"] > 0
         box = np.array(out["tracks"][0]["xyxy"])
         kp = np.array(p["keypoints"])[:, :2]
         np.testing.assert_allclose((kp - box[:2]) / (box[2:] - box[:2]), rel0, atol=0.02)
@@ -371,7 +371,7 @@ def test_skipped_frames_never_delete_tracks(variant: str) -> None:
     # unobserved tracks grow uncertain but live on
     entropy = [next(t["entropy"] for t in r.tracks if t["id"] == 4) for r in records[-300:]]
     assert entropy[-1] > entropy[0]
-    assert not any(t["observed"] for r in records[1:] if "detector" not in r.ran for t in r.tracks)
+    assert not any(t["measured"] for r in records[1:] if "detector" not in r.ran for t in r.tracks)
 
 
 # -- budgets --------------------------------------------------------------------------------------
@@ -554,14 +554,16 @@ def test_both_variants_run_end_to_end_and_records_are_json(variant: str, pose_mo
             assert isinstance(d["g1"], bool) and isinstance(d["run"], bool)
         assert set(out["ran"]) == {m for m, d in out["decisions"].items() if d["run"]}
         for t in out["tracks"]:
-            assert {"id", "xyxy", "class", "score", "relevance", "observed", "entropy"} <= set(t)
+            assert {"id", "xyxy", "class", "score", "relevance", "measured", "entropy"} <= set(t)
             assert len(t["xyxy"]) == 4
         persons = {t["id"] for t in out["tracks"] if t["class"] == "person"}
         for p in out["poses"]:
-            assert {"track_id", "layout", "keypoints", "estimated"} <= set(p)
+            assert {"track_id", "layout", "keypoints", "measured", "age_ms"} <= set(p)
             assert p["track_id"] in persons and p["layout"] == "coco17"
             assert np.array(p["keypoints"]).shape == (17, 3)
-            assert p["estimated"] == (p["track_id"] not in r.pose_targets)
+            # run on this frame and fused before it closed (Pipeline.step): measured, age 0
+            assert p["measured"] == (p["track_id"] in r.pose_targets)
+            assert (p["age_ms"] == 0) == p["measured"]
     assert len(track_ids(records[-1], "person")) == 2
 
 

@@ -110,10 +110,19 @@ def test_poses_of_checked_holds_what_the_constructor_would_make() -> None:
     box = rng.uniform(0, 50, (3, 4))
     box[:, 2:] += box[:, :2]
     ids, estimated = np.array([4, 7, 9], dtype=np.int64), np.array([True, False, True])
-    checked = Poses(xy, conf, COCO17, box, ids, estimated)
-    trusted = Poses.of_checked(xy, conf, COCO17, box, ids, estimated)
-    for name in ("xy", "confidence", "box", "track_id", "estimated"):
+    age = np.array([66.7, 0.0, 33.3])
+    checked = Poses(xy, conf, COCO17, box, ids, estimated, age)
+    trusted = Poses.of_checked(xy, conf, COCO17, box, ids, estimated, age)
+    for name in ("xy", "confidence", "box", "track_id", "estimated", "age_ms"):
         got, want = getattr(trusted, name), getattr(checked, name)
         assert got.dtype == want.dtype and got.shape == want.shape
         np.testing.assert_array_equal(got, want)
     assert trusted.layout is COCO17 and len(trusted) == 3
+    assert trusted.measured.tolist() == [False, True, False]
+
+
+def test_poses_refuse_a_negative_or_nan_age() -> None:
+    xy, conf = np.zeros((1, 17, 2)), np.ones((1, 17))
+    for bad in (-1.0, np.nan):
+        with pytest.raises(ValueError, match="age_ms"):
+            Poses(xy, conf, COCO17, age_ms=np.array([bad]))

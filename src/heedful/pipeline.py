@@ -35,7 +35,7 @@ from heedful.timebase import TimeBase
 from heedful.tracking import kalman
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
-from heedful.types import Detections, Frame, Poses
+from heedful.types import KEYPOINT_MIN_CONF, Detections, Frame, Poses
 
 
 @dataclass
@@ -54,20 +54,26 @@ class FrameRecord:
     scene: dict = field(default_factory=dict)
     faults: list[dict] = field(default_factory=list)  # module faults met on this frame (modules/guard.py)
     degraded: list[str] = field(default_factory=list)  # modules degraded on this frame
+    # the unchanged output (xy, confidence) of the pose runs that arrived late on this frame
+    pose_measurements: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         poses = []
         if self.poses is not None:
-            for i in range(len(self.poses)):
-                kp = np.concatenate([self.poses.xy[i], self.poses.confidence[i][:, None]], axis=1)
-                poses.append(
-                    {
-                        "track_id": int(self.poses.track_id[i]),
-                        "layout": self.poses.layout.name,
-                        "keypoints": np.round(kp, 2).tolist(),
-                        "estimated": bool(self.poses.estimated[i]),
-                    }
-                )
+            # a pose with no keypoint above KEYPOINT_MIN_CONF is nobody's: not written
+            seen = (self.poses.confidence > KEYPOINT_MIN_CONF).any(axis=1)
+            for i in np.flatnonzero(seen).tolist():
+                tid = int(self.poses.track_id[i])
+                pose = {
+                    "track_id": tid,
+                    "layout": self.poses.layout.name,
+                    "keypoints": _keypoints(self.poses.xy[i], self.poses.confidence[i]),
+                    "measured": not bool(self.poses.estimated[i]),
+                    "age_ms": round(float(self.poses.age_ms[i]), 1),
+                }
+                if tid in self.pose_measurements:
+                    pose["measured_keypoints"] = _keypoints(*self.pose_measurements[tid])
+                poses.append(pose)
         return {
             "index": self.index,
             "t": self.t,
@@ -82,6 +88,11 @@ class FrameRecord:
             "faults": self.faults,
             "degraded": self.degraded,
         }
+
+
+def _keypoints(xy: np.ndarray, confidence: np.ndarray) -> list:
+    """[[x, y, confidence], ...] rounded to 0.01, as the frame record writes keypoints."""
+    return np.round(np.concatenate([xy, confidence[:, None]], axis=1), 2).tolist()
 
 
 @dataclass
@@ -100,7 +111,9 @@ class FrameContext:
     module_ms: dict[str, float] = field(default_factory=dict)  # measured inference on this frame
     charged_ms: dict[str, float] = field(default_factory=dict)  # compute charged to budgets
     targets: list[int] = field(default_factory=list)  # people the pose module started on
-    fresh: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # poses of this frame
+    # poses measured on this frame: the model's output that arrived here (xy, confidence), and
+    # the time of its source frame
+    fresh: dict[int, tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
     faults: list[dict] = field(default_factory=list)  # module faults met on this frame
 
 
@@ -336,9 +349,9 @@ class Pipeline:
         self.memory.record_many(
             ids, out.xy[rows], out.confidence[rows], job.boxes[rows], job.t, sigmas[rows], job.box_var[rows]
         )
-        if job.t == ctx.t:
-            for i, tid in zip(rows, ids):
-                ctx.fresh[tid] = (out.xy[i], out.confidence[i])
+        # measured on the frame it arrives on, carried with the box from then on (estimated)
+        for i, tid in zip(rows, ids):
+            ctx.fresh[tid] = (out.xy[i], out.confidence[i], job.t)
         hook = getattr(self.policy, "pose_completed", None)
         if hook is not None:
             hook(float(out.confidence.sum(axis=1).max(initial=0.0)))
@@ -372,7 +385,7 @@ class Pipeline:
             t=ctx.t,
             ran=ran,
             decisions=ctx.decisions,
-            tracks=self._track_dicts(),
+            tracks=self._track_dicts(ctx.t),
             poses=poses,
             scheduler_ms=sched_ms,
             module_ms=ctx.module_ms,
@@ -380,12 +393,16 @@ class Pipeline:
             scene={"bg_cr": a.bg_cr, "bg_hist": a.bg_hist, "bg_changed": a.bg_changed},
             faults=ctx.faults,
             degraded=[name for name, guard in self.guards.items() if guard.degraded],
+            pose_measurements={tid: (xy, conf) for tid, (xy, conf, t) in ctx.fresh.items() if t != ctx.t},
         )
 
     # -- helpers ---------------------------------------------------------------------------------
     def _carried_poses(self, ctx: FrameContext) -> Poses:
-        """Every person's pose on this frame: fresh where the pose module ran on them here, else
-        their memo carried with the current box (estimated); people never posed have none."""
+        """Every person's pose on this frame, with its age (since its source frame): measured where a
+        run on them arrived here, estimated (carried) elsewhere; people never posed have none. The
+        keypoints are the run's own where it was computed on this frame, else the memo carried
+        with the current box (a late run's too: its unchanged output is in the record's
+        ``pose_measurements``, docs/output.md says why)."""
         assert self.pose is not None
         tr, pp, layout = self.tracker, self.config.pose, self.pose.layout
         rows = self.person_index()
@@ -402,16 +419,22 @@ class Pipeline:
         rows, slots, is_fresh = rows[keep], slots[keep], is_fresh[keep]
         ids = [tid for tid, kept in zip(person_ids, keep.tolist()) if kept]
         boxes = tr.xyxy[rows]
-        carried = np.flatnonzero(~is_fresh)
+        on_frame = np.array([fresh[tid][2] == ctx.t if tid in fresh else False for tid in ids], dtype=bool)
+        carried = np.flatnonzero(~on_frame)
         k = layout.num_keypoints
         xy, conf = np.empty((len(ids), k, 2)), np.empty((len(ids), k))
+        source_t = np.empty(len(ids))
         if len(carried):  # poses of the people not run on, carried with their boxes in one batch
             xy[carried], conf[carried] = self.memory.carry(
                 slots[carried], boxes[carried], ctx.t, pp.confidence_eps, self.config.horizon_s
             )
-        for row in np.flatnonzero(is_fresh).tolist():
-            xy[row], conf[row] = fresh[ids[row]]
-        poses = Poses.of_checked(xy, conf, layout, boxes, np.array(ids, dtype=np.int64), ~is_fresh)
+            table = self.memory.table
+            assert table is not None  # people with a memo have a table row
+            source_t[carried] = table.t_last[slots[carried]]
+        for row in np.flatnonzero(on_frame).tolist():
+            xy[row], conf[row], source_t[row] = fresh[ids[row]]
+        age_ms = np.maximum(ctx.t - source_t, 0.0) * 1000.0
+        poses = Poses.of_checked(xy, conf, layout, boxes, np.array(ids, dtype=np.int64), ~is_fresh, age_ms)
         self._last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
         return poses
 
@@ -438,17 +461,22 @@ class Pipeline:
             layout_name=None if self.pose is None else self.pose.layout.name,
         )
 
-    def _track_dicts(self) -> list[dict]:
+    def _track_dicts(self, t: float) -> list[dict]:
+        """The tracks of the frame at ``t``. ``xyxy`` is always the filter's box at ``t``; a track a
+        detection updated on this frame is *measured*, and ``measured_xyxy`` holds that detection's
+        box unchanged (as old as its source frame: a late one is predicted forward in ``xyxy``,
+        docs/output.md says why). ``age_ms``: since the source frame of its last detection."""
         tr = self.tracker
         if not len(tr):
             return []
         ids = tr.ids.tolist()
         ent = kalman.entropy_blocks(tr.blocks).round(3).tolist()
         boxes = tr.xyxy.round(2).tolist()
+        age_ms = (np.maximum(t - tr.last_update_t, 0.0) * 1000.0).round(1).tolist()
         threshold = float(getattr(self.relevance_model, "threshold", DEFAULT_THRESHOLD))
         rel = np.array([self.relevance.get(tid, 1.0) for tid in ids], dtype=float)
         # rounded as arrays, then listed: one numpy call per field, not one round() per track
-        return [
+        out = [
             {
                 "id": tid,
                 "xyxy": box,
@@ -457,10 +485,11 @@ class Pipeline:
                 "score": score,
                 "relevance": r,
                 "relevant": relevant,
-                "observed": observed,
+                "measured": measured,
+                "age_ms": age,
                 "entropy": e,
             }
-            for tid, box, name, cid, score, r, relevant, observed, e in zip(
+            for tid, box, name, cid, score, r, relevant, measured, age, e in zip(
                 ids,
                 boxes,
                 tr.class_name,
@@ -469,6 +498,10 @@ class Pipeline:
                 rel.round(4).tolist(),
                 (rel > threshold).tolist(),
                 tr.observed.tolist(),
+                age_ms,
                 ent,
             )  # fmt: skip
         ]
+        for row in np.flatnonzero(tr.observed).tolist():
+            out[row]["measured_xyxy"] = tr.det_xyxy[row].round(2).tolist()
+        return out

@@ -121,13 +121,20 @@ class Detections:
         )
 
 
+# a keypoint is "seen" above this confidence: drawn (io/annotate.py), and a pose with none is not
+# written to the frame records
+KEYPOINT_MIN_CONF = 0.3
+
+
 @dataclass
 class Poses:
     """Keypoints of ``n`` people: ``xy`` (n, k, 2) float pixels, ``confidence`` (n, k) in [0, 1].
 
     ``box`` (n, 4) is the ``xyxy`` crop each pose was estimated in (or carried with), ``track_id``
-    the track it belongs to (-1 if none) and ``estimated`` whether it is a carried estimate rather
-    than a fresh model output. A keypoint the backend did not produce has confidence 0.
+    the track it belongs to (-1 if none), ``estimated`` whether it was moved by prediction or
+    carried (else it is *measured*: the model's output unchanged, however late it arrived) and
+    ``age_ms`` the time since the source frame the keypoints were computed on (0 for a run on
+    this frame). A keypoint the backend did not produce has confidence 0.
     """
 
     xy: np.ndarray
@@ -136,6 +143,7 @@ class Poses:
     box: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
     track_id: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
     estimated: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+    age_ms: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
 
     def __post_init__(self) -> None:
         k = self.layout.num_keypoints
@@ -160,6 +168,12 @@ class Poses:
             self.estimated = np.zeros(n, dtype=bool)
         self.estimated = np.asarray(self.estimated, dtype=bool).reshape(-1)
         _check_shape("Poses.estimated", self.estimated, (n,))
+        if self.age_ms is None:
+            self.age_ms = np.zeros(n)
+        self.age_ms = np.asarray(self.age_ms, dtype=np.float64).reshape(-1)
+        _check_shape("Poses.age_ms", self.age_ms, (n,))
+        if not (self.age_ms >= 0).all():  # NaN fails too
+            raise ValueError("Poses.age_ms must be >= 0 (ms since the source frame)")
         if not np.isfinite(self.xy).all():
             raise ValueError("Poses.xy contains NaN or infinite values")
         # min and max carry a NaN through and fail both comparisons, so this also rejects NaN and inf
@@ -174,15 +188,21 @@ class Poses:
     @classmethod
     def of_checked(
         cls, xy: np.ndarray, confidence: np.ndarray, layout: KeypointLayout, box: np.ndarray,
-        track_id: np.ndarray, estimated: np.ndarray,
+        track_id: np.ndarray, estimated: np.ndarray, age_ms: np.ndarray,
     ) -> Poses:  # fmt: skip
         """Poses from arrays that already are what the constructor would make of them (float64
-        (n, k, 2) / (n, k) / (n, 4), int64 and bool (n,)) and hold checked values: the loop's poses
-        of a frame, each row a validated run or a carry of one; the checks are not repeated."""
+        (n, k, 2) / (n, k) / (n, 4), int64, bool and float64 (n,)) and hold checked values: the
+        loop's poses of a frame, each row a validated run or a carry of one; the checks are not
+        repeated."""
         poses = cls.__new__(cls)
         poses.xy, poses.confidence, poses.layout = xy, confidence, layout
-        poses.box, poses.track_id, poses.estimated = box, track_id, estimated
+        poses.box, poses.track_id, poses.estimated, poses.age_ms = box, track_id, estimated, age_ms
         return poses
+
+    @property
+    def measured(self) -> np.ndarray:
+        """(n,) bool: the model's output unchanged (not moved by prediction or carried)."""
+        return ~self.estimated
 
     def __len__(self) -> int:
         return len(self.xy)
@@ -195,6 +215,7 @@ class Poses:
             self.box[index],
             self.track_id[index],
             self.estimated[index],
+            self.age_ms[index],
         )
 
     @staticmethod
@@ -211,6 +232,7 @@ class Poses:
             np.concatenate([p.box for p in parts]),
             np.concatenate([p.track_id for p in parts]),
             np.concatenate([p.estimated for p in parts]),
+            np.concatenate([p.age_ms for p in parts]),
         )
 
 

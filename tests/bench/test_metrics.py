@@ -27,7 +27,7 @@ C, D = (300.0, 300.0, 320.0, 340.0), (400.0, 300.0, 420.0, 340.0)
 
 
 def _track(tid: int, box: tuple[float, ...], name: str) -> dict:
-    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": 0.9, "observed": True}
+    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": 0.9, "measured": True}
 
 
 def _hand_trace() -> Trace:

@@ -50,7 +50,7 @@ def _hand_trace() -> Trace:
 
 
 def _track(tid: int, box: tuple[float, ...], name: str) -> dict:
-    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": 0.9, "observed": True}
+    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": 0.9, "measured": True}
 
 
 def _stream(cup: tuple[float, ...] = D2) -> list[SimFrame]:

@@ -47,7 +47,7 @@ D = (200.0, 300.0, 220.0, 340.0)  # a faint cup
 
 
 def _track(tid: int, box: tuple[float, ...], name: str = "person", score: float = 0.9) -> dict[str, Any]:
-    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": score, "observed": True}
+    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": score, "measured": True}
 
 
 def _frame(index: int, tracks: list[dict[str, Any]], poses: Poses | None = None) -> SimFrame:

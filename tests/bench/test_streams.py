@@ -26,7 +26,7 @@ D = (200.5, 300.25, 220.5, 340.25)
 
 
 def _track(tid: int, box: tuple[float, ...], name: str, score: float) -> dict[str, Any]:
-    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": score, "observed": True}
+    return {"id": tid, "xyxy": list(box), "class": name, "class_id": 0, "score": score, "measured": True}
 
 
 def _frame(index: int, tracks: list[dict[str, Any]], poses: Poses | None) -> SimFrame:

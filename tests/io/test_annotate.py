@@ -16,7 +16,7 @@ MODULES = ["detector", "pose", "face"]
 
 
 def _track(tid: int, xyxy: list[float], observed: bool = True) -> dict:
-    return {"id": tid, "xyxy": xyxy, "class": "person", "score": 0.9, "relevance": 0.5, "observed": observed}
+    return {"id": tid, "xyxy": xyxy, "class": "person", "score": 0.9, "relevance": 0.5, "measured": observed}
 
 
 def _pose(
@@ -27,7 +27,7 @@ def _pose(
     kps = [
         [cx + dx * scale, top + dy * scale, 0.1 if i in low else 0.9] for i, (dx, dy) in enumerate(offsets)
     ]
-    return {"track_id": tid, "layout": "coco17", "keypoints": kps, "estimated": estimated}
+    return {"track_id": tid, "layout": "coco17", "keypoints": kps, "measured": not estimated}
 
 
 def test_strip_makes_the_image_taller() -> None:

@@ -148,7 +148,7 @@ def test_tracker_estimates_carry_the_state_while_the_detector_is_down() -> None:
     for r in records[down + 1 :]:
         assert r.degraded == ["detector"]
         assert {t["id"] for t in r.tracks} == ids, "no track dies while the detector is down"
-        assert not any(t["observed"] for t in r.tracks)
+        assert not any(t["measured"] for t in r.tracks)
     # the walking person's box is predicted on: close to the truth two seconds (60 px) later
     person = next(t for t in records[-1].tracks if t["class"] == "person")
     truth = sc.truth(records[-1].t).xyxy[0]
@@ -185,7 +185,7 @@ def test_a_hung_call_is_abandoned_and_no_other_call_starts_until_it_returns() ->
         ), fault["reason"]
         assert det.count == 3, "no second call while the hung one is in flight"
         assert ran(records, "detector")[-1] == 2 and all(r.degraded == ["detector"] for r in records[2:])
-        assert not any(t["observed"] for r in records[2:] for t in r.tracks)  # the hung run never fused
+        assert not any(t["measured"] for r in records[2:] for t in r.tracks)  # the hung run never fused
         det.release()
         deadline = time.perf_counter() + 5.0
         for frame in frames[40:]:
@@ -233,7 +233,7 @@ def test_a_slow_run_is_recorded_and_its_output_used() -> None:
     assert re.fullmatch(
         r"took 1\d\d ms, \dx its 20 ms estimate \(slow above 100 ms\); output used", fault["reason"]
     )
-    assert all(t["observed"] for t in records[3].tracks)  # fused
+    assert all(t["measured"] for t in records[3].tracks)  # fused
     assert not any(r.degraded for r in records)
 
 
@@ -261,7 +261,7 @@ def test_detector_garbage_is_repaired_or_rejected(variant: str, kind: str, reaso
     assert_finite_tracks(records)
     if variant != "out_of_frame":  # a clipped bogus box is a box the frame may hold: it may start a track
         assert all(len(r.tracks) == 2 for r in records), "no track lost or invented by the garbage"
-    observed = sum(t["observed"] for t in records[4].tracks)
+    observed = sum(t["measured"] for t in records[4].tracks)
     if kind == "repaired":
         assert observed >= 1  # the good row is used
         assert not records[4].degraded

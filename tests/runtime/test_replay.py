@@ -116,3 +116,60 @@ def test_late_detection_is_fused_at_its_own_time() -> None:
             errors_then.append(abs(cx - truth_then))
     assert errors_now and np.mean(errors_now) < 5.0  # px: predicted forward to the present
     assert np.mean(errors_then) > 20.0  # and not left where the object was when it was detected
+
+
+def test_late_results_are_shown_measured_on_arrival_then_estimated() -> None:
+    """A result computed on frame k that arrives on frame k + m is measured there (age = its
+    source frame's age; the model's output unchanged beside the value brought to the present),
+    and moved by the tracker or carried with the box after (estimated, older each frame)."""
+    scene = _scene(velocity=90.0)
+    frames = list(scene.frames(1.5))
+    trace = record_trace(frames, TruthDetector(scene), TruthPose(scene), progress=False)
+    det, pose = TraceDetector(trace, cost_ms=50.0), TracePose(trace, cost_ms=40.0)
+    pipe = Pipeline(det, pose, Config(), policy=ParallelPolicy())
+    outputs: dict[int, tuple[float, np.ndarray]] = {}  # frame index -> (source t, the model's poses)
+    apply_poses = pipe.apply_poses
+
+    def spy(ctx, job, out):  # type: ignore[no-untyped-def]
+        outputs[ctx.frame.index] = (job.t, out.xy.copy())
+        apply_poses(ctx, job, out)
+
+    pipe.apply_poses = spy  # type: ignore[method-assign]
+    sim = StreamSimulator(pipe, det.run_ms, pose.run_ms, device="separate", charge_scheduler=False)
+    out = sim.run(frames)
+    period_ms = 1000.0 / FPS
+    det_starts = {f.index: f.t for f in out if "detector" in f.started}
+    seen_measured_box = seen_measured_pose = seen_estimated_pose = False
+    for f in out:
+        record = f.record.to_dict()
+        for track in record["tracks"]:
+            if "detector" in f.arrived and track["measured"]:
+                # the detection itself: the trace's box of the frame the run started on
+                (source,) = [k for k, t in det_starts.items() if k < f.index and k >= f.index - 2]
+                s = slice(int(trace.det_offsets[source]), int(trace.det_offsets[source + 1]))
+                raw = np.array(track["measured_xyxy"])
+                assert np.min(np.abs(trace.det_xyxy[s] - raw).max(axis=1)) < 0.01
+                assert track["age_ms"] == pytest.approx((f.t - det_starts[source]) * 1000.0, abs=0.1)
+                # xyxy: the same detection, predicted forward to now (the walker moves right,
+                # at a velocity the filter knows once it has seen a few detections)
+                if track["class"] == "person" and f.t > 0.5:
+                    assert track["xyxy"][0] > raw[0] + 1.0
+                seen_measured_box = True
+            if "detector" not in f.arrived:
+                assert not track["measured"] and "measured_xyxy" not in track
+                assert track["age_ms"] >= period_ms - 0.1
+        for p in record["poses"]:
+            if p["measured"]:
+                source_t, xy = outputs[f.index]
+                assert p["age_ms"] == pytest.approx((f.t - source_t) * 1000.0, abs=0.1) and p["age_ms"] > 0
+                # the run's output unchanged beside the keypoints carried to the present
+                raw = np.array(p["measured_keypoints"])[:, :2]
+                np.testing.assert_allclose(raw, xy[0], atol=0.01)
+                if f.t > 0.5:  # the box's velocity known: the carry moved it with the walker
+                    assert np.mean(np.array(p["keypoints"])[:, 0] - raw[:, 0]) > 1.0
+                seen_measured_pose = True
+            else:
+                assert f.index not in outputs and p["age_ms"] > period_ms
+                assert "measured_keypoints" not in p
+                seen_estimated_pose = True
+    assert seen_measured_box and seen_measured_pose and seen_estimated_pose

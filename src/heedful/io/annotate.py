@@ -14,10 +14,11 @@ from typing import Any
 import cv2
 import numpy as np
 
+from heedful.types import KEYPOINT_MIN_CONF
+
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 WINDOW = 60  # frames shown in the schedule strip
 MIN_CELL_PX = 3
-KEYPOINT_MIN_CONF = 0.3
 MODULE_COLOURS = [
     (80, 200, 120),
     (240, 170, 60),
@@ -98,7 +99,7 @@ def _draw_tracks(img: np.ndarray, tracks: Sequence[dict[str, Any]], scale: float
     for tr in tracks:
         x1, y1, x2, y2 = (int(round(float(v))) for v in tr["xyxy"])
         colour = track_colour(int(tr.get("id", -1)))
-        observed = bool(tr.get("observed", True))
+        observed = bool(tr.get("measured", True))
         relevant = tr.get("relevant")  # in the relevant set: thicker box, corner marker; not: thinner
         width = thick if relevant is None else (thick + 2 if relevant else max(1, thick - 1))
         if observed:
@@ -137,7 +138,7 @@ def _draw_poses(
         conf = kp[:, 2] if kp.shape[1] > 2 else np.ones(len(kp))
         ok = (conf > KEYPOINT_MIN_CONF) & np.all(np.isfinite(kp[:, :2]), axis=1)
         colour = track_colour(int(pose.get("track_id", -1)))
-        if pose.get("estimated", False):
+        if not pose.get("measured", True):  # estimated: carried since its run
             colour = _muted(colour)
         pairs: Sequence[tuple[int, int]] = ()
         if skeleton_for is not None and pose.get("layout"):
@@ -197,11 +198,11 @@ def annotate(
 ) -> np.ndarray:
     """The frame with tracks and poses drawn, above a schedule strip; a new (taller) RGB uint8 image.
 
-    ``tracks``: dicts with ``id``, ``xyxy``, ``class``, ``score``, ``relevance``, ``observed`` (solid box
-    when observed, dashed and labelled ``est`` when estimated) and ``relevant`` (in the relevant set: a
+    ``tracks``: dicts with ``id``, ``xyxy``, ``class``, ``score``, ``relevance``, ``measured`` (solid box
+    when measured, dashed and labelled ``est`` when estimated) and ``relevant`` (in the relevant set: a
     thicker box, a filled corner triangle and ``rel 0.85*``; out of it: a thinner box). ``poses``: dicts with ``track_id``,
     ``layout`` (name for ``skeleton_for``), ``keypoints`` ([[x, y, conf], ...]; points with conf > 0.3 and
-    links between two such points are drawn) and ``estimated`` (muted colour). ``history`` lists the
+    links between two such points are drawn) and ``measured`` (false: an estimate, muted colour). ``history`` lists the
     module names that ran on earlier frames, oldest first; ``ran`` is this frame's and is the strip's
     rightmost (outlined) column. ``modules`` gives the strip's rows, in order.
     """

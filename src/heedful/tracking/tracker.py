@@ -84,6 +84,7 @@ class Tracker:
         self.born_t = np.zeros(0)
         self.last_update_t = np.zeros(0)
         self.observed = np.zeros(0, dtype=bool)  # updated by a detection on the current frame
+        self.det_xyxy = np.zeros((0, 4))  # the box of the detection that last updated each track
         self._xyxy_key: bytes | None = None
         self._xyxy = np.zeros((0, 4))
 
@@ -164,6 +165,7 @@ class Tracker:
                 self.hits[rows] += 1
                 self.last_update_t[rows] = t
                 self.observed[rows] = True
+                self.det_xyxy[rows] = detections.xyxy[cols]
             matched = list(zip(self.ids[rows].tolist(), cols.tolist()))
         else:
             rows = cols = np.zeros(0, dtype=np.int64)
@@ -214,11 +216,12 @@ class Tracker:
         self.born_t = np.concatenate([self.born_t, np.full(k, t)])
         self.last_update_t = np.concatenate([self.last_update_t, np.full(k, t)])
         self.observed = np.concatenate([self.observed, np.ones(k, dtype=bool)])
+        self.det_xyxy = np.concatenate([self.det_xyxy, np.asarray(det.xyxy, np.float64).reshape(-1, 4)])
         return [int(i) for i in ids]
 
     _FIELDS = (
         "ids", "mean", "blocks", "prior_blocks", "class_id", "class_name", "score", "misses", "hits",
-        "born_t", "last_update_t", "observed",
+        "born_t", "last_update_t", "observed", "det_xyxy",
     )  # fmt: skip
 
     def snapshot(self) -> dict[str, np.ndarray]:
