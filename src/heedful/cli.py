@@ -47,21 +47,6 @@ def _budget(text: str, flag: str) -> dict[str, float]:
         ) from None
 
 
-def _build_config(data: dict[str, Any]) -> Any:
-    from heedful.config import BudgetSpec, config_from_dict
-
-    budget = data.pop("budget", None)
-    config = config_from_dict(data)
-    if budget:
-        specs = {}
-        for name, spec in budget.items():
-            if not isinstance(spec, dict):
-                raise SystemExit(f"budget.{name} must be a table with ms_per_s or share, got {spec!r}")
-            specs[name] = BudgetSpec(**spec)
-        config = config.replace(budget=specs)
-    return config
-
-
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--detector",
@@ -76,40 +61,15 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _fix_costs(text: str | None, modules: dict[str, Any]) -> None:
-    """``--costs detector=17,pose=70`` or a JSON file {module: ms}: fixed costs instead of measured
-    ones (a GPU's profile, or a deterministic schedule); pose costs are per crop."""
-    if not text:
-        return
-    if text.endswith(".json"):
-        data = json.loads(Path(text).read_text())
-        pairs = {str(k): v for k, v in (data.get("costs_ms", data)).items()}
-    else:
-        pairs = dict(item.split("=", 1) for item in text.split(",") if item)
-    for name, value in pairs.items():
-        if name not in modules:
-            raise ValueError(f"--costs: unknown module {name!r}; modules: {', '.join(modules)}")
-        try:
-            ms = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"--costs: {name} must be a number of ms, got {value!r}") from None
-        if not ms > 0:
-            raise ValueError(f"--costs: {name} must be > 0 ms, got {ms}")
-        module = modules[name]
-        if module is not None:
-            module.cost.prior_ms, module.cost.fixed = ms, True
-
-
 def cmd_run(args: argparse.Namespace) -> int:
-    from heedful.config import ConfigError
+    from heedful.api import fix_costs, make_pipeline
+    from heedful.config import ConfigError, config_from_data
     from heedful.io.sources import SourceError, open_source
     from heedful.modules.registry import build_detector, build_pose
-    from heedful.pipeline import Pipeline
     from heedful.runtime.offline import run_source
-    from heedful.scene.relevance import build_task_relevance
 
     try:
-        config = _build_config(_config_data(args))
+        config = config_from_data(_config_data(args))
     except ConfigError as exc:
         print(f"heedful: bad configuration: {exc}", file=sys.stderr)
         return 2
@@ -135,28 +95,27 @@ def cmd_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "frames.jsonl").unlink(missing_ok=True)  # a new run starts a new log
     try:
-        _fix_costs(args.costs, {"detector": detector, "pose": pose})
+        fix_costs(args.costs, {"detector": detector, "pose": pose})
+    except ValueError as exc:
+        source.close()
+        print(f"heedful: --{exc}", file=sys.stderr)
+        return 2
+    try:
         detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
     except ValueError as exc:
         source.close()
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
     try:
-        policy = _live_policy(args.policy)
-        relevance, relevance_in = build_task_relevance(args.objective, args.relevance_in)
+        # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
+        # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
+        pipeline, relevance, relevance_in = make_pipeline(
+            detector, pose, config, args.policy, args.objective, args.relevance_in
+        )
     except (ValueError, ImportError) as exc:
         source.close()
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
-    from heedful.bench.run import config_for, relevance_for
-
-    # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W set the
-    # config, heedful-uniform runs with r = 1 (the objective is still recorded)
-    config = config_for(args.policy, config)
-    uniform = args.policy.partition("@")[0] == "heedful-uniform"
-    pipeline = Pipeline(
-        detector, pose, config, policy=policy, relevance=relevance_for(args.policy) if uniform else relevance
-    )
     extra = {"relevance": {"objective": relevance.objective.to_dict(), "events": relevance.events}}
     try:
         with source:
@@ -217,16 +176,6 @@ def _fault_line(faults: dict[str, Any]) -> str:
         kinds = ", ".join(f"{kind} {n}" for kind, n in figures["counts"].items() if n)
         parts.append(f"{name} {figures['total']} ({kinds}; degraded {figures['degraded_s']:.1f} s)")
     return "; ".join(parts)
-
-
-def _live_policy(name: str) -> Any:
-    """``heedful`` (and its variants, set by --variant / --pose-mode), ``parallel``, ``always``,
-    ``interval-N``, ``diff-T``, ``detect-when-lost``: the oracle needs a trace, not a live stream."""
-    from heedful.bench.policies import make_policy
-
-    if name == "oracle":
-        raise ValueError("--policy oracle needs the frames that need each module: use `heedful bench`")
-    return make_policy(name)
 
 
 def cmd_profile(args: argparse.Namespace) -> int:

@@ -347,6 +347,27 @@ def config_from_dict(data: dict[str, Any]) -> Config:
     return _build(Config, data, "")
 
 
+def config_from_data(data: dict[str, Any]) -> Config:
+    """A :class:`Config` from a config file's data (:func:`load_config_file`), budgets included:
+    ``budget: {device: {share: 0.5}}`` and the like (docs/config.md)."""
+    data = dict(data)
+    budget = data.pop("budget", None)
+    config = config_from_dict(data)
+    if budget:
+        if not isinstance(budget, dict):
+            raise ConfigError(f"budget must be a table of budgets by module, got {budget!r}")
+        specs = {}
+        for name, spec in budget.items():
+            if not isinstance(spec, dict):
+                raise ConfigError(f"budget.{name} must be a table with ms_per_s or share, got {spec!r}")
+            try:
+                specs[name] = BudgetSpec(**spec)
+            except TypeError as exc:
+                raise ConfigError(f"budget.{name}: {exc}") from None
+        config = config.replace(budget=specs)
+    return config
+
+
 def load_config_file(path: str | Path) -> dict[str, Any]:
     """Read a YAML (.yaml/.yml) or TOML (.toml) file into plain data."""
     path = Path(path)
@@ -379,6 +400,7 @@ __all__ = [
     "PoseRewardParams",
     "SceneParams",
     "TrackerParams",
+    "config_from_data",
     "config_from_dict",
     "load_config_file",
 ]

@@ -299,6 +299,7 @@ class Pipeline:
                     "job kept no snapshot of the tracks: start a run that may land late with detector_job(ctx, late=True)"
                 )
             tr.restore(job.snapshot)
+            tr.observed[:] = False  # observed: by this run (not by one fused on the snapshot's frame)
         result = tr.update(detections, job.t, size)
         fused = getattr(self.policy, "detections_fused", None)
         if fused is not None:  # the run's residuals and births: what the value model learns from
