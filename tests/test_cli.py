@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from heedful.cli import main
+from heedful.io.records import SCHEMA_VERSION, schema
 from heedful.io.sinks import read_jsonl
+from heedful.layouts import get_layout
 from heedful.types import KEYPOINT_MIN_CONF
 
 REPO = Path(__file__).resolve().parents[1]
@@ -67,7 +69,18 @@ def test_run_writes_every_output(bikes_run: tuple[Path, Path]) -> None:
     assert np.all(np.diff([r["t"] for r in records]) > 0)
     first = records[0]
     assert set(first["decisions"]) >= {"detector", "pose"}
-    assert set(first["decisions"]["detector"]) >= {"g1", "gain", "cost_ms", "lambda", "reward", "run"}
+    # --log compact, the default: each decision's run and why
+    assert first["decisions"]["detector"] == {"run": True, "why": "first frame"}
+    assert all(set(d) == {"run", "why"} for r in records for d in r["decisions"].values())
+    # the first line says what the stream is; no other line does
+    stream = first["stream"]
+    assert (stream["width"], stream["height"]) == (
+        int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+        int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+    )
+    assert stream["schema_version"] == SCHEMA_VERSION and stream["log"] == "compact"
+    assert stream["pose_layout"]["keypoint_names"] == list(get_layout(stream["pose_layout"]["name"]).names)
+    assert not any("stream" in r for r in records[1:])
     for rec in records:
         for track in rec["tracks"]:
             assert set(track) >= {"id", "xyxy", "class", "score", "relevance", "measured"}
@@ -87,6 +100,33 @@ def test_run_writes_every_output(bikes_run: tuple[Path, Path]) -> None:
     assert summary["modules"]["detector"]["runs"] == sum("detector" in r["ran"] for r in records)
     video = cv2.VideoCapture(str(out / "annotated.mp4"))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == len(records)
+
+
+@pytest.mark.slow
+def test_frames_follow_the_shipped_schema(bikes_run: tuple[Path, Path], tmp_path: Path) -> None:
+    """Every line of a real run, compact and full, validates against heedful's JSON Schema; a
+    line that breaks the contract does not."""
+    import jsonschema
+
+    validator = jsonschema.Draft202012Validator(schema())
+    clip, out = bikes_run
+    compact = read_jsonl(out / "frames.jsonl")
+    full_out = tmp_path / "full"
+    args = ["run", "--source", str(clip), "--out", str(full_out), "--quiet", "--log", "full"]
+    assert main(args + ["--costs", "detector=18,pose=70", "--max-frames", "60"]) == 0
+    full = read_jsonl(full_out / "frames.jsonl")
+    for record in compact + full:
+        errors = [e.message for e in validator.iter_errors(record)]
+        assert not errors, (record["index"], errors[:3])
+    assert full[0]["stream"]["log"] == "full" and "scene" in full[0]
+    assert {"gain", "cost_ms", "lambda", "reward", "terms"} <= set(full[0]["decisions"]["detector"])
+    assert all("entropy" in t for r in full for t in r["tracks"])
+    broken = json.loads(json.dumps(next(r for r in compact if r["tracks"])))
+    del broken["tracks"][0]["measured"]
+    assert not validator.is_valid(broken)
+    broken = json.loads(json.dumps(compact[0]))
+    broken["stream"]["schema_version"] = "0.9"
+    assert not validator.is_valid(broken)
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ from typing import Any
 
 from heedful.config import Config, config_from_data, load_config_file
 from heedful.io.sources import FrameSource, open_source
-from heedful.pipeline import Pipeline
+from heedful.pipeline import LOG_LEVELS, Pipeline
 from heedful.results import Boxes, KeyPoints, Result
 
 
@@ -116,6 +116,7 @@ def track(
     relevance_in: str | None = None,
     warmup: bool = True,
     keep_images: bool = True,
+    log: str = "compact",
 ) -> Iterator[Result]:
     """Run heedful on ``source`` (a video file, a camera index or a stream URL) and yield one
     :class:`~heedful.results.Result` per processed frame, as ``heedful run`` would with the same
@@ -127,9 +128,12 @@ def track(
     the modules run side by side; ``shared``: one at a time), ``max_frames``. The modules, the
     configuration and the source are checked here, before the first frame is read; the workers
     stop when the iterator is closed or exhausted. ``keep_images=False`` drops each frame's image
-    (no :meth:`~heedful.results.Result.plot`)."""
+    (no :meth:`~heedful.results.Result.plot`); ``log``: what each result's record holds,
+    "compact" or "full" (docs/output.md; ``heedful run --log``)."""
     from heedful.modules.registry import build_detector, build_pose
 
+    if log not in LOG_LEVELS:
+        raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
     cfg = _config(config)
     spec: str | int | Path = int(source) if isinstance(source, str) and source.isdigit() else source
     stream = open_source(spec, fps=fps, realtime=realtime)
@@ -140,7 +144,7 @@ def track(
     except BaseException:
         stream.close()
         raise
-    return _results(pipeline, stream, reader, device_model, max_frames, warmup, keep_images)
+    return _results(pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log)
 
 
 def _results(
@@ -151,8 +155,10 @@ def _results(
     max_frames: int | None,
     warmup: bool,
     keep_images: bool,
+    log: str,
 ) -> Iterator[Result]:
     from heedful.runtime.live import LiveRunner, warm_up
+    from heedful.runtime.offline import frame_line
 
     runner = LiveRunner(pipeline, device=device_model)
     modules = ["detector"] + (["pose"] if pipeline.pose is not None else [])
@@ -161,8 +167,8 @@ def _results(
         with source:
             if warmup and source.width and source.height:
                 warm_up(pipeline, source.width, source.height)
-            for live in runner.frames(source, max_frames):
-                data = live.to_dict()
+            for count, live in enumerate(runner.frames(source, max_frames)):
+                data = frame_line(live, source, pipeline, log, first=count == 0)
                 yield Result(
                     live.index,
                     live.t,

@@ -129,6 +129,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 extra_summary=extra,
                 device=args.device,
                 warmup=True,
+                log=args.log,
             )
     finally:
         if relevance_in is not None:
@@ -314,6 +315,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
     run.add_argument("--costs", default=None, help="fixed module costs: detector=17,pose=70 or a JSON file")
+    run.add_argument(
+        "--log",
+        choices=("compact", "full"),
+        default="compact",
+        help="what each line of frames.jsonl holds: compact (each decision's run and why) or full (its "
+        "gain, terms and price, the scene's figures, each track's entropy); docs/output.md",
+    )
     run.add_argument(
         "--inject-fault",
         action="append",

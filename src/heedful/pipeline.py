@@ -37,6 +37,8 @@ from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
 from heedful.types import KEYPOINT_MIN_CONF, Detections, Frame, Poses
 
+LOG_LEVELS = ("compact", "full")  # what a frame's record holds (FrameRecord.to_dict)
+
 
 @dataclass
 class FrameRecord:
@@ -57,7 +59,12 @@ class FrameRecord:
     # the unchanged output (xy, confidence) of the pose runs that arrived late on this frame
     pose_measurements: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
-    def to_dict(self) -> dict:
+    def to_dict(self, log: str = "full") -> dict:
+        """``log``: "full" (every decision's gain, terms and price, the scene's figures, each
+        track's entropy) or "compact" (each decision's run and why; docs/output.md)."""
+        if log not in LOG_LEVELS:
+            raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
+        full = log == "full"
         poses = []
         if self.poses is not None:
             # a pose with no keypoint above KEYPOINT_MIN_CONF is nobody's: not written
@@ -74,20 +81,24 @@ class FrameRecord:
                 if tid in self.pose_measurements:
                     pose["measured_keypoints"] = _keypoints(*self.pose_measurements[tid])
                 poses.append(pose)
-        return {
+        out = {
             "index": self.index,
             "t": self.t,
             "ran": self.ran,
-            "decisions": {k: d.to_dict() for k, d in self.decisions.items()},
-            "tracks": self.tracks,
+            "decisions": {k: d.to_dict() if full else d.to_compact_dict() for k, d in self.decisions.items()},
+            "tracks": self.tracks
+            if full
+            else [{k: v for k, v in t.items() if k != "entropy"} for t in self.tracks],
             "poses": poses,
             "pose_targets": self.pose_targets,
             "scheduler_ms": self.scheduler_ms,
             "module_ms": self.module_ms,
-            "scene": self.scene,
             "faults": self.faults,
             "degraded": self.degraded,
         }
+        if full:
+            out["scene"] = self.scene
+        return out
 
 
 def _keypoints(xy: np.ndarray, confidence: np.ndarray) -> list:

@@ -48,6 +48,17 @@ class Decision:
             out["targets"] = {str(k): v for k, v in self.per_target.items()}
         return out
 
+    def to_compact_dict(self) -> dict:
+        """Run or not, and why: the hard trigger that fired, else the priced verdict (``--log
+        compact``, the default; :meth:`to_dict` is ``--log full``'s)."""
+        if self.g1_reason:
+            why = self.g1_reason
+        elif self.lam > 0:
+            why = "worth its cost" if self.run else "not worth its cost"
+        else:  # a schedule without prices (a baseline) that did not run the module
+            why = ""
+        return {"run": self.run, "why": why}
+
 
 def decide(reward: float, g1: bool) -> bool:
     """Run iff the reward is positive or the hard trigger fired."""

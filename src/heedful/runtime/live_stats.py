@@ -34,9 +34,10 @@ class LiveFrame(SimFrame):
     arrived_from: dict[str, int] = field(default_factory=dict)  # module -> frame its fused result came from
     image: np.ndarray | None = field(default=None, repr=False)  # the frame's image (set to None when used)
 
-    def to_dict(self) -> dict[str, Any]:
-        """The frames.jsonl line: the pipeline's record plus the live fields."""
-        data = self.record.to_dict()
+    def to_dict(self, log: str = "full") -> dict[str, Any]:
+        """The frames.jsonl line: the pipeline's record (``log``: FrameRecord.to_dict) plus the
+        live fields."""
+        data = self.record.to_dict(log)
         data.update(
             ran=list(self.started),
             arrived=list(self.arrived),

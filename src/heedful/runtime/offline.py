@@ -22,12 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from heedful.io.records import stream_info
 from heedful.io.sinks import JsonlWriter, VideoWriter, write_json_atomic
 from heedful.io.sources import FrameSource
 from heedful.layouts import get_layout
 from heedful.modules.guard import fault_summary
 from heedful.pipeline import Pipeline
 from heedful.runtime.live import LiveRunner, warm_up
+from heedful.runtime.live_stats import LiveFrame
 
 
 class _Stop(Exception):
@@ -85,11 +87,13 @@ def run_source(
     extra_summary: dict | None = None,
     device: str = "separate",
     warmup: bool = False,
+    log: str = "compact",
 ) -> dict:
     """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
     their own workers; a live or realtime source drops the frames it has no time for, a file read
     as fast as possible drops none); returns the summary (also on disk). ``warmup``: run each module
-    once on a grey frame before the stream starts (:func:`~heedful.runtime.live.warm_up`)."""
+    once on a grey frame before the stream starts (:func:`~heedful.runtime.live.warm_up`).
+    ``log``: what each line holds, "compact" or "full" (:func:`frame_line`, docs/output.md)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runner = LiveRunner(pipeline, device=device)
@@ -119,12 +123,12 @@ def run_source(
         old_handlers = {}
     written = 0
     try:
-        with JsonlWriter(out) as log:
+        with JsonlWriter(out) as lines:
             try:
                 for live in runner.frames(source, max_frames):
-                    data = live.to_dict()
+                    data = frame_line(live, source, pipeline, log, first=written == 0)
                     writing[0] = True
-                    log.write(data)
+                    lines.write(data)
                     written += 1
                     writing[0] = False
                     if pending[0] is not None:
@@ -151,6 +155,16 @@ def run_source(
         summary = _summary(runner, pipeline, source, written, extra_summary or {})
         write_json_atomic(out / "summary.json", summary)
     return summary
+
+
+def frame_line(live: LiveFrame, source: FrameSource, pipeline: Pipeline, log: str, first: bool) -> dict:
+    """A frame's line of frames.jsonl at ``log`` level; the first carries the ``stream`` object
+    (heedful.io.records: the schema version, the source, the image size, the modules)."""
+    data = live.to_dict(log)
+    if first:
+        h, w = live.image.shape[:2] if live.image is not None else (0, 0)
+        data = {"stream": stream_info(source.name, source.fps, w, h, pipeline, log), **data}
+    return data
 
 
 def _annotated(image: np.ndarray, data: dict, history: deque, modules: list[str]) -> np.ndarray:

@@ -1,0 +1,188 @@
+"""The Python API: :func:`track` yields one :class:`~heedful.results.Result` per frame, with the
+defaults of ``heedful run`` (the same modules, configuration, policy, task relevance and live
+runtime: :func:`make_pipeline` builds the loop for both).
+
+    import heedful
+
+    for result in heedful.track("clip.mp4", objective="eating"):
+        people = result.detections[result.detections.class_name == "person"]
+        print(result.t, people.xyxy, people.measured, result.poses.xy.shape)
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from heedful.config import Config, config_from_data, load_config_file
+from heedful.io.sources import FrameSource, open_source
+from heedful.pipeline import LOG_LEVELS, Pipeline
+from heedful.results import Boxes, KeyPoints, Result
+
+
+def live_policy(name: str) -> Any:
+    """The policy called ``name`` for a stream: ``heedful`` and its variants, ``parallel``,
+    ``always``, ``interval-N``, ``diff-T``, ``detect-when-lost`` (the oracle needs a trace)."""
+    from heedful.bench.policies import make_policy
+
+    if name == "oracle":
+        raise ValueError("policy 'oracle' needs the frames that need each module: use `heedful bench`")
+    return make_policy(name)
+
+
+def fix_costs(costs: str | dict[str, float] | None, modules: dict[str, Any]) -> None:
+    """Fixed module costs instead of measured ones (a GPU's profile, or a repeatable schedule):
+    ``{"detector": 17, "pose": 70}``, ``"detector=17,pose=70"`` or a JSON file of them (``heedful
+    profile``'s output holds them under ``costs_ms``); pose costs are per crop."""
+    if not costs:
+        return
+    if isinstance(costs, dict):
+        pairs: dict[str, Any] = dict(costs)
+    elif costs.endswith(".json"):
+        data = json.loads(Path(costs).read_text())
+        pairs = {str(k): v for k, v in (data.get("costs_ms", data)).items()}
+    else:
+        pairs = dict(item.split("=", 1) for item in costs.split(",") if item)
+    for name, value in pairs.items():
+        if name not in modules:
+            raise ValueError(f"costs: unknown module {name!r}; modules: {', '.join(modules)}")
+        try:
+            ms = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"costs: {name} must be a number of ms, got {value!r}") from None
+        if not ms > 0:
+            raise ValueError(f"costs: {name} must be > 0 ms, got {ms}")
+        module = modules[name]
+        if module is not None:
+            module.cost.prior_ms, module.cost.fixed = ms, True
+
+
+def make_pipeline(
+    detector: Any,
+    pose: Any,
+    config: Config | None = None,
+    policy: str = "heedful",
+    objective: Any = "generic",
+    relevance_in: str | None = None,
+) -> tuple[Pipeline, Any, Any]:
+    """The scheduling loop ``heedful run`` runs: ``policy`` by name (the benchmark's heedful
+    variants set the configuration as there, ``heedful-uniform`` runs with relevance 1), task
+    relevance for ``objective`` (a name, a file or free text; docs/relevance.md) and, with
+    ``relevance_in``, external relevance updates tailed from a JSON-lines file. Returns the
+    pipeline, its relevance model and the updates' reader (None without; ``stop()`` it when done)."""
+    from heedful.bench.run import config_for, relevance_for
+    from heedful.scene.relevance import build_task_relevance
+
+    chosen = live_policy(policy)
+    relevance, reader = build_task_relevance(objective, relevance_in)
+    uniform = policy.partition("@")[0] == "heedful-uniform"
+    pipeline = Pipeline(
+        detector,
+        pose,
+        config_for(policy, config or Config()),
+        policy=chosen,
+        relevance=relevance_for(policy) if uniform else relevance,
+    )
+    return pipeline, relevance, reader
+
+
+def _config(config: Config | dict[str, Any] | str | Path | None) -> Config:
+    if config is None:
+        return Config()
+    if isinstance(config, Config):
+        return config
+    if isinstance(config, dict):
+        return config_from_data(config)
+    return config_from_data(load_config_file(config))
+
+
+def track(
+    source: str | int | Path,
+    *,
+    detector: str = "auto",
+    pose: str = "wholebody",
+    models_dir: str | Path | None = None,
+    objective: Any = "generic",
+    policy: str = "heedful",
+    config: Config | dict[str, Any] | str | Path | None = None,
+    costs: str | dict[str, float] | None = None,
+    realtime: bool = False,
+    fps: float | None = None,
+    device_model: str = "separate",
+    max_frames: int | None = None,
+    relevance_in: str | None = None,
+    warmup: bool = True,
+    keep_images: bool = True,
+    log: str = "compact",
+) -> Iterator[Result]:
+    """Run heedful on ``source`` (a video file, a camera index or a stream URL) and yield one
+    :class:`~heedful.results.Result` per processed frame, as ``heedful run`` would with the same
+    options: ``detector`` / ``pose`` / ``models_dir`` (the modules, docs/modules.md),
+    ``objective`` (the human's task), ``policy``, ``config`` (a :class:`~heedful.config.Config`,
+    its data, or a YAML/TOML file), ``costs`` (fixed module costs, :func:`fix_costs`),
+    ``realtime`` (play a file at its own rate, dropping the frames the loop has no time for, as a
+    camera does), ``fps`` (a rate for a source without timestamps), ``device_model`` (``separate``:
+    the modules run side by side; ``shared``: one at a time), ``max_frames``. The modules, the
+    configuration and the source are checked here, before the first frame is read; the workers
+    stop when the iterator is closed or exhausted. ``keep_images=False`` drops each frame's image
+    (no :meth:`~heedful.results.Result.plot`); ``log``: what each result's record holds,
+    "compact" or "full" (docs/output.md; ``heedful run --log``)."""
+    from heedful.modules.registry import build_detector, build_pose
+
+    if log not in LOG_LEVELS:
+        raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
+    cfg = _config(config)
+    spec: str | int | Path = int(source) if isinstance(source, str) and source.isdigit() else source
+    stream = open_source(spec, fps=fps, realtime=realtime)
+    try:
+        det, pose_module = build_detector(detector, models_dir), build_pose(pose)
+        fix_costs(costs, {"detector": det, "pose": pose_module})
+        pipeline, _, reader = make_pipeline(det, pose_module, cfg, policy, objective, relevance_in)
+    except BaseException:
+        stream.close()
+        raise
+    return _results(pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log)
+
+
+def _results(
+    pipeline: Pipeline,
+    source: FrameSource,
+    reader: Any,
+    device_model: str,
+    max_frames: int | None,
+    warmup: bool,
+    keep_images: bool,
+    log: str,
+) -> Iterator[Result]:
+    from heedful.runtime.live import LiveRunner, warm_up
+    from heedful.runtime.offline import frame_line
+
+    runner = LiveRunner(pipeline, device=device_model)
+    modules = ["detector"] + (["pose"] if pipeline.pose is not None else [])
+    history: deque[list[str]] = deque(maxlen=120)
+    try:
+        with source:
+            if warmup and source.width and source.height:
+                warm_up(pipeline, source.width, source.height)
+            for count, live in enumerate(runner.frames(source, max_frames)):
+                data = frame_line(live, source, pipeline, log, first=count == 0)
+                yield Result(
+                    live.index,
+                    live.t,
+                    live.image if keep_images else None,
+                    Boxes.from_records(data["tracks"]),
+                    KeyPoints.from_records(data["poses"]),
+                    dict(live.record.decisions),
+                    data,
+                    modules,
+                    list(history),
+                )
+                live.image = None
+                history.append(live.started)
+    finally:
+        runner.close()
+        if reader is not None:
+            reader.stop()

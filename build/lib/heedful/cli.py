@@ -1,0 +1,420 @@
+"""The ``heedful`` command line: ``run`` (the main job), ``profile`` (module costs) and ``trace``
+(every module on every frame, the benchmark's reference)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from heedful import __version__
+
+OBJECTIVE_HELP = "the human's task: generic | reading | eating | walking | assembly | FILE | 'free text'"
+
+
+def _config_data(args: argparse.Namespace) -> dict[str, Any]:
+    """Config file first, then the flags that were given (flags win)."""
+    from heedful.config import load_config_file
+
+    data: dict[str, Any] = load_config_file(args.config) if args.config else {}
+    if args.variant:
+        data["variant"] = args.variant
+    if args.pose_mode:
+        data["pose_mode"] = args.pose_mode
+    for module in ("detector", "pose"):
+        lam = getattr(args, f"lambda_{module}")
+        if lam is not None:
+            data.setdefault("lambdas", {})[module] = lam
+        budget = getattr(args, f"budget_{module}")
+        if budget is not None:
+            data.setdefault("budget", {})[module] = _budget(budget, f"--budget-{module}")
+    if getattr(args, "budget", None) is not None:
+        data.setdefault("budget", {})["device"] = _budget(args.budget, "--budget")
+    return data
+
+
+def _budget(text: str, flag: str) -> dict[str, float]:
+    """``25`` (ms of module time per s of video) or ``30%`` (share of every-frame compute)."""
+    try:
+        if text.endswith("%"):
+            return {"share": float(text[:-1]) / 100.0}
+        return {"ms_per_s": float(text)}
+    except ValueError:
+        raise SystemExit(
+            f"{flag} must be ms per second (e.g. 25) or a share (e.g. 30%), got {text!r}"
+        ) from None
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--detector",
+        default="auto",
+        help="auto | yolox | picodet | fastestdet | onnx:PATH | mediapipe | yolo:MODEL",
+    )
+    p.add_argument("--pose", default="wholebody", help="wholebody | body | rtm:PATH | none")
+    p.add_argument(
+        "--models-dir",
+        default=None,
+        help="folder with the COCO ONNX models (default: $HEEDFUL_MODELS or ../shared/data/models)",
+    )
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from heedful.api import fix_costs, make_pipeline
+    from heedful.config import ConfigError, config_from_data
+    from heedful.io.sources import SourceError, open_source
+    from heedful.modules.registry import build_detector, build_pose
+    from heedful.runtime.offline import run_source
+
+    try:
+        config = config_from_data(_config_data(args))
+    except ConfigError as exc:
+        print(f"heedful: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    try:
+        injections = _fault_specs(args.inject_fault)
+    except ValueError as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    spec: str | int = int(args.source) if args.source.isdigit() else args.source
+    try:
+        source = open_source(spec, fps=args.fps, realtime=args.realtime)
+    except SourceError as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    try:
+        detector = build_detector(args.detector, args.models_dir)
+        pose = build_pose(args.pose)
+    except (FileNotFoundError, ValueError, ImportError) as exc:
+        source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "frames.jsonl").unlink(missing_ok=True)  # a new run starts a new log
+    try:
+        fix_costs(args.costs, {"detector": detector, "pose": pose})
+    except ValueError as exc:
+        source.close()
+        print(f"heedful: --{exc}", file=sys.stderr)
+        return 2
+    try:
+        detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
+    except ValueError as exc:
+        source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    try:
+        # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
+        # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
+        pipeline, relevance, relevance_in = make_pipeline(
+            detector, pose, config, args.policy, args.objective, args.relevance_in
+        )
+    except (ValueError, ImportError) as exc:
+        source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    extra = {"relevance": {"objective": relevance.objective.to_dict(), "events": relevance.events}}
+    try:
+        with source:
+            summary = run_source(
+                pipeline,
+                source,
+                out,
+                video_out=args.video_out,
+                max_frames=args.max_frames,
+                progress=not args.quiet,
+                extra_summary=extra,
+                device=args.device,
+                warmup=True,
+                log=args.log,
+            )
+    finally:
+        if relevance_in is not None:
+            relevance_in.stop()
+    mods = ", ".join(f"{k} {v['runs']}/{summary['frames']} frames" for k, v in summary["modules"].items())
+    lat = summary["latency_ms_p95"]
+    live = f"{summary['frames_dropped']} dropped, latency p95 {lat:.0f} ms" if lat is not None else ""
+    print(
+        f"heedful: {summary['frames']} frames ({summary['stopped_by']}; {live}); ran {mods}; outputs in {out}"
+    )
+    faults = _fault_line(summary.get("faults", {}))
+    if faults:
+        print(f"heedful: module faults: {faults} (frames.jsonl 'faults', docs/reliability.md)")
+    return 0
+
+
+def _fault_specs(specs: list[str] | None) -> list[tuple[str, dict[str, Any]]]:
+    """``--inject-fault MODULE:KIND[:RATE[:GARBAGE]]`` (repeatable), checked before any work."""
+    from heedful.modules.faults import parse_fault_spec
+
+    return [parse_fault_spec(spec) for spec in specs or []]
+
+
+def _inject_faults(
+    injections: list[tuple[str, dict[str, Any]]], seed: int, detector: Any, pose: Any
+) -> tuple[Any, Any]:
+    """Wrap each module named by ``--inject-fault`` in a
+    :class:`~heedful.modules.faults.FaultInjector` (docs/reliability.md)."""
+    from heedful.modules.faults import FaultInjector
+
+    modules = {"detector": detector, "pose": pose}
+    for i, (name, kwargs) in enumerate(injections):
+        if modules[name] is None:
+            raise ValueError(f"--inject-fault: there is no {name} module to inject into (--pose none)")
+        modules[name] = FaultInjector(modules[name], seed=seed + i, **kwargs)
+    return modules["detector"], modules["pose"]
+
+
+def _fault_line(faults: dict[str, Any]) -> str:
+    """``detector 5 (error 3, timeout 2; degraded 2.5 s)`` per module with faults."""
+    parts = []
+    for name, figures in faults.items():
+        if not figures.get("total"):
+            continue
+        kinds = ", ".join(f"{kind} {n}" for kind, n in figures["counts"].items() if n)
+        parts.append(f"{name} {figures['total']} ({kinds}; degraded {figures['degraded_s']:.1f} s)")
+    return "; ".join(parts)
+
+
+def cmd_profile(args: argparse.Namespace) -> int:
+    from heedful.modules.profile import profile_modules
+
+    result = profile_modules(args.detector, args.pose, args.models_dir, args.source, args.frames)
+    print(json.dumps(result, indent=2))
+    if args.out:
+        from heedful.io.sinks import write_json_atomic
+
+        write_json_atomic(args.out, result)
+        print(f"heedful: profile written to {args.out}")
+    return 0
+
+
+def cmd_trace(args: argparse.Namespace) -> int:
+    import time
+
+    from heedful.bench.trace import TraceInterrupted, record_trace
+    from heedful.bench.trace_io import save_trace
+    from heedful.io.sources import SourceError
+    from heedful.modules.registry import build_detector, build_pose
+
+    try:
+        detector = build_detector(args.detector, args.models_dir)
+        pose = build_pose(args.pose)
+    except (FileNotFoundError, ValueError, ImportError) as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    settings = {"detector": args.detector, "pose": args.pose, "models_dir": args.models_dir}
+    start = time.perf_counter()
+    try:
+        trace = record_trace(
+            args.source,
+            detector,
+            pose,
+            fps=args.fps,
+            progress=not args.quiet,
+            max_frames=args.max_frames,
+            settings=settings,
+        )
+    except TraceInterrupted as exc:  # a module raised: keep the frames traced before it
+        out = save_trace(exc.trace, args.out)
+        print(f"heedful: {exc}; saved in {out} (meta.json: truncated, stopped)", file=sys.stderr)
+        return 1
+    except (SourceError, ValueError) as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    out = save_trace(trace, args.out)
+    size = sum(f.stat().st_size for f in out.iterdir()) / 1e6
+    print(
+        f"heedful: traced {len(trace)} frames, {len(trace.det_xyxy)} detections, {len(trace.crop_xyxy)} "
+        f"pose crops in {time.perf_counter() - start:.1f} s; {size:.2f} MB in {out}"
+    )
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from heedful.bench.command import run_bench
+    from heedful.bench.trace import TraceInterrupted
+    from heedful.io.sources import SourceError
+
+    try:
+        results = run_bench(
+            args.source,
+            args.out,
+            fps=args.fps,
+            device=args.device,
+            costs_file=args.costs,
+            policies=args.policies.split(",") if args.policies else None,
+            sweeps=not args.no_sweeps,
+            cache=args.cache,
+            detector=args.detector,
+            pose=args.pose,
+            models_dir=args.models_dir,
+            max_frames=args.max_frames,
+            progress=not args.quiet,
+            objective=args.objective,
+            live=args.live,
+            gt=args.gt,
+            seeds=args.seeds,
+            pose_outputs=args.pose_outputs,
+            workers=args.workers,
+        )
+    except TraceInterrupted as exc:  # nothing cached: a benchmark needs every frame of the clip traced
+        print(f"heedful: tracing for the benchmark stopped: {exc}; no trace cached", file=sys.stderr)
+        return 1
+    except (SourceError, FileNotFoundError, ValueError, ImportError) as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"heedful: {len(results['clips'])} clips benchmarked; results in {args.out}/results.json and results.md"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="heedful", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"heedful {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="schedule perception modules over a video, camera or stream")
+    run.add_argument("--source", required=True, help="video file, camera index or stream URL")
+    run.add_argument("--out", required=True, help="output folder")
+    _add_common(run)
+    run.add_argument("--config", default=None, help="YAML or TOML config file (docs/config.md)")
+    run.add_argument("--variant", choices=("heedful", "paper"), default=None)
+    run.add_argument("--pose-mode", choices=("person", "frame"), default=None)
+    run.add_argument("--lambda-detector", type=float, default=None, help="nats per ms")
+    run.add_argument("--lambda-pose", type=float, default=None, help="nats per ms")
+    run.add_argument(
+        "--budget",
+        default=None,
+        help="the device's budget for all modules together: ms of compute per s of video, or a share "
+        "of the device's time like 50%% (one price on device time, docs/budget.md)",
+    )
+    run.add_argument("--budget-detector", default=None, help="ms per s of video, or a share like 30%%")
+    run.add_argument("--budget-pose", default=None, help="ms per s of video, or a share like 30%%")
+    run.add_argument("--fps", type=float, default=None, help="re-time the source to F frames per second")
+    run.add_argument(
+        "--realtime",
+        action="store_true",
+        help="play a file at its own rate, dropping frames it falls behind on",
+    )
+    run.add_argument(
+        "--policy",
+        default="heedful",
+        help="heedful | heedful-uniform | heedful-paper | heedful-frame | heedful@W | parallel (each module "
+        "whenever free) | always (synchronous loop) | interval-N | diff-T | detect-when-lost",
+    )
+    run.add_argument(
+        "--device",
+        choices=("separate", "shared"),
+        default="separate",
+        help="separate: one run in flight per module; shared: one run in flight in all",
+    )
+    run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
+    run.add_argument("--costs", default=None, help="fixed module costs: detector=17,pose=70 or a JSON file")
+    run.add_argument(
+        "--log",
+        choices=("compact", "full"),
+        default="compact",
+        help="what each line of frames.jsonl holds: compact (each decision's run and why) or full (its "
+        "gain, terms and price, the scene's figures, each track's entropy); docs/output.md",
+    )
+    run.add_argument(
+        "--inject-fault",
+        action="append",
+        default=None,
+        metavar="MODULE:KIND[:RATE[:GARBAGE]]",
+        help="make a share of a module's calls fail (repeatable): KIND raise | hang | slow | garbage, "
+        "e.g. detector:raise:0.2 or pose:garbage:0.1:nan (docs/reliability.md)",
+    )
+    run.add_argument("--fault-seed", type=int, default=0, help="seed of --inject-fault (default 0)")
+    run.add_argument("--max-frames", type=int, default=None)
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)
+    run.add_argument(
+        "--relevance-in", default=None, help="JSON-lines file of external relevance, tailed while running"
+    )
+    run.set_defaults(func=cmd_run)
+
+    bench = sub.add_parser("bench", help="streaming benchmark of every policy on real clips")
+    bench.add_argument("--source", action="append", required=True, help="a clip (repeatable)")
+    bench.add_argument("--out", required=True, help="output folder (results.json, results.md, plots)")
+    _add_common(bench)
+    bench.add_argument("--fps", type=float, default=None, help="re-time clips to F frames per second")
+    bench.add_argument("--device", choices=("shared", "separate"), default="shared")
+    bench.add_argument(
+        "--costs",
+        default=None,
+        help="cost profile JSON {detector: ms, pose: ms per crop, loop: ms per frame, jitter: cv}, or "
+        "'trace' (the trace's measured times); default: heedful's shipped profile (docs/benchmark.md)",
+    )
+    bench.add_argument(
+        "--gt",
+        action="append",
+        default=None,
+        metavar="STEM=MOTDIR",
+        help="human labels of a clip: its file stem and a MOTChallenge sequence folder (gt/gt.txt, "
+        "seqinfo.ini); repeatable",
+    )
+    bench.add_argument("--seeds", type=int, default=3, help="cost-jitter seeds per policy (default 3)")
+    bench.add_argument(
+        "--pose-outputs",
+        choices=("model", "trace"),
+        default="model",
+        help="pose runs in replay: the real pose model on the policy's own crops (default, cached) or "
+        "the trace's pose of the best-overlapping crop",
+    )
+    bench.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes replaying policies side by side (default: one per core; the figures do not "
+        "depend on it)",
+    )
+    bench.add_argument("--policies", default=None, help="comma-separated policies (default: all)")
+    bench.add_argument("--no-sweeps", action="store_true", help="skip the knob sweeps (curves)")
+    bench.add_argument(
+        "--cache", default=None, help="trace cache folder (default $HEEDFUL_CACHE or ~/.cache/heedful/traces)"
+    )
+    bench.add_argument("--max-frames", type=int, default=None)
+    bench.add_argument("--quiet", action="store_true")
+    bench.add_argument(
+        "--live",
+        action="store_true",
+        help="also run each policy live in real time and report its gap to the simulation (live.md)",
+    )
+    bench.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)
+    bench.set_defaults(func=cmd_bench)
+
+    prof = sub.add_parser("profile", help="measure each module's cost on this machine")
+    _add_common(prof)
+    prof.add_argument("--source", default=None, help="clip to profile on (default: a shared clip)")
+    prof.add_argument("--frames", type=int, default=30)
+    prof.add_argument("--out", default=None, help="write the profile JSON here")
+    prof.set_defaults(func=cmd_profile)
+
+    trace = sub.add_parser("trace", help="run every module on every frame and store outputs and times")
+    trace.add_argument("--source", required=True, help="video file (or camera index / stream URL)")
+    trace.add_argument("--out", required=True, help="trace folder (meta.json + arrays.npz)")
+    trace.add_argument("--fps", type=float, default=None, help="re-time the clip to F frames per second")
+    _add_common(trace)
+    trace.add_argument("--max-frames", type=int, default=None)
+    trace.add_argument("--quiet", action="store_true", help="no progress bar")
+    trace.set_defaults(func=cmd_trace)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    import os
+
+    os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ logging
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

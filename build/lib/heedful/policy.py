@@ -1,0 +1,538 @@
+"""Policies: who decides, per frame, which modules run. heedful's own is :class:`HeedfulPolicy`.
+
+A policy sees the pipeline's state (tracks, poses carried, scene analysis of this frame) through
+a :class:`~heedful.pipeline.FrameContext` and returns a :class:`~heedful.scheduler.Decision` per
+module (for the pose module also the people to run on). The loop, the tracker and the estimation
+while skipped are the pipeline's and shared by every policy, so baselines differ from heedful only
+in their decisions (``heedful.bench.policies``).
+
+:class:`HeedfulPolicy` prices what a run would add (in heedful's default the box-AP and
+keypoint-AP credit it restores, each target's credit counted as its share of the frame's AP;
+information in the paper variant): rewards from ``rewards/`` (both variants), the
+selector of ``scheduler.py`` (per person or per frame), lambdas from the config, ``worth`` or a
+budget controller.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from heedful.rewards import accuracy as acc_rewards
+from heedful.rewards import detection as det_rewards
+from heedful.rewards import pose as pose_rewards
+from heedful.rewards.common import reward
+from heedful.rewards.learned import ArrivalScale, DriftScale, RunGap
+from heedful.scheduler import BudgetController, Decision, cap_targets, decide, decide_targets
+from heedful.tracking import kalman
+
+if TYPE_CHECKING:
+    from heedful.pipeline import FrameContext, Pipeline
+    from heedful.tracking.tracker import UpdateResult
+
+
+class Policy:
+    """Base class: override :meth:`detector` and :meth:`pose`; :meth:`bind` is called once."""
+
+    name = "policy"
+
+    def bind(self, pipe: Pipeline) -> None:
+        self.pipe = pipe
+
+    def detector(self, ctx: FrameContext) -> Decision:
+        raise NotImplementedError
+
+    def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        raise NotImplementedError
+
+    def account(self, ctx: FrameContext, charged_ms: dict[str, float]) -> None:
+        """Called once per frame with the compute charged to each module on it."""
+
+    @property
+    def lams(self) -> dict[str, float]:
+        return {}
+
+
+class HeedfulPolicy(Policy):
+    """The method: run a module iff its gain exceeds its priced cost, or G1 (the gains in box-AP
+    and keypoint-AP credit in heedful's default, in nats in the paper variant)."""
+
+    name = "heedful"
+
+    def bind(self, pipe: Pipeline) -> None:
+        super().bind(pipe)
+        cfg = pipe.config
+        self._lams = {"detector": cfg.lam("detector", pipe.detector.cost.prior_ms)}
+        self._kp_ref: float | None = None
+        per_keypoint = cfg.pose_value == "information"
+        if pipe.pose is not None:
+            produced = getattr(pipe.pose, "produced_mask", None)
+            count = pipe.pose.layout.num_keypoints if produced is None else int(np.sum(produced))
+            self._lams["pose"] = cfg.lam("pose", pipe.pose.cost.prior_ms, count, pipe.detector.cost.prior_ms)
+            # valued in information: the keypoints (summed confidence) the pose lambda was priced
+            # for; heedful prices each person's run by the keypoints it will produce relative to
+            # these (docs/rewards.md). Valued in accuracy a run is priced per person (its crop)
+            self._kp_ref = None if "pose" in cfg.lambdas or not per_keypoint else float(count)
+        # worth-derived pose lambda per keypoint: re-derived from the keypoints the backend produces
+        self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas and per_keypoint
+        # valued in accuracy: the frames between a person's pose starts (learned online: the
+        # horizon of a pose run's value)
+        self.pose_gap = RunGap()
+        self.budgets = {
+            name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self._lams[name])
+            for name, spec in cfg.budget.items()
+            if name in self._lams
+        }
+        # one price on device time (docs/budget.md): a multiplier on every module's lambda, set
+        # by a controller on the compute of all modules together; 1 without a device budget
+        self.device_price = 1.0
+        spec = cfg.budget.get("device")
+        self.device_budget = (
+            None
+            if spec is None
+            else BudgetController(target_ms_per_s=spec.ms_per_s or 1000.0 * (spec.share or 1.0), lam=1.0)
+        )
+        self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
+        self._arrivals_t: float | None = None  # the frame they were last integrated on
+        self._expected_at_start = 0.0  # ... when the run in flight started
+        self._detector_started: float | None = None  # time of the last detector start
+        self._detector_fused = 0  # detector results fused so far
+        # learned online from the detector's own runs (heedful variant; docs/rewards.md)
+        self.drift = DriftScale()
+        self.arrivals = ArrivalScale()
+        self._new_object_info: dict[tuple[int, int], float] = {}  # frame size -> nats of a new box
+        self._new_object_credit: dict[tuple[int, int], float] = {}  # frame size -> credit of one
+        # the IoU thresholds a held box is credited at (the config is frozen: once)
+        self._iou_thresholds = acc_rewards.iou_thresholds(
+            cfg.detection.credit_iou_min, cfg.detection.credit_iou_max
+        )
+        # the detector valued in accuracy: frames held since the last fused detection (and the
+        # time of the last one counted)
+        self._held_frames = 0
+        self._held_t: float | None = None
+        self._frames_since_start = 0
+        self.detector_gap = RunGap()  # frames between detector starts, learned online
+        self._persons_at_last_pose: set[int] = set()
+
+    @property
+    def lams(self) -> dict[str, float]:
+        return self._lams
+
+    # -- detector ---------------------------------------------------------------------------
+    def detector(self, ctx: FrameContext) -> Decision:
+        pipe = self.pipe
+        cfg, tr, analysis = pipe.config, pipe.tracker, ctx.analysis
+        paper = cfg.variant == "paper"
+        g1, why = (True, "first frame") if analysis.first else self._detector_trigger(ctx)
+        rel = pipe.relevance_of(tr.ids)
+        _, hph, r = kalman.project_blocks(tr.mean, tr.prior_blocks, cfg.tracker.kalman)
+        terms: dict[str, float] = {}
+        if paper:
+            terms["tracks"] = float(det_rewards.gain_paper(hph, r, rel).sum())
+        else:  # weighted by the chance the track is real: its last detection score; the predicted
+            # variance scaled by the drift learned from the detector's residuals (docs/rewards.md)
+            if cfg.detection.learn_drift:
+                hph = hph * self.drift.scales(tr.ids)[:, None]
+            if cfg.detection.value == "accuracy":
+                terms = self._held_value(ctx, hph, r, rel * tr.score)
+            else:
+                terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
+                terms["discovery"] = self._discovery_gain(ctx) * self.arrivals.scale
+        gain = max(sum(terms.values()), 0.0)
+        cost = pipe.detector.cost_ms
+        lam = self._lams["detector"] * self.device_price
+        limit, started = cfg.detection.max_age_s, self._detector_started
+        if self.device_budget is not None and not paper and limit is not None and started is not None:
+            # under a device budget the age trigger is priced, at every age: the run's value is
+            # at least the base price times its age over its maximum age, so that a stale
+            # detector runs unless the budget has raised the price of device time, and a budget
+            # the scene's value cannot spend is spent by age (docs/budget.md)
+            floor = float(self._age_floor("detector", cost, ctx.t - started, limit))
+            if g1 and why == "detector stale":
+                g1 = False
+            terms["age"] = max(floor - gain, 0.0)
+            gain = sum(terms.values())
+        rho = reward(gain, lam, cost)
+        return Decision("detector", g1, why if g1 else "", gain, cost, lam, rho, decide(rho, g1), terms=terms)
+
+    def _held_value(
+        self, ctx: FrameContext, hph: np.ndarray, r: np.ndarray, weight: np.ndarray
+    ) -> dict[str, float]:
+        """The detector's value in accuracy (docs/rewards.md, "Value in accuracy"): per term, this
+        frame's loss L in object-frames of box-AP credit times the horizon, the frames the
+        estimates would otherwise be held: the gap between detector starts learned online, or the
+        frames held since the last fused detection when longer (rewards/accuracy.py: held_value).
+        The terms: the tracks' (a detection's gain in expected credit over the held boxes) and the
+        unseen objects' (the arrivals expected since the detector last started, scaled by those
+        its runs really found, each worth a detection's credit)."""
+        p = self.pipe.config.detection
+        frame = ctx.frame
+        size = (frame.width, frame.height)
+        credit = self._new_object_credit.get(size)
+        if credit is None:  # the credit of a detection of a typical new box: once per frame size
+            state = self._typical_new_box(frame.width, frame.height)
+            r_typ = kalman.measurement_variances(state, self.pipe.config.tracker.kalman)
+            credit = float(acc_rewards.box_credit(state[:, 2:4], r_typ, self._iou_thresholds)[0])
+            self._new_object_credit[size] = credit
+        tr = self.pipe.tracker
+        new_share = 1.0
+        if self.pipe.config.credit_share == "metric":  # each box's share of the frame's AP
+            weight = weight * acc_rewards.metric_shares(tr.class_id)
+            new_share = 1.0 / (len(tr) + 1)
+        tracks = acc_rewards.track_loss(tr.mean[:, 2:4], hph, r, weight, self._iou_thresholds)
+        loss = {
+            "tracks": float(tracks.sum()),
+            "discovery": self._expected_unseen(ctx)
+            * self.arrivals.scale
+            * p.new_object_relevance
+            * credit
+            * new_share,
+        }
+        if ctx.t != self._held_t:  # once per frame
+            self._held_t = ctx.t
+            self._held_frames += 1
+            self._frames_since_start += 1
+        horizon = max(self._held_frames, self.detector_gap.frames or 0.0)
+        return {name: acc_rewards.held_value(horizon, value) for name, value in loss.items()}
+
+    def _expected_unseen(self, ctx: FrameContext) -> float:
+        """Unseen arrivals expected since the detector last started: the arrival rate integrated
+        over the frames since (once per frame)."""
+        p = self.pipe.config.detection
+        if ctx.dt is not None and ctx.t != self._arrivals_t:
+            self._arrivals_t = ctx.t
+            rate = det_rewards.arrival_rate(
+                ctx.analysis.bg_cr, p.discovery_rate_hz, p.change_rate_hz, p.reference_cr
+            )
+            self._expected_arrivals += rate * ctx.dt
+        return self._expected_arrivals
+
+    def _typical_new_box(self, width: int, height: int) -> np.ndarray:
+        """(1, 8) the filter state of a newly found box of ``detection.typical_box_fraction`` of the
+        frame (size only: centre and velocities 0), for the discovery terms of both values."""
+        frac = self.pipe.config.detection.typical_box_fraction
+        return np.array([[0.0, 0.0, frac * width, frac * height, 0.0, 0.0, 0.0, 0.0]])
+
+    def _discovery_gain(self, ctx: FrameContext) -> float:
+        p = self.pipe.config.detection
+        frame = ctx.frame
+        self._expected_unseen(ctx)
+        info = self._new_object_info.get((frame.width, frame.height))
+        if info is None:  # depends on the frame size only: computed once per size
+            box = self._typical_new_box(frame.width, frame.height)
+            r_typ = kalman.measurement_noise(box, self.pipe.config.tracker.kalman)[0]
+            info = det_rewards.new_object_information(frame.width, frame.height, r_typ)
+            self._new_object_info[(frame.width, frame.height)] = info
+        return det_rewards.discovery_gain(self._expected_arrivals, info, p.new_object_relevance)
+
+    def _detector_trigger(self, ctx: FrameContext) -> tuple[bool, str]:
+        """The detector's hard trigger after the first frame. Paper: a background change (Eq. G1).
+        heedful: a background change is priced by the discovery term instead, and the trigger is
+        the detector's maximum age, ``detection.max_age_s`` since its last start while a track
+        exists (so that no track is carried forever, whatever the prices)."""
+        cfg = self.pipe.config
+        if cfg.variant == "paper":
+            return bool(ctx.analysis.bg_changed), "background change"
+        limit = cfg.detection.max_age_s
+        started = self._detector_started
+        if limit is not None and started is not None and len(self.pipe.tracker) and ctx.t - started > limit:
+            return True, "detector stale"
+        return False, ""
+
+    def _age_floor(
+        self, module: str, cost: float | np.ndarray, age: float | np.ndarray, limit: float
+    ) -> np.ndarray:
+        """A module's value floor under a device budget: its base price (``cost`` ms at its own
+        lambda, just above) times how overdue it is, its ``age`` over its maximum age ``limit``
+        (>= 1 once stale), so that it runs once the price of device time is below it: a stale
+        one at any finite price, eventually, and any one once the budget has made device time
+        cheap enough (an under-spent budget; docs/budget.md)."""
+        overdue = np.maximum(np.asarray(age, float), 0.0) / limit
+        return self._lams[module] * np.asarray(cost, float) * (1.0 + 1e-6) * overdue
+
+    def detector_submitted(self, t: float | None = None) -> None:
+        """The detector was started (at ``t``): what entered unseen is about to be seen."""
+        self._expected_at_start = self._expected_arrivals
+        self._expected_arrivals = 0.0
+        if self._detector_started is not None:
+            self.detector_gap.observe(self._frames_since_start)
+        self._frames_since_start = 0
+        if t is not None:
+            self._detector_started = t
+
+    def detections_fused(self, result: UpdateResult) -> None:
+        """A detector result was fused: its residuals and births are the labels the drift and
+        arrival scales learn from (heedful variant; the first run only starts the tracks)."""
+        if self.pipe.config.variant == "paper":
+            return
+        self._held_frames = 0  # the held estimates start again from here
+        self.drift.observe(result.residuals)
+        self.drift.forget(result.died)
+        if self._detector_fused > 0:
+            self.arrivals.observe(self._expected_at_start, len(result.born))
+        self._detector_fused += 1
+
+    # -- pose -------------------------------------------------------------------------------
+    def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        pipe = self.pipe
+        assert pipe.pose is not None
+        cfg, tr = pipe.config, pipe.tracker
+        idx = pipe.person_index()
+        ids = tr.ids[idx]
+        id_list = ids.tolist()
+        persons = set(id_list)
+        slots = pipe.memory.slots(id_list)  # -1: never posed
+        age = self._pose_age(ctx, slots)
+        horizon = self._pose_horizon(age)
+        gains = self.pose_gains(ctx, idx, slots, horizon)
+        pending = pipe.pose_pending
+        running = (
+            np.array([tid in pending for tid in id_list], dtype=bool) if pending else np.zeros(len(ids), bool)
+        )
+        new = (slots < 0) & ~running
+        stale = self._stale(slots, running, age)
+        left = bool(self._persons_at_last_pose - persons) and any(
+            tid in self._persons_at_last_pose for tid in ctx.died
+        )
+        cost = pipe.pose.cost_ms
+        lam = self._lams["pose"] * self.device_price
+        run_cost = cost * self._price_scale(slots)  # (n,) ms each person's run is priced at
+        price = lam * run_cost  # (n,) nats each person's run must beat
+        limit = cfg.pose.max_age_s
+        if self.device_budget is not None and cfg.variant == "heedful" and limit is not None:
+            # under a device budget the staleness trigger is priced at every age (as the
+            # detector's): a person posed before is worth at least the base price times its
+            # pose's age over the maximum age, unless its run is in flight
+            floor = self._age_floor("pose", run_cost, age, limit)
+            gains = np.where((slots >= 0) & ~running, np.maximum(gains, floor), gains)
+            stale = np.zeros_like(stale)
+        any_new, any_stale = bool(new.any()), bool(stale.any())
+        if cfg.pose_mode == "frame":
+            g1 = any_new or left or any_stale
+            why = (
+                "person entered"
+                if any_new
+                else ("person left" if left else ("pose stale" if any_stale else ""))
+            )
+            total_cost = cost * len(ids)
+            rho = float(gains.sum() - price.sum())
+            run = np.full(len(ids), decide(rho, g1) and len(ids) > 0)
+        else:
+            run = decide_targets(gains, run_cost, lam, new | stale)
+            if cfg.variant == "heedful":  # one run at a time: the best targets first
+                run = cap_targets(
+                    run,
+                    self._priority(age, gains - price, run_cost, new, stale),
+                    self._max_targets(cost),
+                )
+            g1 = any_new or any_stale
+            why = "person entered" if any_new else ("pose stale" if any_stale else "")
+            # the frame's reward: the summed reward of the people chosen, else the best one's
+            per_reward = gains - price
+            rho = float(per_reward[run].sum()) if run.any() else float(per_reward.max(initial=-lam * cost))
+        chosen = ids[run].tolist()
+        if cfg.pose_mode != "frame":
+            total_cost = cost * max(len(chosen), 1)
+        g_list = gains.tolist()
+        per = {
+            tid: {"gain": g, "reward": g - pr, "g1": n or st, "run": r}
+            for tid, g, pr, n, st, r in zip(
+                id_list, g_list, price.tolist(), new.tolist(), stale.tolist(), run.tolist()
+            )
+        }
+        if chosen:
+            self._persons_at_last_pose = persons
+        gain = float(sum(g_list))
+        return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+
+    @staticmethod
+    def _priority(
+        age: np.ndarray, reward: np.ndarray, run_cost: np.ndarray, new: np.ndarray, stale: np.ndarray
+    ) -> np.ndarray:
+        """Who goes first when a run holds fewer people than were chosen: people never posed, then
+        people whose pose is stale (the oldest first, so that none waits forever), then the rest
+        by reward per ms (docs/rewards.md, "One run at a time")."""
+        per_ms = np.clip(reward / np.maximum(run_cost, 1e-9), -1e6, 1e6)
+        return np.where(new, 4e6, np.where(stale, 2e6 + np.minimum(age, 1e6), per_ms))
+
+    def _max_targets(self, crop_ms: float) -> int | None:
+        """The crops one pose run may hold: those of ``crop_ms`` each that fit in
+        ``pose.max_run_frames`` frame periods, at least one (None: no cap, or no period known)."""
+        frames = self.pipe.config.pose.max_run_frames
+        period_ms = self.pipe.timebase.mean_dt * 1000.0
+        if frames is None or not np.isfinite(period_ms) or period_ms <= 0:
+            return None
+        return max(int(frames * period_ms // max(crop_ms, 1e-9)), 1)
+
+    def _price_scale(self, slots: np.ndarray) -> np.ndarray:
+        """heedful: each person's run priced by the keypoints it is expected to produce (the summed
+        confidence of that person's last run) over those the pose lambda was priced for, so that
+        ``worth`` means nats per produced keypoint for every person, whether the backend finds a
+        whole body with face and hands or the body alone. 1 in the paper variant, with a
+        configured lambda, and for people never posed (or whose last run found nobody).
+        ``slots``: the people's rows in the pose memory's table (-1: never posed)."""
+        ref = self._kp_ref
+        table = self.pipe.memory.table
+        if ref is None or ref <= 0 or self.pipe.config.variant != "heedful" or table is None:
+            return np.ones(len(slots))
+        have = (slots >= 0) & ~table.empty[slots]
+        return np.where(have, table.confidence_sum[slots] / ref, 1.0)
+
+    def _pose_age(self, ctx: FrameContext, slots: np.ndarray) -> np.ndarray:
+        """(n,) seconds since each person's last pose run (0 for people never posed)."""
+        table = self.pipe.memory.table
+        known = slots >= 0
+        age = np.zeros(len(slots))
+        if table is not None and known.any():
+            age[known] = ctx.t - table.t_last[slots[known]]
+        return age
+
+    def _stale(self, slots: np.ndarray, running: np.ndarray, age: np.ndarray) -> np.ndarray:
+        """heedful's staleness trigger: people whose last pose run is older than ``pose.max_age_s``
+        (docs/rewards.md, ``age``: :meth:`_pose_age`) and not running now; never in the paper
+        variant."""
+        cfg = self.pipe.config
+        limit = cfg.pose.max_age_s
+        if cfg.variant != "heedful" or limit is None or self.pipe.memory.table is None:
+            return np.zeros(len(slots), dtype=bool)
+        return (slots >= 0) & ~running & (age > limit)
+
+    def pose_gains(
+        self,
+        ctx: FrameContext,
+        idx: np.ndarray,
+        slots: np.ndarray | None = None,
+        horizon: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Per-person pose gain of the people at tracker rows ``idx``, this policy's variant and
+        unit (person-frames of keypoint-AP credit over the horizon, or nats; ``slots``: their rows
+        in the pose memory's table, and ``horizon``: :meth:`_pose_horizon`, computed when not
+        given)."""
+        pipe = self.pipe
+        assert pipe.pose is not None
+        cfg, tr, pp, t = pipe.config, pipe.tracker, pipe.config.pose, ctx.t
+        n = len(idx)
+        if not n:
+            return np.zeros(0)
+        layout = pipe.pose.layout
+        k = layout.num_keypoints
+        person_ids = tr.ids[idx].tolist()
+        if slots is None:
+            slots = pipe.memory.slots(person_ids)
+        wh = np.maximum(tr.mean[idx, 2:4], 1.0)
+        w, h = wh[:, 0], wh[:, 1]
+        swh = np.sqrt(tr.prior_blocks[idx, 0, 2:4])  # prior std of w, h
+        sw, sh = swh[:, 0], swh[:, 1]
+        rel = pipe.relevance_of(person_ids)
+        table = pipe.memory.table
+        # the people posed before, batched from the memory's table (one index per field); a person
+        # whose last run found nobody is as unknown as one never posed
+        known = slots >= 0
+        rows = np.flatnonzero(known & ~table.empty[slots]) if table is not None else np.zeros(0, np.int64)
+        if len(rows) < n:  # someone is unknown: priors first, the known rows written over them
+            default_produced = getattr(pipe.pose, "produced_mask", None)
+            produced = (
+                np.ones((n, k), bool)
+                if default_produced is None
+                else np.repeat(default_produced[None], n, axis=0)
+            )
+            s_hat = np.full((n, k), pp.prior_confidence)
+            held_var = np.full((n, k), np.inf)
+            own_var = np.full((n, k), np.inf)  # valued in accuracy: an unknown pose has no credit
+            carry = np.zeros(n)
+        # expected gain = P(the run finds the person) x information (docs/rewards.md)
+        success = np.where(known, table.success_rate[slots], 1.0) if table is not None else np.ones(n)
+        if len(rows):
+            assert table is not None
+            s = slots[rows]
+            moving = ctx.moving
+            drift = np.array(
+                [
+                    pp.drift_moving if moving.get(person_ids[row], True) else pp.drift_still
+                    for row in rows.tolist()
+                ]
+            )
+            pos = tr.blocks[idx[rows], 0]  # position variances
+            box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
+            wh_rows = wh[rows]
+            grow = pose_rewards.carry_variance(
+                box_var - table.box_var_at_run[s],
+                drift * drift * (wh_rows[:, 0] * wh_rows[:, 1]) * np.maximum(t - table.t_last[s], 0.0),
+                pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
+            )
+            own = table.sigma_last[s] ** 2
+            held = own + grow[:, None]
+            conf = pipe.memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
+            if len(rows) == n:  # everyone known (the usual frame): the batches are the arrays
+                produced, s_hat, held_var, own_var, carry = table.produced[s], conf, held, own, grow
+            else:
+                produced[rows], s_hat[rows], held_var[rows] = table.produced[s], conf, held
+                own_var[rows], carry[rows] = own, grow
+        base = pose_rewards.sigma_base(layout.sigma_array, w, h)
+        box_ent = pose_rewards.box_entropy(w, h, sw, sh)
+        if cfg.variant == "paper":
+            sigma = pose_rewards.keypoint_sigma(s_hat, base)
+            return pose_rewards.gain_paper(box_ent, sigma, produced, rel)
+        sigma = pose_rewards.keypoint_sigma(s_hat, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
+        if cfg.pose_value == "accuracy":  # person-frames of keypoint-AP credit (docs/rewards.md)
+            weight = np.where(produced, s_hat, 0.0)  # how likely the reference holds each keypoint
+            loss = acc_rewards.pose_loss(own_var, carry, sigma * sigma, base, weight)  # COCO's OKS thresholds
+            share = 1.0 / max(len(pipe.person_index()), 1) if cfg.credit_share == "metric" else 1.0
+            if horizon is None:
+                horizon = self._pose_horizon(self._pose_age(ctx, slots))
+            return success * rel * share * horizon * loss
+        return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
+
+    def _frames(self, seconds: np.ndarray) -> np.ndarray:
+        """Seconds as frame periods of the source (its mean frame time; 1 frame while unknown)."""
+        period = self.pipe.timebase.mean_dt
+        if not (np.isfinite(period) and period > 0):
+            return np.ones_like(seconds)
+        return seconds / period
+
+    def _pose_horizon(self, age: np.ndarray) -> np.ndarray:
+        """(n,) frames each person's pose would be held if not re-posed now: the frames since its
+        last run (``age``: :meth:`_pose_age`), or the gap between a person's pose starts learned
+        online when longer (at least 1; rewards/accuracy.py: held_value's rule, per person)."""
+        held = self._frames(age)
+        return np.maximum(np.maximum(held, self.pose_gap.frames or 0.0), 1.0)
+
+    def pose_submitted(self, targets: list[int], t: float) -> None:
+        """A pose run was started on ``targets`` at ``t``: the frames since each one's last run
+        are what the pose horizon learns from (people never posed have none)."""
+        table = self.pipe.memory.table
+        if table is None:
+            return
+        slots = self.pipe.memory.slots(targets)
+        known = slots >= 0
+        if known.any():
+            for gap in self._frames(t - table.t_last[slots[known]]).tolist():
+                self.pose_gap.observe(int(round(gap)))
+
+    def pose_completed(self, produced: float) -> None:
+        """A pose run came back; ``produced`` is the summed keypoint confidence of its best person
+        (the number of keypoints the model expects to have located)."""
+        if self._pose_lambda_pending and produced > 0 and "pose" not in self.budgets:
+            pipe = self.pipe
+            assert pipe.pose is not None
+            self._lams["pose"] = pipe.config.lam("pose", pipe.pose.cost.prior_ms, produced)
+            self._kp_ref = produced
+            self._pose_lambda_pending = False
+
+    # -- budget -----------------------------------------------------------------------------
+    def account(self, ctx: FrameContext, charged_ms: dict[str, float]) -> None:
+        if ctx.dt is None:
+            return
+        pipe = self.pipe
+        if self.device_budget is not None:
+            self.device_price = self.device_budget.update(ctx.dt, float(sum(charged_ms.values())))
+        for name, ctrl in self.budgets.items():
+            spec = pipe.config.budget[name]
+            if spec.share is not None:
+                module = pipe.detector if name == "detector" else pipe.pose
+                if module is None:
+                    continue
+                count = 1 if name == "detector" else max(len(pipe.person_index()), 1)
+                ctrl.target_ms_per_s = spec.share * module.cost_ms * count / max(pipe.timebase.mean_dt, 1e-6)
+            self._lams[name] = ctrl.update(ctx.dt, charged_ms.get(name, 0.0))

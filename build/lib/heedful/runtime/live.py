@@ -1,0 +1,349 @@
+"""The live runtime: the pipeline's phases driven against the real clock, modules in their own workers.
+
+A reader thread pulls frames from the source into a :class:`~heedful.runtime.workers.Mailbox`.
+Live (a camera, a URL, or a file played with ``realtime``) the mailbox holds the newest frame only:
+the loop always decides on the newest frame and a frame it had no time for is dropped, counted.
+Read as fast as possible (a file without ``realtime``) nothing is dropped: every decoded frame is
+processed, and a module the policy wants while it is busy is waited for (a file has no deadline,
+so no decision is lost), while the modules still run concurrently with each other and the loop.
+
+Per frame, as :class:`~heedful.runtime.replay.StreamSimulator` does against simulated time:
+``begin`` -> fuse every finished result (``apply_detections`` / ``apply_poses`` at the time of the
+frame it was computed on) -> ask the policy per module; a module that is free and chosen is given
+its job (``detector_job`` / ``pose_job``) -> ``finish``. At most one run per module is in flight;
+``device="shared"`` also makes the modules' runs execute one at a time, queued behind each other
+(the simulator's shared-device model, e.g. for one GPU). The ``always`` policy
+is the naive synchronous loop instead (``synchronous``): ``Pipeline.step`` per frame, every module
+one after another, so live it falls behind and drops frames.
+
+Module faults (docs/reliability.md): every result goes through the module's guard
+(``Pipeline.guards``, :mod:`heedful.modules.guard`) before it is fused; a run past its deadline
+(``running_since`` of its worker) is abandoned, so the loop never waits on a hung module, even read
+as fast as possible; a module backing off or with an abandoned run in flight is not started.
+
+Times: ``arrival`` is when the reader got the frame, ``ready`` when its state was finished;
+latency = ready - arrival. The age of a module output in use is ``ready`` minus the arrival of the
+frame it was computed on (wall clock: a synchronous run's outputs are as old as its latency).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from heedful.io.frame_source import FrameSource
+from heedful.pipeline import DetectorJob, FrameContext, Pipeline, PoseJob
+from heedful.runtime.live_stats import LiveFrame, LiveStats, Sample
+from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
+from heedful.types import Frame
+
+__all__ = ["DEVICES", "LiveFrame", "LiveRunner", "is_synchronous", "warm_up"]
+
+DEVICES = ("separate", "shared")
+logger = logging.getLogger(__name__)
+
+
+def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
+    """One run of each module on a grey frame of the stream's size, before the clock starts, so the
+    first live frames do not pay lazy initialisation (the cost estimates skip their first runs).
+    Through the guards: a module failing or hanging here is logged and the stream starts anyway."""
+    frame = Frame(0, 0.0, np.full((height, width, 3), 114, np.uint8), "warm-up")
+    pipeline.guards["detector"].warm_up(frame)
+    if pipeline.pose is not None:
+        box = np.array([[width * 0.25, height * 0.1, width * 0.75, height * 0.9]])
+        pipeline.guards["pose"].warm_up(frame, box, np.array([-1]))
+
+
+def _items(job: Any) -> int:
+    """Crops of a pose job, 1 for a detector job."""
+    return len(job.targets) if isinstance(job, PoseJob) else 1
+
+
+def is_synchronous(policy: Any) -> bool:
+    """The ``always`` policy runs as the naive synchronous loop (``parallel`` is its async twin)."""
+    from heedful.bench.policies import AlwaysPolicy, ParallelPolicy
+
+    return isinstance(policy, AlwaysPolicy) and not isinstance(policy, ParallelPolicy)
+
+
+class LiveRunner:
+    """Drives ``pipeline`` over a source against the real clock; see the module docstring.
+
+    ``drop``: None decides from the source (live or realtime: drop; else never). ``synchronous``:
+    None decides from the policy (:func:`is_synchronous`). :meth:`frames` yields a
+    :class:`LiveFrame` per processed frame; :attr:`stats` holds the run's live figures.
+    """
+
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        *,
+        device: str = "separate",
+        drop: bool | None = None,
+        synchronous: bool | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        if device not in DEVICES:
+            raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
+        self.pipe, self.device, self.drop, self.clock = pipeline, device, drop, clock
+        self.synchronous = is_synchronous(pipeline.policy) if synchronous is None else synchronous
+        self.wall0 = time.time() - clock()
+        self.stats = LiveStats(clock)
+        self.workers: dict[str, ModuleWorker] = {}
+        self._remote: list[RemoteModule] = []
+        self._stop = threading.Event()
+        self._device_lock = threading.Lock() if device == "shared" else None
+        self._reader: threading.Thread | None = None
+        self._reader_error: BaseException | None = None
+        self.mailbox: Mailbox | None = None
+        self.stopped_by = "end of source"
+        self._out_arrival: dict[str, float] = {}  # module -> arrival of the frame of its output in use
+        self._arrival_at: dict[float, float] = {}  # frame time -> its arrival, for frames run on
+        self._dropped_seen = 0
+        self.scheduler_ms = Sample()  # the loop's own time per processed frame
+        self.pose_crops = 0
+        self._jobs: dict[str, Any] = {}  # module -> the job of its run in flight
+        self._abandoned: set[str] = set()  # modules whose run in flight is past its deadline
+
+    # -- workers --------------------------------------------------------------------------------
+    def _worker(self, name: str, module: Any) -> ModuleWorker:
+        call: Callable[..., Any] = module
+        if not getattr(module, "releases_gil", True):
+            if module.spawn_factory() is None:
+                logger.warning(
+                    "%s holds the GIL but has no spawn_factory: it runs in a thread", module.backend
+                )
+            else:
+                remote = RemoteModule(module)
+                self._remote.append(remote)
+                call = remote
+        if name == "detector":
+            measure: Callable[[], float] = lambda: float(module.last_ms)  # noqa: E731
+        else:
+            measure = lambda: float(sum(module.last_crop_ms))  # noqa: E731
+        return ModuleWorker(name, call, measure, self.clock, device=self._device_lock)
+
+    def _free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> bool:
+        """Whether ``name`` can start now (a result that came in since the last look is fused first)."""
+        result = self.workers[name].poll()
+        if result is not None:
+            self._fuse(ctx, result, arrived)
+        return not self.workers[name].busy
+
+    # -- the stream -----------------------------------------------------------------------------
+    def frames(self, source: FrameSource, max_frames: int | None = None) -> Iterator[LiveFrame]:
+        """Process ``source`` (at most ``max_frames`` frames read from it); one LiveFrame per frame."""
+        drop = (source.realtime or source.live) if self.drop is None else self.drop
+        self.mailbox = box = Mailbox(drop)
+        self.stats.mode = "realtime" if drop else "fast"
+        if not self.synchronous:
+            self.workers["detector"] = self._worker("detector", self.pipe.detector)
+            if self.pipe.pose is not None:
+                self.workers["pose"] = self._worker("pose", self.pipe.pose)
+        self.stats.start()
+        self._reader = threading.Thread(target=self._read, args=(source, box, max_frames), daemon=True)
+        self._reader.start()
+        try:
+            while True:
+                try:
+                    item = box.get(0.1)
+                except TimeoutError:
+                    continue
+                if item is None:
+                    break
+                frame, arrival = item
+                yield self._sync(frame, arrival) if self.synchronous else self._async(frame, arrival)
+            if self._reader_error is not None:
+                raise self._reader_error
+        finally:
+            self.close()
+
+    def _read(self, source: FrameSource, box: Mailbox, max_frames: int | None) -> None:
+        try:
+            for frame in source:
+                arrival = self.clock()
+                self.stats.received += 1
+                if not box.put((frame, arrival), frame.index, self._stop) or self._stop.is_set():
+                    break
+                if max_frames is not None and self.stats.received >= max_frames:
+                    self.stopped_by = "max frames"
+                    break
+        except Exception as exc:  # raised in the loop's thread
+            self._reader_error = exc
+        finally:
+            box.close()
+
+    def close(self) -> None:
+        """Stop reading, let runs in flight finish (their results are not fused), stop the workers."""
+        self._stop.set()
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(5.0)
+        for name, worker in self.workers.items():  # a hung run (and, on a shared device, all) is left
+            hung = name in self._abandoned or (self._device_lock is not None and bool(self._abandoned))
+            worker.close(0.0 if hung else 10.0)
+            while (res := worker.poll()) is not None:
+                self.stats.ran(res.module, res.inference_ms, res.end - res.start, _items(res.job))
+        for remote in self._remote:
+            remote.close()
+        self._remote = []
+        if self.mailbox is not None:
+            self.stats.dropped = self.mailbox.dropped
+        self.stats.stop()
+
+    # -- one frame ------------------------------------------------------------------------------
+    def _sync(self, frame: Frame, arrival: float) -> LiveFrame:
+        pipe = self.pipe
+        record = pipe.step(frame)
+        ready = self.clock()
+        for name in record.ran:
+            ms = record.module_ms.get(name, 0.0)
+            self.stats.started(name)
+            self.stats.ran(name, ms, ms / 1000.0, len(record.pose_targets) if name == "pose" else 1)
+            self._out_arrival[name] = arrival
+        if pipe.pose is not None and "pose" in record.ran:
+            self._arrival_at[record.t] = arrival
+        wanted = [m for m, d in record.decisions.items() if d.run]
+        return self._frame(frame, record, arrival, ready, list(record.ran), wanted, list(record.ran),
+                           record.pose_targets, record.pose_targets, dict(record.module_ms),
+                           dict(record.module_ms), record.scheduler_ms, {m: frame.index for m in record.ran})  # fmt: skip
+
+    def _async(self, frame: Frame, arrival: float) -> LiveFrame:
+        pipe = self.pipe
+        ctx = pipe.begin(frame)
+        arrived: dict[str, RunResult] = {}
+        run_ms: dict[str, float] = {}  # filled in by the runs started here when they finish
+        self._watch(ctx)
+        waited = self._collect(ctx, arrived)
+
+        def may_start(name: str) -> bool:
+            nonlocal waited
+            waited += self._make_free(name, ctx, arrived)
+            return self._free(name, ctx, arrived) and pipe.guards[name].ready(ctx.t)
+
+        def start(name: str, job: DetectorJob | PoseJob) -> None:
+            args = (frame, job.boxes, np.array(job.targets)) if isinstance(job, PoseJob) else (frame,)
+            self._submit(name, job, args, arrival, run_ms, ctx)
+
+        launch = pipe.decide_and_start(ctx, may_start, start)
+        started, wanted = launch.started, launch.wanted
+        pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
+        waited += self._collect(ctx, arrived)
+        record = pipe.finish(ctx)
+        ready = self.clock()
+        sched_ms = record.scheduler_ms - waited * 1000.0
+        return self._frame(frame, record, arrival, ready, started, wanted, list(arrived), pose_started,
+                           pose_wanted, run_ms, {m: r.inference_ms for m, r in arrived.items()}, sched_ms,
+                           {m: r.job.index for m, r in arrived.items()})  # fmt: skip
+
+    def _submit(
+        self, name: str, job: Any, args: tuple, arrival: float, run_ms: dict[str, float], ctx: FrameContext
+    ) -> None:
+        self._arrival_at[ctx.t] = arrival
+        self._jobs[name] = job
+        self.workers[name].submit(job, *args, tag=(arrival, run_ms))
+        self.stats.started(name)
+
+    def _make_free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
+        """Read as fast as possible: wait for the run keeping ``name`` from starting, up to its
+        deadline (a hung run is abandoned, not waited for); seconds waited."""
+        if self.mailbox is None or self.mailbox.drop:
+            return 0.0
+        if name in self._abandoned or not self.pipe.guards[name].ready(ctx.t):
+            return 0.0
+        start = self.clock()
+        worker = self.workers[name]
+        while worker.busy:
+            result = worker.wait(0.05)
+            if result is not None:
+                self._fuse(ctx, result, arrived)
+                break
+            self._watch(ctx)
+            if name in self._abandoned or (self._device_lock is not None and self._abandoned):
+                break  # hung, or queued behind a hung run on the shared device
+        return self.clock() - start
+
+    def _watch(self, ctx: FrameContext) -> None:
+        """Abandon every run past its deadline (its fault is recorded on this frame)."""
+        now = self.clock()
+        for name, worker in self.workers.items():
+            since, job = worker.running_since, self._jobs.get(name)
+            if name in self._abandoned or since is None or job is None:
+                continue
+            guard = self.pipe.guards[name]
+            deadline = guard.deadline_s(_items(job))
+            if deadline is not None and now - since > deadline:
+                self._abandoned.add(name)
+                ctx.faults.append(guard.abandon(ctx.t, job.index, now - since, _items(job)))
+                if isinstance(job, PoseJob):
+                    self.pipe.pose_pending.difference_update(job.targets)
+
+    def _collect(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
+        """Fuse every finished result, in the order they finished."""
+        start = self.clock()
+        done = [r for w in self.workers.values() if (r := w.poll()) is not None]
+        for result in sorted(done, key=lambda r: r.end):
+            self._fuse(ctx, result, arrived)
+        return self.clock() - start if done else 0.0
+
+    def _fuse(self, ctx: FrameContext, result: RunResult, arrived: dict[str, RunResult]) -> None:
+        """Judge a finished run at its guard and fuse what it accepts (an abandoned run's result
+        is discarded)."""
+        self._jobs.pop(result.module, None)
+        arrival, run_ms = result.tag
+        run_ms[result.module] = result.inference_ms
+        self.stats.ran(result.module, result.inference_ms, result.end - result.start, _items(result.job))
+        guard = self.pipe.guards[result.module]
+        if result.module in self._abandoned:
+            self._abandoned.discard(result.module)
+            guard.returned_late()
+            return
+        frame = ctx.frame
+        attempt = guard.finish(
+            ctx.t, result.job.index, frame.width, frame.height, result.output, result.error,
+            result.end - result.start, _items(result.job),
+        )  # fmt: skip
+        self.pipe.apply_attempt(ctx, result.job, attempt)
+        if attempt.output is None:
+            return
+        self._out_arrival[result.module] = arrival
+        arrived[result.module] = result
+
+    def _frame(
+        self, frame: Frame, record: Any, arrival: float, ready: float, started: list[str], wanted: list[str],
+        arrived: list[str], pose_started: list[int], pose_wanted: list[int], run_ms: dict[str, float],
+        module_ms: dict[str, float], sched_ms: float, arrived_from: dict[str, int],
+    ) -> LiveFrame:  # fmt: skip
+        pipe = self.pipe
+        age = {m: (ready - a) * 1000.0 for m, a in self._out_arrival.items()}
+        pose_age: dict[int, float] = {}
+        if pipe.pose is not None:
+            for tid in pipe.tracker.ids[pipe.person_index()].tolist():
+                t_last = pipe.memory.last_run_time(tid)
+                if t_last is not None:
+                    seen = self._arrival_at.get(t_last, arrival - (record.t - t_last))
+                    pose_age[tid] = (ready - seen) * 1000.0
+        if frame.index % 256 == 0:
+            self._prune()
+        dropped = (self.mailbox.dropped if self.mailbox else 0) - self._dropped_seen
+        self._dropped_seen += dropped
+        latency = (ready - arrival) * 1000.0
+        self.stats.processed(latency)
+        self.scheduler_ms.append(sched_ms)
+        self.pose_crops += len(pose_started)
+        return LiveFrame(
+            frame.index, record.t, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age,
+            record, pose_age, arrival=arrival, ready=ready, latency_ms=latency, dropped_before=dropped,
+            wall0=self.wall0, module_ms=module_ms, arrived_from=arrived_from, image=frame.image,
+        )  # fmt: skip
+
+    def _prune(self) -> None:
+        """Forget the arrival of frames no output in use comes from."""
+        pipe = self.pipe
+        keep = {t for tid in pipe.tracker.ids.tolist() if (t := pipe.memory.last_run_time(tid)) is not None}
+        keep |= set(list(self._arrival_at)[-8:])  # runs possibly in flight
+        self._arrival_at = {t: a for t, a in self._arrival_at.items() if t in keep}

@@ -1,0 +1,189 @@
+"""The main job: run the scheduling loop over a source and write its outputs.
+
+The loop is the live runtime's (:mod:`heedful.runtime.live`), for files too: a file read as fast
+as possible processes every frame; a realtime file, a camera or a URL drops the frames the loop had
+no time for (counted in ``frames_dropped``). Per frame the log has, besides the pipeline's record,
+``arrival_wall`` / ``ready_wall`` (epoch seconds), ``latency_ms`` (ready - arrival), ``age_ms``
+(per module, the age of its output in use when the state was ready), ``arrived`` (the modules whose
+results were fused on it; ``ran`` are the modules started on it) and ``dropped_before``, and, from
+the module guards, ``faults`` (the faults met on the frame) and ``degraded`` (docs/reliability.md).
+
+Outputs in ``out_dir``: ``frames.jsonl`` (one whole line per frame, appended and flushed as it
+goes), ``annotated.mp4`` when asked (renamed into place on close), ``summary.json`` (written
+atomically on every clean stop, Ctrl-C and SIGTERM included).
+"""
+
+from __future__ import annotations
+
+import signal
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from heedful.io.records import stream_info
+from heedful.io.sinks import JsonlWriter, VideoWriter, write_json_atomic
+from heedful.io.sources import FrameSource
+from heedful.layouts import get_layout
+from heedful.modules.guard import fault_summary
+from heedful.pipeline import Pipeline
+from heedful.runtime.live import LiveRunner, warm_up
+from heedful.runtime.live_stats import LiveFrame
+
+
+class _Stop(Exception):
+    pass
+
+
+def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, frames: int, extra: dict) -> dict:
+    """``frames``: the lines written to frames.jsonl (a stop may fall between processing and writing)."""
+    names = ["detector"] + (["pose"] if pipeline.pose is not None else [])
+    live = runner.stats.summary(names)
+    modules: dict[str, Any] = {}
+    for name, module in (("detector", pipeline.detector), ("pose", pipeline.pose)):
+        if module is None:
+            continue
+        figures = live["modules"][name]
+        modules[name] = {
+            "backend": module.backend,
+            **figures,
+            "share_of_frames": figures["runs"] / frames if frames else 0.0,
+            "cost_estimate_ms": module.cost_ms,
+            "lambda_final": pipeline.lams.get(name),
+        }
+    modules.get("pose", {})["crops"] = runner.pose_crops
+    sched = runner.scheduler_ms
+    live.pop("modules")
+    return {
+        "source": source.name,
+        "frames": frames,
+        "stopped_by": runner.stopped_by,
+        "truncated": bool(getattr(source, "truncated", False)),
+        "source_fps": source.fps,
+        "wall_s": runner.stats.wall_s,
+        "policy": pipeline.policy.name,
+        "synchronous": runner.synchronous,
+        "device": runner.device,
+        **live,
+        "modules": modules,
+        "scheduler_ms_mean": sched.mean() or 0.0,
+        "scheduler_ms_p99": sched.percentile(99) or 0.0,
+        "timestamp_repairs": (getattr(source, "repair_count", 0) or 0) + pipeline.timebase.repair_count,
+        "faults": fault_summary(pipeline.guards, pipeline.timebase.last_t),
+        "config": {"variant": pipeline.config.variant, "pose_mode": pipeline.config.pose_mode},
+        **extra,
+    }
+
+
+def run_source(
+    pipeline: Pipeline,
+    source: FrameSource,
+    out_dir: str | Path,
+    *,
+    video_out: bool = False,
+    max_frames: int | None = None,
+    progress: bool = True,
+    extra_summary: dict | None = None,
+    device: str = "separate",
+    warmup: bool = False,
+    log: str = "compact",
+) -> dict:
+    """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
+    their own workers; a live or realtime source drops the frames it has no time for, a file read
+    as fast as possible drops none); returns the summary (also on disk). ``warmup``: run each module
+    once on a grey frame before the stream starts (:func:`~heedful.runtime.live.warm_up`).
+    ``log``: what each line holds, "compact" or "full" (:func:`frame_line`, docs/output.md)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runner = LiveRunner(pipeline, device=device)
+    if warmup and source.width and source.height:
+        warm_up(pipeline, source.width, source.height)
+    history: deque[list[str]] = deque(maxlen=120)
+    modules = ["detector"] + (["pose"] if pipeline.pose is not None else [])
+    writer = VideoWriter(out / "annotated.mp4", fps=source.fps or 30.0) if video_out else None
+    bar = _progress(source, progress)
+    stops = (signal.SIGINT, signal.SIGTERM)
+    old_handlers = {sig: signal.getsignal(sig) for sig in stops}
+    # a stop that lands while a line is being written waits for the line and its count, so the
+    # summary's frame count is always the number of lines in frames.jsonl
+    writing: list[bool] = [False]
+    pending: list[int | None] = [None]
+
+    def on_stop(signum: int, frame: Any) -> None:
+        if writing[0]:
+            pending[0] = signum
+        else:
+            raise _Stop(signum)
+
+    try:
+        for sig in stops:
+            signal.signal(sig, on_stop)
+    except ValueError:  # not in the main thread: leave signals alone
+        old_handlers = {}
+    written = 0
+    try:
+        with JsonlWriter(out) as lines:
+            try:
+                for live in runner.frames(source, max_frames):
+                    data = frame_line(live, source, pipeline, log, first=written == 0)
+                    writing[0] = True
+                    lines.write(data)
+                    written += 1
+                    writing[0] = False
+                    if pending[0] is not None:
+                        raise _Stop(pending[0])
+                    if writer is not None and live.image is not None:
+                        writer.write(_annotated(live.image, data, history, modules))
+                    live.image = None
+                    history.append(live.started)
+                    if bar is not None:
+                        bar.update(1 + live.dropped_before)
+            except KeyboardInterrupt:
+                runner.stopped_by = "interrupted (Ctrl-C)"
+            except _Stop as stop:
+                sigint = stop.args[0] == signal.SIGINT
+                runner.stopped_by = "interrupted (Ctrl-C)" if sigint else "terminated (SIGTERM)"
+    finally:
+        runner.close()
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
+        summary = _summary(runner, pipeline, source, written, extra_summary or {})
+        write_json_atomic(out / "summary.json", summary)
+    return summary
+
+
+def frame_line(live: LiveFrame, source: FrameSource, pipeline: Pipeline, log: str, first: bool) -> dict:
+    """A frame's line of frames.jsonl at ``log`` level; the first carries the ``stream`` object
+    (heedful.io.records: the schema version, the source, the image size, the modules)."""
+    data = live.to_dict(log)
+    if first:
+        h, w = live.image.shape[:2] if live.image is not None else (0, 0)
+        data = {"stream": stream_info(source.name, source.fps, w, h, pipeline, log), **data}
+    return data
+
+
+def _annotated(image: np.ndarray, data: dict, history: deque, modules: list[str]) -> np.ndarray:
+    from heedful.io.annotate import annotate
+
+    return annotate(
+        image,
+        data["tracks"],
+        data["poses"],
+        data["ran"],
+        list(history),
+        modules,
+        lambda name: get_layout(name).skeleton,
+    )
+
+
+def _progress(source: FrameSource, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=source.frame_count, unit="frame", desc=source.name, leave=True)

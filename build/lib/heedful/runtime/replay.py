@@ -1,0 +1,186 @@
+"""A simulated streaming clock over a trace (the sAP rule of streaming perception).
+
+Frames arrive at their timestamps. A module started on frame k is busy for its cost (the trace's
+measured time of that run, or a cost profile) and its output becomes available only when it
+finishes; at each frame the system's state is whatever has arrived by then plus the tracker's
+prediction, and a result that arrives late is fused at the time of the frame it was computed on
+(``Pipeline.apply_detections``). At most one run per module is in flight; a policy is asked every
+frame (what it *wants* is recorded, for keyframe accuracy) but a busy module is not started.
+
+Two device models:
+
+- ``separate``: each module on its own worker, runs of different modules overlap;
+- ``shared``: one device, runs queue behind each other (the honest model for CPU inference on two
+  cores, where the models compete for the same cores).
+
+The loop's own time on each frame is charged too: a run starts no earlier than the frame's arrival
+plus the time the loop took to decide it. The benchmark charges a modelled loop cost
+(``loop_ms``, from its cost profile: heedful.bench.costs), so that its figures do not depend on the
+host's load; without one the loop's measured CPU time is charged (the live comparison's
+simulation, heedful.runtime.compare). ``offline=True`` applies every result at once and charges
+nothing (the ``always`` reference, run offline).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from heedful.pipeline import DetectorJob, FrameRecord, Pipeline, PoseJob
+from heedful.types import Frame
+
+DEVICES = ("shared", "separate")
+
+
+@dataclass
+class SimFrame:
+    """One frame of a simulated stream."""
+
+    index: int
+    t: float
+    started: list[str]  # modules started on this frame
+    wanted: list[str]  # modules the policy chose on this frame, free or not
+    arrived: list[str]  # modules whose result was fused on this frame
+    pose_started: list[int]  # people the pose module started on
+    pose_wanted: list[int]  # people the policy chose
+    sched_ms: float  # the loop's measured time on this frame (FrameRecord.scheduler_ms)
+    run_ms: dict[str, float]  # simulated time of the runs started on this frame
+    age_ms: dict[str, float]  # age of the output in use (now - time of the frame it came from)
+    record: FrameRecord
+    pose_age_ms: dict[int, float] = field(default_factory=dict)  # per person
+    loop_ms: float = 0.0  # the loop time the clock charged on this frame (modelled, or sched_ms)
+
+
+@dataclass
+class _InFlight:
+    job: Any
+    result: Any
+    finish: float
+    module: str
+
+
+def _loop_clock() -> float:
+    """The clock the scheduler's time is charged by: this thread's CPU time, not the wall clock,
+    so that other processes on a shared machine (or the trace lookups' waits) do not count as
+    the loop's work and a benchmark repeats its figures whatever the load (docs/streaming.md)."""
+    return time.thread_time()
+
+
+class StreamSimulator:
+    """Drives a :class:`Pipeline` whose modules answer from a trace, against a simulated clock."""
+
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        detector_ms: Callable[[int], float],
+        pose_ms: Callable[[int, np.ndarray], float] | None = None,
+        device: str = "shared",
+        charge_scheduler: bool = True,
+        offline: bool = False,
+        loop_ms: float | None = None,
+    ) -> None:
+        if device not in DEVICES:
+            raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
+        self.pipe = pipeline
+        self.detector_ms = detector_ms
+        self.pose_ms = pose_ms
+        self.device = device
+        self.charge_scheduler = charge_scheduler and not offline
+        self.offline = offline
+        if loop_ms is not None and not (np.isfinite(loop_ms) and loop_ms >= 0):
+            raise ValueError(f"loop_ms must be a number of ms >= 0, got {loop_ms}")
+        self.loop_ms = loop_ms  # modelled loop cost per frame (None: the measured CPU time)
+        self._flight: dict[str, _InFlight] = {}
+        self._free_at: dict[str, float] = {"device": -np.inf, "detector": -np.inf, "pose": -np.inf}
+        self._last_t: dict[str, float] = {}
+        self._t0: float | None = None
+
+    def run(self, frames: Iterable[Frame]) -> list[SimFrame]:
+        return [self.step(frame) for frame in frames]
+
+    def step(self, frame: Frame) -> SimFrame:
+        pipe = self.pipe
+        wall0 = _loop_clock()
+        ctx = pipe.begin(frame)
+        now = ctx.t
+        arrived = self._deliver(ctx, now)
+        run_ms: dict[str, float] = {}
+
+        def start(name: str, job: DetectorJob | PoseJob) -> None:
+            nonlocal arrived
+            call0 = time.perf_counter()
+            if isinstance(job, PoseJob):
+                assert pipe.pose is not None
+                result: Any = pipe.pose(frame, job.boxes, np.array(job.targets))
+            else:
+                result = pipe.detector(frame)
+            ctx.module_ms[name] = (time.perf_counter() - call0) * 1000.0  # the lookup, not the model
+            if isinstance(job, PoseJob):
+                assert pipe.pose is not None
+                ms = (
+                    self.pose_ms(frame.index, job.boxes)
+                    if self.pose_ms
+                    else pipe.pose.cost_ms * len(job.targets)
+                )
+            else:
+                ms = self.detector_ms(frame.index)
+            self._start(name, job, result, ms, now, wall0)
+            run_ms[name] = ms
+            if name == "detector":
+                arrived += self._deliver(ctx, now)  # offline: fused before the pose decision
+
+        launch = pipe.decide_and_start(ctx, lambda name: name not in self._flight, start)
+        started, wanted = launch.started, launch.wanted
+        pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
+        arrived += self._deliver(ctx, now)  # offline pose runs
+        record = pipe.finish(ctx)
+        sched_ms = record.scheduler_ms
+        age = {m: (now - t) * 1000.0 for m, t in self._last_t.items()}
+        pose_age = {}
+        if pipe.pose is not None:
+            for tid in pipe.tracker.ids[pipe.person_index()].tolist():
+                t_last = pipe.memory.last_run_time(tid)
+                if t_last is not None:
+                    pose_age[tid] = (now - t_last) * 1000.0
+        if not self.charge_scheduler:
+            charged = 0.0
+        else:
+            charged = self.loop_ms if self.loop_ms is not None else sched_ms
+        return SimFrame(
+            frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
+            pose_age, charged,
+        )  # fmt: skip
+
+    # -- the clock ---------------------------------------------------------------------------
+    def _start(self, module: str, job: Any, result: Any, ms: float, now: float, wall0: float) -> None:
+        if self.offline:
+            finish = now
+        else:
+            if not self.charge_scheduler:
+                loop_s = 0.0
+            elif self.loop_ms is not None:
+                loop_s = self.loop_ms / 1000.0  # modelled: the same whatever the host's load
+            else:
+                loop_s = _loop_clock() - wall0
+            ready = now + loop_s
+            lane = "device" if self.device == "shared" else module
+            start = max(ready, self._free_at[lane])
+            finish = start + ms / 1000.0
+            self._free_at[lane] = finish
+        self._flight[module] = _InFlight(job, result, finish, module)
+
+    def _deliver(self, ctx: Any, now: float) -> list[str]:
+        """Fuse every result finished by ``now``, in the order they finished."""
+        done = sorted((f for f in self._flight.values() if f.finish <= now), key=lambda f: f.finish)
+        for flight in done:
+            del self._flight[flight.module]
+            if isinstance(flight.job, DetectorJob):
+                self.pipe.apply_detections(ctx, flight.job, flight.result)
+            elif isinstance(flight.job, PoseJob):
+                self.pipe.apply_poses(ctx, flight.job, flight.result)
+            self._last_t[flight.module] = flight.job.t
+        return [f.module for f in done]

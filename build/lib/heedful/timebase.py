@@ -1,0 +1,54 @@
+"""Time steps from source timestamps, with repeated or backward timestamps repaired.
+
+The loop never assumes an fps: ``dt`` is the difference of consecutive timestamps in seconds. A
+timestamp that does not move forward is replaced by the previous one plus the median of the
+recent positive steps (1/30 s before any is known), and the repair is recorded in ``repairs``
+(bounded), so no ``dt <= 0`` ever reaches the tracker.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+
+class TimeBase:
+    def __init__(self, fallback_dt: float = 1.0 / 30, max_repairs: int = 1000) -> None:
+        self.fallback_dt = fallback_dt
+        self.last_t: float | None = None
+        self._steps: deque[float] = deque(maxlen=31)
+        self.repairs: list[dict] = []
+        self.repair_count = 0
+        self._max_repairs = max_repairs
+
+    @property
+    def mean_dt(self) -> float:
+        return float(np.median(self._steps)) if self._steps else self.fallback_dt
+
+    def advance(self, t: float, index: int = -1) -> tuple[float, float | None]:
+        """The repaired time of this frame and the step from the previous one (None on the first)."""
+        t = float(t)
+        if self.last_t is None:
+            if not np.isfinite(t):
+                self._record(index, t, 0.0, "not finite")
+                t = 0.0
+            self.last_t = t
+            return t, None
+        if not np.isfinite(t) or t <= self.last_t:
+            fixed = self.last_t + self.mean_dt
+            if not fixed > self.last_t:  # the step is below float resolution at this time
+                fixed = float(np.nextafter(self.last_t, np.inf))
+            reason = "not finite" if not np.isfinite(t) else ("repeated" if t == self.last_t else "backward")
+            self._record(index, t, fixed, reason)
+            t = fixed
+        else:
+            self._steps.append(t - self.last_t)
+        dt = t - self.last_t
+        self.last_t = t
+        return t, dt
+
+    def _record(self, index: int, raw_t: float, repaired_t: float, reason: str) -> None:
+        self.repair_count += 1
+        if len(self.repairs) < self._max_repairs:
+            self.repairs.append({"index": index, "raw_t": raw_t, "repaired_t": repaired_t, "reason": reason})
