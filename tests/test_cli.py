@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import os
 import signal
@@ -14,7 +16,10 @@ import cv2
 import numpy as np
 import pytest
 
+import heedful
+from heedful.bench.run import config_for
 from heedful.cli import main
+from heedful.config import Config
 from heedful.io.records import SCHEMA_VERSION, schema
 from heedful.io.sinks import read_jsonl
 from heedful.layouts import get_layout
@@ -97,6 +102,15 @@ def test_run_writes_every_output(bikes_run: tuple[Path, Path]) -> None:
     assert all(("measured_xyxy" in t) == t["measured"] for t in tracks)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == len(records)
+    # provenance: what produced these numbers
+    prov = summary["provenance"]
+    assert prov["heedful"] == heedful.__version__ and prov["libraries"]["mediapipe"] == "0.10.21"
+    assert prov["config"] == dataclasses.asdict(config_for("heedful", Config()))
+    for module in ("detector", "pose"):
+        files = prov["modules"][module]["files"]
+        assert prov["modules"][module]["backend"] == summary["modules"][module]["backend"] and files
+        for path, digest in files.items():
+            assert digest == hashlib.sha256(Path(path).read_bytes()).hexdigest()
     assert summary["modules"]["detector"]["runs"] == sum("detector" in r["ran"] for r in records)
     video = cv2.VideoCapture(str(out / "annotated.mp4"))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == len(records)

@@ -19,6 +19,7 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -90,6 +91,15 @@ class CostEstimate:
         return list(self._all)
 
 
+def mediapipe_files(*names: str) -> tuple[Path, ...]:
+    """The model files a MediaPipe solution loads, under the installed package's ``modules/``
+    (e.g. ``pose_landmark/pose_landmark_full.tflite``), for provenance."""
+    import mediapipe
+
+    root = Path(mediapipe.__file__).parent / "modules"
+    return tuple(root / name for name in names)
+
+
 class DetectorModule(ABC):
     """Frame -> detections. Subclasses implement :meth:`_detect` on an RGB uint8 image."""
 
@@ -97,6 +107,8 @@ class DetectorModule(ABC):
     name = "detector"
     backend = "abstract"
     releases_gil = True  # onnxruntime, MediaPipe, torch: inference runs without the GIL
+    # the model files the module runs (hashed into summary.json's provenance)
+    model_files: tuple[Path, ...] = ()
 
     def spawn_factory(self) -> Callable[[], DetectorModule] | None:
         """A picklable callable building a twin of this module in a child process (or None)."""
@@ -133,6 +145,7 @@ class PoseModule(ABC):
     backend = "abstract"
     layout: KeypointLayout
     releases_gil = True
+    model_files: tuple[Path, ...] = ()  # the model files the module runs (provenance)
 
     def spawn_factory(self) -> Callable[[], PoseModule] | None:
         """A picklable callable building a twin of this module in a child process (or None)."""

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from heedful.layouts import COCO_WHOLEBODY133, MEDIAPIPE33_TO_COCO17
-from heedful.modules.base import require
+from heedful.modules.base import mediapipe_files, require
 from heedful.modules.mediapipe_pose import (
     MASK_MARGIN,
     CropRunner,
@@ -169,6 +169,16 @@ class MediaPipeWholeBody(TrackAwarePoseModule):
             factory, padding, static_image_mode, per_track_instances, max_instances, mask_margin
         )
         self.last_parts: dict[str, bool] = {}
+        self.model_files = mediapipe_files(
+            "pose_detection/pose_detection.tflite",
+            "pose_landmark/pose_landmark_full.tflite",
+            "holistic_landmark/hand_recrop.tflite",
+            "hand_landmark/hand_landmark_full.tflite",
+            "face_detection/face_detection_short_range.tflite",
+            "face_landmark/face_landmark_with_attention.tflite"
+            if refine_face_landmarks
+            else "face_landmark/face_landmark.tflite",
+        )
 
     @property
     def padding(self) -> float:

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from heedful.modules.base import DetectorModule, require
+from heedful.modules.base import DetectorModule, mediapipe_files, require
 from heedful.types import Detections
 
 _GRAPH = """
@@ -101,6 +101,7 @@ class MediaPipePersonDetector(DetectorModule):
         if max_detections is not None and max_detections < 1:
             raise ValueError(f"max_detections must be >= 1 or None, got {max_detections}")
         require("mediapipe", "mediapipe")
+        self.model_files = mediapipe_files("pose_detection/pose_detection.tflite")
         from google.protobuf import text_format
         from mediapipe.framework import calculator_pb2
         from mediapipe.python.solution_base import SolutionBase

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from heedful.layouts import COCO17, MEDIAPIPE33, MEDIAPIPE33_TO_COCO17, KeypointLayout
-from heedful.modules.base import PoseModule, require
+from heedful.modules.base import PoseModule, mediapipe_files, require
 from heedful.types import Frame, Poses
 
 BUNDLED_MODEL_COMPLEXITY = 1
@@ -209,6 +209,9 @@ class MediaPipePose(TrackAwarePoseModule):
 
         self._runner = CropRunner(
             factory, padding, static_image_mode, per_track_instances, max_instances, mask_margin
+        )
+        self.model_files = mediapipe_files(
+            "pose_detection/pose_detection.tflite", "pose_landmark/pose_landmark_full.tflite"
         )
 
     @property

@@ -178,6 +178,7 @@ class OnnxDetector(DetectorModule):
                 raise ValueError(f"unknown class names {unknown}; known: {list(self.class_names)}")
             self.keep_ids = np.array([self.class_names.index(c) for c in classes], dtype=np.int64)
         self.backend = f"onnx:{layout}:{path.name}"
+        self.model_files = (path,)
         self._grids: dict[tuple[int, int, int], np.ndarray] = {}
 
     def _grid(self, h: int, w: int, stride: int) -> np.ndarray:

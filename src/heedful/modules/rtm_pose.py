@@ -142,6 +142,7 @@ class RtmWholeBody(PoseModule):
             raise ValueError(f"padding and simcc_split_ratio must be > 0, got {padding}, {simcc_split_ratio}")
         self.backend = f"rtm:{path.name}"
         self.model_path = path
+        self.model_files = (path,)
         self.padding = float(padding)
         self.simcc_split_ratio = float(simcc_split_ratio)
         self.channels = channels

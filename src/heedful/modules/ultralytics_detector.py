@@ -132,6 +132,7 @@ class UltralyticsDetector(DetectorModule):
         except ConnectionError as exc:  # a download ultralytics attempted despite the checks above
             raise _missing_weights(str(model)) from exc
         self.names: dict[int, str] = {int(k): str(v) for k, v in dict(self.model.names).items()}
+        self.model_files = (Path(source),) if Path(source).is_file() else ()
         self.conf = float(conf)
         self.iou = float(iou)
         self.imgsz = int(imgsz)

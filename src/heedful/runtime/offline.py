@@ -28,6 +28,7 @@ from heedful.io.sources import FrameSource
 from heedful.layouts import get_layout
 from heedful.modules.guard import fault_summary
 from heedful.pipeline import Pipeline
+from heedful.provenance import provenance
 from heedful.runtime.live import LiveRunner, warm_up
 from heedful.runtime.live_stats import LiveFrame
 
@@ -72,6 +73,7 @@ def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, frames
         "timestamp_repairs": (getattr(source, "repair_count", 0) or 0) + pipeline.timebase.repair_count,
         "faults": fault_summary(pipeline.guards, pipeline.timebase.last_t),
         "config": {"variant": pipeline.config.variant, "pose_mode": pipeline.config.pose_mode},
+        "provenance": provenance(pipeline),
         **extra,
     }
 
