@@ -59,6 +59,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         default=None,
         help="folder with the COCO ONNX models (default: $HEEDFUL_MODELS or ../shared/data/models)",
     )
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="let the models' native log lines through (MediaPipe's, TFLite's: hidden by default)",
+    )
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -413,7 +418,12 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ logging
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    if getattr(args, "verbose", False):
+        return int(args.func(args))
+    from heedful.native_logs import NativeLogFilter
+
+    with NativeLogFilter():  # MediaPipe's and TFLite's native log lines, unless --verbose
+        return int(args.func(args))
 
 
 if __name__ == "__main__":  # pragma: no cover
