@@ -254,3 +254,45 @@ def test_bad_costs_are_named(
     assert main(args) == 2
     err = capsys.readouterr().err
     assert all(w in err for w in words), err
+
+
+def test_device_means_the_accelerator_and_the_old_values_point_to_device_model(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    for command in (
+        ["run", "--source", "x.mp4", "--out", str(tmp_path)],
+        ["bench", "--source", "x.mp4", "--out", str(tmp_path)],
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*command, "--device", "shared"])
+        assert exit_info.value.code == 2
+        assert "--device-model shared" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_conf_and_classes_keep_those_detections_and_the_note_names_the_modules(
+    shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    clip = _bikes(shared_data)
+    args = ["run", "--source", str(clip), "--out", str(tmp_path / "o"), "--quiet", "--max-frames", "60"]
+    args += ["--costs", "detector=18,pose=70", "--device-model", "shared"]
+    assert main(args + ["--conf", "0.6", "--classes", "person"]) == 0
+    err = capsys.readouterr().err
+    assert "heedful: detector onnx:yolox:yolox_nano.onnx on cpu; pose mediapipe:holistic on cpu" in err
+    tracks = [t for r in read_jsonl(tmp_path / "o" / "frames.jsonl") for t in r["tracks"]]
+    assert tracks and {t["class"] for t in tracks} == {"person"}
+    assert all(t["score"] >= 0.6 for t in tracks)
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["device"] == "shared"
+    # without them the same frames hold other classes and fainter boxes
+    assert main(args[:4] + [str(tmp_path / "all")] + args[5:]) == 0
+    every = [t for r in read_jsonl(tmp_path / "all" / "frames.jsonl") for t in r["tracks"]]
+    assert {t["class"] for t in every} - {"person"} and min(t["score"] for t in every) < 0.6
+    # a detector on an accelerator this machine lacks: the CPU, and the note says why
+    import onnxruntime as ort
+
+    if "CUDAExecutionProvider" not in ort.get_available_providers():
+        assert main(args[:4] + [str(tmp_path / "gpu")] + args[5:] + ["--device", "cuda"]) == 0
+        err = capsys.readouterr().err
+        assert "on cpu (cuda requested but this onnxruntime has no CUDAExecutionProvider" in err
+        assert "MediaPipe's Python solutions run on the CPU" in err

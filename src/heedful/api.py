@@ -43,7 +43,11 @@ def fix_costs(costs: str | dict[str, float] | None, modules: dict[str, Any]) -> 
         pairs: dict[str, Any] = dict(costs)
     elif costs.endswith(".json"):
         data = json.loads(Path(costs).read_text())
-        pairs = {str(k): v for k, v in (data.get("costs_ms", data)).items()}
+        if "costs_ms" in data:  # heedful profile's output: its modules' costs (loop and jitter are
+            # the benchmark's cost profile's, not a module's)
+            pairs = {str(k): v for k, v in data["costs_ms"].items() if k not in ("loop", "jitter")}
+        else:
+            pairs = {str(k): v for k, v in data.items()}
     else:
         pairs = dict(item.split("=", 1) for item in costs.split(",") if item)
     for name, value in pairs.items():
@@ -105,6 +109,9 @@ def track(
     detector: str = "auto",
     pose: str = "wholebody",
     models_dir: str | Path | None = None,
+    device: str = "cpu",
+    conf: float | None = None,
+    classes: list[str] | None = None,
     objective: Any = "generic",
     policy: str = "heedful",
     config: Config | dict[str, Any] | str | Path | None = None,
@@ -120,7 +127,9 @@ def track(
 ) -> Iterator[Result]:
     """Run heedful on ``source`` (a video file, a camera index or a stream URL) and yield one
     :class:`~heedful.results.Result` per processed frame, as ``heedful run`` would with the same
-    options: ``detector`` / ``pose`` / ``models_dir`` (the modules, docs/modules.md),
+    options: ``detector`` / ``pose`` / ``models_dir`` (the modules, docs/modules.md), ``device``
+    (their accelerator: cpu, cuda[:N], tensorrt[:N], openvino), ``conf`` / ``classes`` (the
+    detections kept: a score threshold, class names),
     ``objective`` (the human's task), ``policy``, ``config`` (a :class:`~heedful.config.Config`,
     its data, or a YAML/TOML file), ``costs`` (fixed module costs, :func:`fix_costs`),
     ``realtime`` (play a file at its own rate, dropping the frames the loop has no time for, as a
@@ -138,7 +147,8 @@ def track(
     spec: str | int | Path = int(source) if isinstance(source, str) and source.isdigit() else source
     stream = open_source(spec, fps=fps, realtime=realtime)
     try:
-        det, pose_module = build_detector(detector, models_dir), build_pose(pose)
+        det = build_detector(detector, models_dir, device=device, conf=conf, classes=classes)
+        pose_module = build_pose(pose, device=device)
         fix_costs(costs, {"detector": det, "pose": pose_module})
         pipeline, _, reader = make_pipeline(det, pose_module, cfg, policy, objective, relevance_in)
     except BaseException:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from heedful import __version__
+from heedful.modules.accel import DEVICE_HELP
 
 OBJECTIVE_HELP = "the human's task: generic | reading | eating | walking | assembly | FILE | 'free text'"
 
@@ -90,12 +91,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
     try:
-        detector = build_detector(args.detector, args.models_dir)
-        pose = build_pose(args.pose)
+        classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
+        detector = build_detector(
+            args.detector, args.models_dir, device=args.device, conf=args.conf, classes=classes
+        )
+        pose = build_pose(args.pose, device=args.device)
     except (FileNotFoundError, ValueError, ImportError) as exc:
         source.close()
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
+    print(f"heedful: {modules_note(detector, pose)}", file=sys.stderr)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "frames.jsonl").unlink(missing_ok=True)  # a new run starts a new log
@@ -132,7 +137,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 max_frames=args.max_frames,
                 progress=not args.quiet,
                 extra_summary=extra,
-                device=args.device,
+                device=args.device_model,
                 warmup=True,
                 log=args.log,
             )
@@ -187,8 +192,12 @@ def _fault_line(faults: dict[str, Any]) -> str:
 def cmd_profile(args: argparse.Namespace) -> int:
     from heedful.modules.profile import profile_modules
 
-    result = profile_modules(args.detector, args.pose, args.models_dir, args.source, args.frames)
+    result = profile_modules(
+        args.detector, args.pose, args.models_dir, args.source, args.frames, device=args.device
+    )
     print(json.dumps(result, indent=2))
+    for warning in result["warnings"]:
+        print(f"heedful: warning: {warning}", file=sys.stderr)
     if args.out:
         from heedful.io.sinks import write_json_atomic
 
@@ -244,12 +253,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from heedful.bench.trace import TraceInterrupted
     from heedful.io.sources import SourceError
 
+    if args.device != "cpu":
+        print(
+            f"heedful: --device {args.device}: the benchmark traces on the CPU; give a GPU's module costs "
+            "with --costs (a cost profile, docs/benchmark.md) and the scheduling device with --device-model",
+            file=sys.stderr,
+        )
+        return 2
     try:
         results = run_bench(
             args.source,
             args.out,
             fps=args.fps,
-            device=args.device,
+            device=args.device_model,
             costs_file=args.costs,
             policies=args.policies.split(",") if args.policies else None,
             sweeps=not args.no_sweeps,
@@ -276,6 +292,32 @@ def cmd_bench(args: argparse.Namespace) -> int:
         f"heedful: {len(results['clips'])} clips benchmarked; results in {args.out}/results.json and results.md"
     )
     return 0
+
+
+def _device(text: str) -> str:
+    """``--device``: an accelerator (heedful.modules.accel), refusing the old scheduling values."""
+    from heedful.modules.accel import parse_device
+
+    try:
+        parse_device(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def modules_note(detector: Any, pose: Any) -> str:
+    """The one-line note of the modules a run uses: each backend, its device and why, if it is
+    not the one asked for."""
+    parts = []
+    for name, module in (("detector", detector), ("pose", pose)):
+        if module is None:
+            parts.append(f"{name} none")
+            continue
+        notes = [n for n in (getattr(module, "choice_note", ""), getattr(module, "device_note", "")) if n]
+        parts.append(
+            f"{name} {module.backend} on {module.device}" + (f" ({'; '.join(notes)})" if notes else "")
+        )
+    return "; ".join(parts)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -312,11 +354,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="heedful | heedful-uniform | heedful-paper | heedful-frame | heedful@W | parallel (each module "
         "whenever free) | always (synchronous loop) | interval-N | diff-T | detect-when-lost",
     )
+    run.add_argument("--device", type=_device, default="cpu", help=DEVICE_HELP)
     run.add_argument(
-        "--device",
+        "--device-model",
         choices=("separate", "shared"),
         default="separate",
-        help="separate: one run in flight per module; shared: one run in flight in all",
+        help="how the modules share the machine: separate (side by side, one run in flight per module) "
+        "or shared (one run in flight in all, queued: one accelerator)",
+    )
+    run.add_argument(
+        "--conf", type=float, default=None, help="detector score threshold (default: the model's)"
+    )
+    run.add_argument(
+        "--classes", default=None, help="keep these detector classes only, comma-separated (e.g. person,cup)"
     )
     run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
     run.add_argument("--costs", default=None, help="fixed module costs: detector=17,pose=70 or a JSON file")
@@ -349,7 +399,18 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", required=True, help="output folder (results.json, results.md, plots)")
     _add_common(bench)
     bench.add_argument("--fps", type=float, default=None, help="re-time clips to F frames per second")
-    bench.add_argument("--device", choices=("shared", "separate"), default="shared")
+    bench.add_argument(
+        "--device-model",
+        choices=("shared", "separate"),
+        default="shared",
+        help="the simulated clock's device: shared (runs queue on one device) or separate",
+    )
+    bench.add_argument(
+        "--device",
+        type=_device,
+        default="cpu",
+        help="the trace's modules run on the CPU (GPU costs come from --costs): cpu only",
+    )
     bench.add_argument(
         "--costs",
         default=None,
@@ -398,7 +459,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(prof)
     prof.add_argument("--source", default=None, help="clip to profile on (default: a shared clip)")
     prof.add_argument("--frames", type=int, default=30)
-    prof.add_argument("--out", default=None, help="write the profile JSON here")
+    prof.add_argument(
+        "--out", default=None, help="write the profile JSON here (heedful run --costs takes it)"
+    )
+    prof.add_argument("--device", type=_device, default="cpu", help=DEVICE_HELP)
     prof.set_defaults(func=cmd_profile)
 
     trace = sub.add_parser("trace", help="run every module on every frame and store outputs and times")

@@ -109,6 +109,9 @@ class DetectorModule(ABC):
     releases_gil = True  # onnxruntime, MediaPipe, torch: inference runs without the GIL
     # the model files the module runs (hashed into summary.json's provenance)
     model_files: tuple[Path, ...] = ()
+    device = "cpu"  # the accelerator it runs on (heedful.modules.accel)
+    device_note = ""  # why it is not on the one asked for, if it is not
+    choice_note = ""  # why this detector, when it was not the one named (``auto``'s fallback)
 
     def spawn_factory(self) -> Callable[[], DetectorModule] | None:
         """A picklable callable building a twin of this module in a child process (or None)."""
@@ -146,6 +149,8 @@ class PoseModule(ABC):
     layout: KeypointLayout
     releases_gil = True
     model_files: tuple[Path, ...] = ()  # the model files the module runs (provenance)
+    device = "cpu"  # the accelerator it runs on (MediaPipe's solutions: always the CPU)
+    device_note = ""
 
     def spawn_factory(self) -> Callable[[], PoseModule] | None:
         """A picklable callable building a twin of this module in a child process (or None)."""

@@ -115,10 +115,12 @@ def _stripped_model(path: Path) -> bytes | None:
 
 
 class OnnxDetector(DetectorModule):
-    """A COCO detector (YOLOX, PicoDet or FastestDet) served by onnxruntime on CPU.
+    """A COCO detector (YOLOX, PicoDet or FastestDet) served by onnxruntime.
 
     ``conf_threshold`` / ``nms_iou`` / ``input_size`` default per layout (models.json); ``classes``
-    keeps only detections of these class names. Images given to :meth:`_detect` are RGB uint8.
+    keeps only detections of these class names; ``device`` picks the execution provider
+    (heedful.modules.accel: the CPU when the one asked for is missing, ``device_note`` says so).
+    Images given to :meth:`_detect` are RGB uint8.
     """
 
     def __init__(
@@ -132,9 +134,12 @@ class OnnxDetector(DetectorModule):
         classes: Sequence[str] | None = None,
         num_threads: int = 2,
         prior_ms: float = 20.0,
+        device: str = "cpu",
     ) -> None:
         super().__init__(prior_ms=prior_ms)
         import onnxruntime as ort
+
+        from heedful.modules.accel import onnx_providers
 
         path = Path(model_path).expanduser()
         if not path.is_file():
@@ -150,7 +155,7 @@ class OnnxDetector(DetectorModule):
         opts.intra_op_num_threads = int(num_threads)
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3  # old paddle2onnx exports warn once per initializer input
-        providers = ["CPUExecutionProvider"]
+        providers, self.device, self.device_note = onnx_providers(device)
         session = ort.InferenceSession(str(path), sess_options=opts, providers=providers)
         if layout == "auto":
             layout = _infer_layout(session.get_inputs(), session.get_outputs(), len(self.class_names))

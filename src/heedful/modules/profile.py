@@ -57,14 +57,20 @@ def _loop_ms(detector: Any, pose: Any, clip: str, frames: int) -> float:
 
 
 def profile_modules(
-    detector_name: str, pose_name: str, models_dir: str | None, source: str | None, frames: int
+    detector_name: str,
+    pose_name: str,
+    models_dir: str | None,
+    source: str | None,
+    frames: int,
+    device: str = "cpu",
 ) -> dict[str, Any]:
-    """Run the detector on ``frames`` frames and the pose module on each detected person."""
+    """Run the detector on ``frames`` frames and the pose module on each detected person
+    (``warnings``: a module that never ran, so its cost is missing)."""
     from heedful.io.sources import open_source
     from heedful.modules.registry import build_detector, build_pose
 
-    detector = build_detector(detector_name, models_dir)
-    pose = build_pose(pose_name)
+    detector = build_detector(detector_name, models_dir, device=device)
+    pose = build_pose(pose_name, device=device)
     clip = source or _default_clip()
     det_ms: list[float] = []
     crop_ms: list[float] = []
@@ -89,8 +95,17 @@ def profile_modules(
         costs["detector"] = float(np.median(det_ms))
     if crop_ms:
         costs["pose"] = float(np.median(crop_ms))
+    warnings = []
+    if not det_ms:
+        warnings.append(f"the detector never ran past its warm-up: profile more than {frames} frames")
+    if pose is not None and not crop_ms:
+        warnings.append(
+            f"pose never ran: no person was detected in the {frames} frames profiled (pass --source with "
+            "people in it, or more --frames); its cost is not in costs_ms"
+        )
     return {
         "costs_ms": costs,
+        "warnings": warnings,
         "machine": {
             "platform": platform.platform(),
             "cpus": os.cpu_count(),
@@ -98,7 +113,18 @@ def profile_modules(
         },
         "clip": Path(clip).name,
         "modules": {
-            "detector": {"backend": detector.backend, **_stats(det_ms)},
-            **({"pose": {"backend": pose.backend, "per_crop": True, **_stats(crop_ms)}} if pose else {}),
+            "detector": {"backend": detector.backend, "device": detector.device, **_stats(det_ms)},
+            **(
+                {
+                    "pose": {
+                        "backend": pose.backend,
+                        "device": pose.device,
+                        "per_crop": True,
+                        **_stats(crop_ms),
+                    }
+                }
+                if pose
+                else {}
+            ),
         },
     }

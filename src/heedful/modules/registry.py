@@ -11,8 +11,10 @@ Pose mapped to COCO-17), ``rtm:POSE_ONNX`` (an rtmlib RTMW/DWPose/RTMPose ONNX f
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
+from heedful.modules.accel import parse_device
 from heedful.modules.base import DetectorModule, PoseModule
 from heedful.paths import models_dir as default_models_dir
 
@@ -25,56 +27,96 @@ DETECTORS = ("auto", *ONNX_FILES, "onnx:PATH", "mediapipe", "yolo:MODEL")
 POSES = ("wholebody", "body", "rtm:PATH", "none")
 
 
-def build_detector(name: str, models_dir: str | Path | None = None) -> DetectorModule:
-    """The detector module called ``name`` (see the module docstring)."""
+def build_detector(
+    name: str,
+    models_dir: str | Path | None = None,
+    *,
+    device: str = "cpu",
+    conf: float | None = None,
+    classes: Sequence[str] | None = None,
+) -> DetectorModule:
+    """The detector module called ``name`` (see the module docstring), on ``device`` (cpu,
+    cuda[:N], tensorrt[:N], openvino: heedful.modules.accel), keeping detections of score >=
+    ``conf`` (default: the model's own threshold) and of the class names ``classes`` (default
+    all)."""
+    if conf is not None and not 0.0 <= conf <= 1.0:
+        raise ValueError(f"conf must be within [0, 1], got {conf}")
+    parse_device(device)
     folder = Path(models_dir) if models_dir else default_models_dir()
     if name == "auto":
         from heedful.modules.onnx_detector import find_default_model
 
         found = find_default_model(folder) if folder else None
         if found is not None:
-            return _onnx(found)
-        return build_detector("mediapipe")
+            return _onnx(found, device, conf, classes)
+        fallback = build_detector("mediapipe", device=device, conf=conf, classes=classes)
+        where = f"in {folder}" if folder else "(no models directory: --models-dir or HEEDFUL_MODELS)"
+        fallback.choice_note = (
+            f"no COCO ONNX detector found {where}: MediaPipe's person detector, people only"
+        )
+        return fallback
     if name in ONNX_FILES:
         if folder is None:
             raise FileNotFoundError(
                 f"detector {name!r} needs {ONNX_FILES[name]} but no models directory was found: "
                 "pass --models-dir DIR or set HEEDFUL_MODELS"
             )
-        return _onnx(folder / ONNX_FILES[name])
+        return _onnx(folder / ONNX_FILES[name], device, conf, classes)
     if name.startswith("onnx:"):
-        return _onnx(Path(name[5:]))
+        return _onnx(Path(name[5:]), device, conf, classes)
     if name == "mediapipe":
         from heedful.modules.mediapipe_person import MediaPipePersonDetector
 
-        return MediaPipePersonDetector()
+        if classes is not None and list(classes) != ["person"]:
+            raise ValueError(f"the mediapipe detector finds people only; classes {list(classes)} asked for")
+        detector = MediaPipePersonDetector() if conf is None else MediaPipePersonDetector(min_score=conf)
+        if parse_device(device)[0] != "cpu":
+            detector.device_note = f"{device} requested: MediaPipe's person detector runs on the CPU"
+        return detector
     if name.startswith("yolo:"):
         from heedful.modules.ultralytics_detector import UltralyticsDetector
 
-        return UltralyticsDetector(name[5:])
+        kind, index = parse_device(device)
+        if kind in ("tensorrt", "openvino"):
+            raise ValueError(
+                f"--device {device}: the yolo: detector takes cpu or cuda[:N] (export the model for {kind})"
+            )
+        options: dict = {"device": "cpu" if kind == "cpu" else f"cuda:{index}", "classes": classes}
+        if conf is not None:
+            options["conf"] = conf
+        yolo = UltralyticsDetector(name[5:], **options)
+        yolo.device = options["device"]
+        return yolo
     raise ValueError(f"unknown detector {name!r}; valid: {', '.join(DETECTORS)}")
 
 
-def _onnx(path: Path) -> DetectorModule:
+def _onnx(path: Path, device: str, conf: float | None, classes: Sequence[str] | None) -> DetectorModule:
     from heedful.modules.onnx_detector import OnnxDetector
 
-    return OnnxDetector(path)
+    return OnnxDetector(path, conf_threshold=conf, classes=classes, device=device)
 
 
-def build_pose(name: str) -> PoseModule | None:
-    """The pose module called ``name``, or None for ``none``."""
+def build_pose(name: str, *, device: str = "cpu") -> PoseModule | None:
+    """The pose module called ``name``, or None for ``none``; ``device`` as for
+    :func:`build_detector` (MediaPipe's solutions run on the CPU whatever is asked, and say so)."""
+    kind, _ = parse_device(device)
     if name == "none":
         return None
+    module: PoseModule
     if name == "wholebody":
         from heedful.modules.mediapipe_holistic import MediaPipeWholeBody
 
-        return MediaPipeWholeBody()
-    if name == "body":
+        module = MediaPipeWholeBody()
+    elif name == "body":
         from heedful.modules.mediapipe_pose import MediaPipePose
 
-        return MediaPipePose()
-    if name.startswith("rtm:"):
+        module = MediaPipePose()
+    elif name.startswith("rtm:"):
         from heedful.modules.rtm_pose import RtmWholeBody
 
-        return RtmWholeBody(name[4:])
-    raise ValueError(f"unknown pose module {name!r}; valid: {', '.join(POSES)}")
+        return RtmWholeBody(name[4:], device=device)
+    else:
+        raise ValueError(f"unknown pose module {name!r}; valid: {', '.join(POSES)}")
+    if kind != "cpu":
+        module.device_note = f"{device} requested: MediaPipe's Python solutions run on the CPU"
+    return module

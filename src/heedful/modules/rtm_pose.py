@@ -121,9 +121,12 @@ class RtmWholeBody(PoseModule):
         num_threads: int = 2,
         prior_ms: float = 60.0,
         warmup: int = 2,
+        device: str = "cpu",
     ) -> None:
         super().__init__(prior_ms=prior_ms, warmup=warmup)
         import onnxruntime as ort
+
+        from heedful.modules.accel import onnx_providers
 
         path = Path(model_path).expanduser()
         if not path.is_file():
@@ -154,7 +157,8 @@ class RtmWholeBody(PoseModule):
         opts.intra_op_num_threads = int(num_threads)
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
-        self.session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        providers, self.device, self.device_note = onnx_providers(device)
+        self.session = ort.InferenceSession(str(path), sess_options=opts, providers=providers)
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.input_size = self._input_size(inp.shape, input_size)
