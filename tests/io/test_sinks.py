@@ -146,9 +146,15 @@ def test_video_writer_renames_on_close(tmp_path: Path) -> None:
     writer = VideoWriter(path, fps=10)
     for img in _frames(10, (64, 48)):
         writer.write(img)
-    assert not path.exists() and (tmp_path / ".annotated.partial.mp4").exists()
+    # the final name appears only on close (the encoder may still hold the frames: H.264 looks ahead)
+    assert not path.exists() and writer.codec == "h264"
     assert writer.close() == path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["annotated.mp4"]
+    import av
+
+    with av.open(str(path)) as container:  # H.264 in an MP4, in the pixel format browsers decode
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264" and stream.codec_context.pix_fmt == "yuv420p"
     frames = list(open_source(path))
     assert len(frames) == 10 and frames[0].image.shape == (48, 64, 3)
     r, g, b = frames[5].image[30:, 20:].reshape(-1, 3).mean(axis=0)
@@ -163,6 +169,24 @@ def test_video_writer_odd_size_and_mismatch(tmp_path: Path) -> None:
             writer.write(np.zeros((48, 64, 3), np.uint8))
     src = open_source(tmp_path / "odd.mp4")
     assert (src.width, src.height) == (66, 50)
+
+
+def test_video_writer_falls_back_to_mp4v_without_h264(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import heedful.io.sinks as sinks
+
+    def no_h264(*args: object) -> None:
+        raise ImportError("No module named 'av'")
+
+    monkeypatch.setattr(sinks, "_H264", no_h264)
+    writer = VideoWriter(tmp_path / "out.mp4", fps=5, size=(32, 24))
+    assert writer.codec == "mp4v" and writer.path == tmp_path / "out.mp4"
+    assert writer.note and "h264 (ImportError" in writer.note
+    for img in _frames(3, (32, 24)):
+        writer.write(img)
+    writer.close()
+    assert len(list(open_source(tmp_path / "out.mp4"))) == 3
 
 
 def test_video_writer_falls_back_to_mjpg(tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ import math
 import os
 import tempfile
 from collections.abc import Mapping
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -231,12 +232,60 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any, *, indent: int | N
     write_bytes_atomic(path, (dumps(obj, indent=indent) + "\n").encode("utf-8"))
 
 
+class _H264:
+    """H.264 (libx264, yuv420p, ``+faststart``: browsers play it) in an MP4, through PyAV."""
+
+    def __init__(self, path: Path, fps: float, size: tuple[int, int]) -> None:
+        import av  # a core dependency; an ImportError falls back to mp4v (VideoWriter._open)
+
+        self._container = av.open(str(path), mode="w", format="mp4", options={"movflags": "+faststart"})
+        try:
+            stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+            stream.width, stream.height = size
+            stream.pix_fmt = "yuv420p"
+            stream.options = {"crf": "23", "preset": "veryfast"}
+        except Exception:
+            self._container.close()
+            raise
+        self._stream = stream
+        self._frame_type = av.VideoFrame
+
+    def write_rgb(self, image: np.ndarray) -> None:
+        frame = self._frame_type.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+
+    def release(self) -> None:
+        for packet in self._stream.encode():  # flush the encoder
+            self._container.mux(packet)
+        self._container.close()
+
+
+class _OpenCV:
+    """OpenCV's writer (mp4v, MJPG), taking RGB."""
+
+    def __init__(self, path: Path, fps: float, size: tuple[int, int], fourcc: str) -> None:
+        code = cv2.VideoWriter_fourcc(*fourcc)  # type: ignore[attr-defined]
+        self._writer = cv2.VideoWriter(str(path), code, fps, size)
+        if not self._writer.isOpened():
+            self._writer.release()
+            raise OSError(f"OpenCV could not open a {fourcc} writer for {path}")
+
+    def write_rgb(self, image: np.ndarray) -> None:
+        self._writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+
+    def release(self) -> None:
+        self._writer.release()
+
+
 class VideoWriter:
     """Annotated-video writer taking RGB uint8 frames; ``size`` (w, h) or None to take the first frame's.
 
-    ``.mp4`` (or any suffix but ``.avi``) is written with the ``mp4v`` codec; if that cannot be opened it
-    falls back to MJPG in ``.avi`` (logged, and ``path``/``note`` say so). ``.avi`` uses MJPG. mp4v needs
-    even sizes: odd frames get one black row/column. The file is renamed into place on :meth:`close`.
+    ``.mp4`` is written as H.264 through PyAV (libx264, yuv420p, faststart: what browsers and
+    Foxglove play); if that cannot be opened, with OpenCV's ``mp4v``, and then MJPG in ``.avi``
+    (``codec``, ``path`` and ``note`` say which, and why; logged). Any other suffix but ``.avi``
+    starts at ``mp4v``; ``.avi`` uses MJPG. H.264 and mp4v need even sizes: odd frames get one
+    black row/column. The file is renamed into place on :meth:`close`.
     """
 
     def __init__(self, path: str | os.PathLike[str], fps: float, size: tuple[int, int] | None = None):
@@ -247,6 +296,7 @@ class VideoWriter:
         self.fps = float(fps)
         self.size: tuple[int, int] | None = None
         self.note: str | None = None
+        self.codec: str | None = None
         self.frames = 0
         self._writer: Any = None
         self._tmp: Path | None = None
@@ -257,26 +307,35 @@ class VideoWriter:
     def _open(self, size: tuple[int, int]) -> None:
         w, h = size
         self.requested.parent.mkdir(parents=True, exist_ok=True)
+        suffix = self.requested.suffix.lower()
         tries = [("MJPG", self.requested.with_suffix(".avi"))]
-        if self.requested.suffix.lower() != ".avi":
+        if suffix != ".avi":
             tries.insert(0, ("mp4v", self.requested))
-        for fourcc, final in tries:
+        if suffix == ".mp4":
+            tries.insert(0, ("h264", self.requested))
+        failed: list[str] = []
+        for codec, final in tries:
             tmp = final.with_name(f".{final.stem}.partial{final.suffix}")
-            pad = (w % 2, h % 2) if fourcc == "mp4v" else (0, 0)
-            code = cv2.VideoWriter_fourcc(*fourcc)  # type: ignore[attr-defined]
-            writer = cv2.VideoWriter(str(tmp), code, self.fps, (w + pad[0], h + pad[1]))
-            if writer.isOpened():
-                self._writer, self._tmp, self.path, self.size, self._pad = writer, tmp, final, size, pad
-                if final != self.requested:
-                    self.note = (
-                        f"could not open an mp4v writer for {self.requested}; writing MJPG to {final} instead"
-                    )
-                    logger.warning(self.note)
-                return
-            writer.release()
-            tmp.unlink(missing_ok=True)
+            pad = (w % 2, h % 2) if codec in ("h264", "mp4v") else (0, 0)
+            padded = (w + pad[0], h + pad[1])
+            try:
+                writer: Any = (
+                    _H264(tmp, self.fps, padded) if codec == "h264" else _OpenCV(tmp, self.fps, padded, codec)
+                )
+            except Exception as exc:  # a missing PyAV or encoder, a folder that refuses the file
+                failed.append(f"{codec} ({type(exc).__name__}: {exc})")
+                tmp.unlink(missing_ok=True)
+                continue
+            self._writer, self._tmp, self.path, self.size, self._pad = writer, tmp, final, size, pad
+            self.codec = codec
+            if failed:
+                self.note = (
+                    f"could not write {', '.join(failed)} for {self.requested}; writing {codec} to {final}"
+                )
+                logger.warning(self.note)
+            return
         raise OSError(
-            f"cannot open a video writer for {self.requested} (tried mp4v and MJPG); check the folder"
+            f"cannot open a video writer for {self.requested} (tried {'; '.join(failed)}); check the folder"
         )
 
     def write(self, image_rgb: np.ndarray) -> None:
@@ -292,12 +351,11 @@ class VideoWriter:
                 f"{self.path}: frame size {image.shape[1]}x{image.shape[0]} differs from the video's "
                 f"{self.size[0]}x{self.size[1]}; create the writer with the final (annotated) size"  # type: ignore[index]
             )
-        bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
         if self._pad != (0, 0):
-            bgr = cv2.copyMakeBorder(
-                bgr, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_CONSTANT, value=(0, 0, 0)
+            image = cv2.copyMakeBorder(
+                image, 0, self._pad[1], 0, self._pad[0], cv2.BORDER_CONSTANT, value=(0, 0, 0)
             )
-        self._writer.write(bgr)
+        self._writer.write_rgb(image)
         self.frames += 1
 
     def close(self) -> Path | None:
