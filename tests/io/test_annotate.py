@@ -5,7 +5,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from heedful.io.annotate import MODULE_COLOURS, annotate, annotated_size, strip_height, track_colour
+from heedful.io.annotate import (
+    MODULE_COLOURS,
+    annotate,
+    annotated_size,
+    place_labels,
+    strip_height,
+    track_colour,
+)
 from heedful.io.sources import open_source
 
 COCO17_SKELETON = (
@@ -117,3 +124,41 @@ def test_annotated_real_frame(shared_data: Path) -> None:
     )
     assert out.shape[0] > frame.image.shape[0]
     assert cv2.imwrite("/tmp/annotate_example.png", cv2.cvtColor(out, cv2.COLOR_RGB2BGR))
+
+
+def _overlaps(rects: list) -> int:
+    return sum(
+        1
+        for a in range(len(rects))
+        for b in range(a + 1, len(rects))
+        if not (
+            rects[a][2] + rects[a][4] <= rects[b][2]
+            or rects[b][2] + rects[b][4] <= rects[a][2]
+            or rects[a][3] + rects[a][5] <= rects[b][3]
+            or rects[b][3] + rects[b][5] <= rects[a][3]
+        )
+    )
+
+
+def test_crowd_labels_do_not_cover_each_other() -> None:
+    """Eight walkers side by side, closer than a label is long: every label placed where no other
+    is (the naive top-left placement overlaps them all), near its own box."""
+    tracks = [_track(i, [40 + 70 * i, 200, 100 + 70 * i, 360]) for i in range(8)]
+    shape = (480, 640, 3)
+    rects = place_labels(tracks, shape, 0.4)
+    assert sorted(r[0] for r in rects) == list(range(8)) and _overlaps(rects) == 0
+    for i, _, x, y, w, h in rects:
+        x1, y1, x2, y2 = tracks[i]["xyxy"]
+        assert x1 - w <= x <= x2 and y1 - 3 * h <= y <= y2 + h  # beside its box, not anywhere
+    naive = [
+        (i, "", int(t["xyxy"][0]), int(t["xyxy"][1]) - h, w, h)
+        for i, t, (_, _, _, _, w, h) in zip(range(8), tracks, rects)
+    ]
+    assert _overlaps(naive) > 0
+
+
+def test_a_packed_crowd_falls_back_to_short_labels() -> None:
+    tracks = [_track(i, [300 + 4 * i, 200, 340 + 4 * i, 300]) for i in range(12)]
+    rects = place_labels(tracks, (480, 640, 3), 0.4)
+    assert any(text == f"#{i}" for i, text, *_ in rects)  # the id alone where the label finds no room
+    assert len(rects) == 12

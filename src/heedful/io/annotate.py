@@ -95,6 +95,64 @@ def _fmt(value: Any, spec: str) -> str | None:
         return None
 
 
+def _label_text(tr: dict[str, Any]) -> tuple[str, str]:
+    """A track's label, and its short form (the id alone) for where the long one finds no room."""
+    relevant, observed = tr.get("relevant"), bool(tr.get("measured", True))
+    parts = [f"#{tr.get('id', '?')}", str(tr.get("class", ""))]
+    score, rel = _fmt(tr.get("score"), ".2f"), _fmt(tr.get("relevance"), ".2f")
+    parts += [score] if score else []
+    parts += [f"rel {rel}{'*' if relevant else ''}"] if rel else []
+    parts += [] if observed else ["est"]
+    return " ".join(p for p in parts if p), f"#{tr.get('id', '?')}" + ("" if observed else " est")
+
+
+def place_labels(
+    tracks: Sequence[dict[str, Any]], shape: tuple[int, ...], scale: float
+) -> list[tuple[int, str, int, int, int, int]]:
+    """Where each track's label goes, so that labels do not cover each other on a crowd: per track
+    (the relevant ones first, then the larger boxes), the first free spot of: above the box's
+    top-left corner, just inside it, below the box, above its top-right corner; the short label
+    (the id) where the long one fits nowhere, and where nothing fits the short label on its first
+    spot, overlapping. Returns (track index, text, x, y, w, h) rectangles, inside the image."""
+    h_img, w_img = shape[:2]
+    order = sorted(
+        range(len(tracks)),
+        key=lambda i: (
+            not tracks[i].get("relevant"),
+            -abs(
+                (tracks[i]["xyxy"][2] - tracks[i]["xyxy"][0]) * (tracks[i]["xyxy"][3] - tracks[i]["xyxy"][1])
+            ),
+        ),
+    )
+    placed: list[tuple[int, str, int, int, int, int]] = []
+
+    def free(x: int, y: int, w: int, h: int) -> bool:
+        return all(
+            x + w <= px or px + pw <= x or y + h <= py or py + ph <= y for _, _, px, py, pw, ph in placed
+        )
+
+    for i in order:
+        x1, y1, x2, y2 = (int(round(float(v))) for v in tracks[i]["xyxy"])
+        spot = None
+        for text in _label_text(tracks[i]):
+            (tw, th), base = cv2.getTextSize(text, FONT, scale, 1)
+            w, h = tw + 4, th + base + 4
+            for x, y in ((x1, y1 - h), (x1, y1 + 1), (x1, y2 + 1), (x2 - w, y1 - h), (x1, y2 - h)):
+                x = int(np.clip(x, 0, max(0, w_img - w)))
+                y = int(np.clip(y, 0, max(0, h_img - h)))
+                fallback = (text, x, y, w, h) if spot is None or spot[0] != text else spot
+                if free(x, y, w, h):
+                    spot = (text, x, y, w, h)
+                    break
+                spot = fallback  # nothing free: the short label's first spot, overlapping
+            else:
+                continue
+            break
+        assert spot is not None
+        placed.append((i, *spot))
+    return placed
+
+
 def _draw_tracks(img: np.ndarray, tracks: Sequence[dict[str, Any]], scale: float, thick: int) -> None:
     for tr in tracks:
         x1, y1, x2, y2 = (int(round(float(v))) for v in tr["xyxy"])
@@ -111,16 +169,9 @@ def _draw_tracks(img: np.ndarray, tracks: Sequence[dict[str, Any]], scale: float
             cv2.fillPoly(
                 img, [np.array([(x2, y1), (x2 - m, y1), (x2, y1 + m)], np.int32)], colour, cv2.LINE_AA
             )
-        parts = [f"#{tr.get('id', '?')}", str(tr.get("class", ""))]
-        score, rel = _fmt(tr.get("score"), ".2f"), _fmt(tr.get("relevance"), ".2f")
-        parts += [score] if score else []
-        parts += [f"rel {rel}{'*' if relevant else ''}"] if rel else []
-        parts += [] if observed else ["est"]
-        (_, th), base = cv2.getTextSize("Ag", FONT, scale, 1)
-        top = y1 - th - base - 4 if y1 - th - base - 4 >= 0 else y1 + 1
-        _put_label(
-            img, " ".join(p for p in parts if p), x1, top, colour if observed else _muted(colour), scale
-        )
+    for i, text, x, y, _, _ in place_labels(tracks, img.shape, scale):  # after every box: on top
+        colour = track_colour(int(tracks[i].get("id", -1)))
+        _put_label(img, text, x, y, colour if tracks[i].get("measured", True) else _muted(colour), scale)
 
 
 def _draw_poses(
