@@ -296,3 +296,51 @@ def test_conf_and_classes_keep_those_detections_and_the_note_names_the_modules(
         err = capsys.readouterr().err
         assert "on cpu (cuda requested but this onnxruntime has no CUDAExecutionProvider" in err
         assert "MediaPipe's Python solutions run on the CPU" in err
+
+
+def test_show_without_a_display_says_so_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the display check is Linux's (DISPLAY / WAYLAND_DISPLAY)")
+    out = tmp_path / "o"
+    assert main(["run", "--source", "missing.mp4", "--out", str(out), "--show"]) == 2
+    err = capsys.readouterr().err
+    assert "--show needs a display" in err and "--video-out" in err and not out.exists()
+
+
+@pytest.mark.slow
+def test_show_draws_each_annotated_frame_and_q_stops(
+    shared_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With a display (here: OpenCV's window calls recorded, as no X server runs in CI), every
+    processed frame is shown annotated until the user presses q."""
+    monkeypatch.setenv("DISPLAY", ":99")
+    shown: list[tuple[str, tuple[int, ...]]] = []
+    monkeypatch.setattr(cv2, "imshow", lambda name, img: shown.append((name, img.shape)))
+    monkeypatch.setattr(cv2, "waitKey", lambda ms: ord("q") if len(shown) >= 12 else -1)
+    monkeypatch.setattr(cv2, "destroyAllWindows", lambda: None)
+    clip = _bikes(shared_data)
+    out = tmp_path / "o"
+    assert (
+        main(
+            [
+                "run",
+                "--source",
+                str(clip),
+                "--out",
+                str(out),
+                "--quiet",
+                "--show",
+                "--costs",
+                "detector=18,pose=70",
+            ]
+        )
+        == 0
+    )
+    assert len(shown) == 12 and shown[0][0] == f"heedful: {clip.stem}"
+    assert shown[0][1][0] > int(cv2.VideoCapture(str(clip)).get(cv2.CAP_PROP_FRAME_HEIGHT))  # with the strip
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_by"] == "closed by the user (q)" and summary["frames"] == 12

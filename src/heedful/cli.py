@@ -72,8 +72,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from heedful.config import ConfigError, config_from_data
     from heedful.io.sources import SourceError, open_source
     from heedful.modules.registry import build_detector, build_pose
-    from heedful.runtime.offline import run_source
+    from heedful.runtime.offline import display_problem, run_source
 
+    problem = display_problem() if args.show else None
+    if problem:
+        print(f"heedful: {problem}; write the annotated video with --video-out instead", file=sys.stderr)
+        return 2
     try:
         config = config_from_data(_config_data(args))
     except ConfigError as exc:
@@ -140,6 +144,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 device=args.device_model,
                 warmup=True,
                 log=args.log,
+                show=args.show,
             )
     finally:
         if relevance_in is not None:
@@ -369,6 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--classes", default=None, help="keep these detector classes only, comma-separated (e.g. person,cup)"
     )
     run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
+    run.add_argument(
+        "--show",
+        action="store_true",
+        help="show the annotated frames in a window as they are processed (q stops)",
+    )
     run.add_argument("--costs", default=None, help="fixed module costs: detector=17,pose=70 or a JSON file")
     run.add_argument(
         "--log",

@@ -90,12 +90,15 @@ def run_source(
     device: str = "separate",
     warmup: bool = False,
     log: str = "compact",
+    show: bool = False,
 ) -> dict:
     """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
     their own workers; a live or realtime source drops the frames it has no time for, a file read
     as fast as possible drops none); returns the summary (also on disk). ``warmup``: run each module
     once on a grey frame before the stream starts (:func:`~heedful.runtime.live.warm_up`).
-    ``log``: what each line holds, "compact" or "full" (:func:`frame_line`, docs/output.md)."""
+    ``log``: what each line holds, "compact" or "full" (:func:`frame_line`, docs/output.md).
+    ``show``: each annotated frame in a window as it is processed (:func:`display_problem` first;
+    ``q`` or Esc in the window stops the run)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runner = LiveRunner(pipeline, device=device)
@@ -135,8 +138,13 @@ def run_source(
                     writing[0] = False
                     if pending[0] is not None:
                         raise _Stop(pending[0])
-                    if writer is not None and live.image is not None:
-                        writer.write(_annotated(live.image, data, history, modules))
+                    if (writer is not None or show) and live.image is not None:
+                        annotated = _annotated(live.image, data, history, modules)
+                        if writer is not None:
+                            writer.write(annotated)
+                        if show and _show(annotated, source.name):
+                            runner.stopped_by = "closed by the user (q)"
+                            break
                     live.image = None
                     history.append(live.started)
                     if bar is not None:
@@ -152,6 +160,10 @@ def run_source(
             bar.close()
         if writer is not None:
             writer.close()
+        if show:
+            import cv2
+
+            cv2.destroyAllWindows()
         for sig, handler in old_handlers.items():
             signal.signal(sig, handler)
         summary = _summary(runner, pipeline, source, written, extra_summary or {})
@@ -167,6 +179,34 @@ def frame_line(live: LiveFrame, source: FrameSource, pipeline: Pipeline, log: st
         h, w = live.image.shape[:2] if live.image is not None else (0, 0)
         data = {"stream": stream_info(source.name, source.fps, w, h, pipeline, log), **data}
     return data
+
+
+def display_problem() -> str | None:
+    """Why ``--show`` cannot open a window here (None when it can): no display to draw on, or an
+    OpenCV built without a GUI."""
+    import os
+    import sys
+
+    import cv2
+
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        return "--show needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set (a headless machine?)"
+    gui = next(
+        (line for line in cv2.getBuildInformation().splitlines() if line.strip().startswith("GUI:")), ""
+    )
+    if gui.split(":", 1)[-1].strip().upper() in ("", "NONE"):
+        return "--show needs OpenCV with a GUI, and this one has none (opencv-python-headless?)"
+    return None
+
+
+def _show(image_rgb: np.ndarray, name: str) -> bool:
+    """Draw a frame in the window; True when the user asked to stop (q or Esc)."""
+    import cv2
+
+    cv2.imshow(f"heedful: {name}", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR))
+    return (cv2.waitKey(1) & 0xFF) in (ord("q"), 27)
 
 
 def _annotated(image: np.ndarray, data: dict, history: deque, modules: list[str]) -> np.ndarray:
