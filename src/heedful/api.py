@@ -33,33 +33,58 @@ def live_policy(name: str) -> Any:
     return make_policy(name)
 
 
-def fix_costs(costs: str | dict[str, float] | None, modules: dict[str, Any]) -> None:
-    """Fixed module costs instead of measured ones (a GPU's profile, or a repeatable schedule):
+COST_MODULES = ("detector", "pose")
+
+
+def parse_costs(costs: str | dict[str, float] | None) -> dict[str, float]:
+    """Fixed module costs in ms (a GPU's profile, or a repeatable schedule), checked:
     ``{"detector": 17, "pose": 70}``, ``"detector=17,pose=70"`` or a JSON file of them (``heedful
     profile``'s output holds them under ``costs_ms``); pose costs are per crop."""
     if not costs:
-        return
+        return {}
     if isinstance(costs, dict):
         pairs: dict[str, Any] = dict(costs)
     elif costs.endswith(".json"):
-        data = json.loads(Path(costs).read_text())
+        path = Path(costs)
+        if not path.is_file():
+            raise ValueError(f"costs: no such file {path}")
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"costs: {path} is not a JSON file ({exc})") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"costs: {path} must hold a table of module costs, got {type(data).__name__}")
         if "costs_ms" in data:  # heedful profile's output: its modules' costs (loop and jitter are
             # the benchmark's cost profile's, not a module's)
-            pairs = {str(k): v for k, v in data["costs_ms"].items() if k not in ("loop", "jitter")}
+            inner = data["costs_ms"]
+            if not isinstance(inner, dict):
+                raise ValueError(f"costs: {path}: costs_ms must be a table")
+            pairs = {str(k): v for k, v in inner.items() if k not in ("loop", "jitter")}
         else:
             pairs = {str(k): v for k, v in data.items()}
     else:
-        pairs = dict(item.split("=", 1) for item in costs.split(",") if item)
+        try:
+            pairs = dict(item.split("=", 1) for item in costs.split(",") if item)
+        except ValueError:
+            raise ValueError(f"costs: {costs!r} must be MODULE=MS pairs, e.g. detector=17,pose=70") from None
+    out = {}
     for name, value in pairs.items():
-        if name not in modules:
-            raise ValueError(f"costs: unknown module {name!r}; modules: {', '.join(modules)}")
+        if name not in COST_MODULES:
+            raise ValueError(f"costs: unknown module {name!r}; modules: {', '.join(COST_MODULES)}")
         try:
             ms = float(value)
         except (TypeError, ValueError):
             raise ValueError(f"costs: {name} must be a number of ms, got {value!r}") from None
-        if not ms > 0:
-            raise ValueError(f"costs: {name} must be > 0 ms, got {ms}")
-        module = modules[name]
+        if not (ms > 0 and ms < float("inf")):
+            raise ValueError(f"costs: {name} must be a finite number of ms > 0, got {ms}")
+        out[name] = ms
+    return out
+
+
+def fix_costs(costs: str | dict[str, float] | None, modules: dict[str, Any]) -> None:
+    """Set the modules' costs to :func:`parse_costs`'s, fixed (not measured)."""
+    for name, ms in parse_costs(costs).items():
+        module = modules.get(name)
         if module is not None:
             module.cost.prior_ms, module.cost.fixed = ms, True
 

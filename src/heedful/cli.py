@@ -68,16 +68,19 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from heedful.api import fix_costs, make_pipeline
+    from heedful.api import fix_costs, live_policy, make_pipeline, parse_costs
     from heedful.config import ConfigError, config_from_data
+    from heedful.io.outdir import OutputFolderError, claim
     from heedful.io.sources import SourceError, open_source
     from heedful.modules.registry import build_detector, build_pose
     from heedful.runtime.offline import display_problem, run_source
+    from heedful.scene.objectives import resolve_objective
 
     problem = display_problem() if args.show else None
     if problem:
         print(f"heedful: {problem}; write the annotated video with --video-out instead", file=sys.stderr)
         return 2
+    # every argument is checked before a model is loaded or --out is touched
     try:
         config = config_from_data(_config_data(args))
     except ConfigError as exc:
@@ -85,8 +88,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 2
     try:
         injections = _fault_specs(args.inject_fault)
-    except ValueError as exc:
-        print(f"heedful: {exc}", file=sys.stderr)
+        parse_costs(args.costs)
+        live_policy(args.policy)
+        resolve_objective(args.objective)
+        claim(args.out, "run", args.exist_ok, dry_run=True)
+    except (ValueError, FileNotFoundError) as exc:  # OutputFolderError is a ValueError
+        prefix = "--" if str(exc).startswith("costs:") else ""
+        print(f"heedful: {prefix}{exc}", file=sys.stderr)
         return 2
     spec: str | int = int(args.source) if args.source.isdigit() else args.source
     try:
@@ -100,34 +108,24 @@ def cmd_run(args: argparse.Namespace) -> int:
             args.detector, args.models_dir, device=args.device, conf=args.conf, classes=classes
         )
         pose = build_pose(args.pose, device=args.device)
-    except (FileNotFoundError, ValueError, ImportError) as exc:
-        source.close()
-        print(f"heedful: {exc}", file=sys.stderr)
-        return 2
-    print(f"heedful: {modules_note(detector, pose)}", file=sys.stderr)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "frames.jsonl").unlink(missing_ok=True)  # a new run starts a new log
-    try:
         fix_costs(args.costs, {"detector": detector, "pose": pose})
-    except ValueError as exc:
-        source.close()
-        print(f"heedful: --{exc}", file=sys.stderr)
-        return 2
-    try:
         detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
-    except ValueError as exc:
-        source.close()
-        print(f"heedful: {exc}", file=sys.stderr)
-        return 2
-    try:
         # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
         # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
         pipeline, relevance, relevance_in = make_pipeline(
             detector, pose, config, args.policy, args.objective, args.relevance_in
         )
-    except (ValueError, ImportError) as exc:
+    except (FileNotFoundError, ValueError, ImportError) as exc:
         source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    print(f"heedful: {modules_note(detector, pose)}", file=sys.stderr)
+    try:
+        out = claim(args.out, "run", args.exist_ok)  # an earlier run's files go only now
+    except OutputFolderError as exc:
+        source.close()
+        if relevance_in is not None:
+            relevance_in.stop()
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
     extra = {"relevance": {"objective": relevance.objective.to_dict(), "events": relevance.events}}
@@ -158,6 +156,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     faults = _fault_line(summary.get("faults", {}))
     if faults:
         print(f"heedful: module faults: {faults} (frames.jsonl 'faults', docs/reliability.md)")
+    if summary["status"] == "failed":  # the source died mid-run: what came before it is kept
+        print(f"heedful: {summary['stopped_by']}; the frames before it are in {out}", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -219,6 +220,24 @@ def cmd_trace(args: argparse.Namespace) -> int:
     from heedful.io.sources import SourceError
     from heedful.modules.registry import build_detector, build_pose
 
+    out = Path(args.out)
+    if out.exists():
+        held = sorted(p.name for p in out.iterdir()) if out.is_dir() else None
+        if held is None or set(held) - {"meta.json", "arrays.npz"}:
+            what = (
+                "is a file" if held is None else f"holds files that are not a trace's ({', '.join(held[:5])})"
+            )
+            print(
+                f"heedful: --out {out} {what}: give a new folder (heedful never deletes what it did not write)",
+                file=sys.stderr,
+            )
+            return 2
+        if held and not args.exist_ok:
+            print(
+                f"heedful: --out {out} holds a trace: pass --exist-ok to replace it, or give a new folder",
+                file=sys.stderr,
+            )
+            return 2
     try:
         detector = build_detector(args.detector, args.models_dir)
         pose = build_pose(args.pose)
@@ -286,6 +305,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             seeds=args.seeds,
             pose_outputs=args.pose_outputs,
             workers=args.workers,
+            exist_ok=args.exist_ok,
         )
     except TraceInterrupted as exc:  # nothing cached: a benchmark needs every frame of the clip traced
         print(f"heedful: tracing for the benchmark stopped: {exc}; no trace cached", file=sys.stderr)
@@ -375,6 +395,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--video-out", action="store_true", help="write annotated.mp4")
     run.add_argument(
+        "--exist-ok",
+        action="store_true",
+        help="replace an earlier heedful run in --out (only its own files: .heedful.json lists them)",
+    )
+    run.add_argument(
         "--show",
         action="store_true",
         help="show the annotated frames in a window as they are processed (q stops)",
@@ -458,6 +483,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--max-frames", type=int, default=None)
     bench.add_argument("--quiet", action="store_true")
     bench.add_argument(
+        "--exist-ok",
+        action="store_true",
+        help="replace an earlier heedful bench in --out (only its own files)",
+    )
+    bench.add_argument(
         "--live",
         action="store_true",
         help="also run each policy live in real time and report its gap to the simulation (live.md)",
@@ -482,6 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(trace)
     trace.add_argument("--max-frames", type=int, default=None)
     trace.add_argument("--quiet", action="store_true", help="no progress bar")
+    trace.add_argument("--exist-ok", action="store_true", help="replace a trace already in --out")
     trace.set_defaults(func=cmd_trace)
     return parser
 

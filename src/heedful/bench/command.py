@@ -14,6 +14,7 @@ from heedful.bench.pool import check_workers, default_workers
 from heedful.bench.report import markdown, plot_curves, plot_timeline
 from heedful.bench.run import POLICIES, SWEEPS, bench_trace, machine
 from heedful.bench.trace_io import cached_trace
+from heedful.io.outdir import claim
 from heedful.io.sinks import write_bytes_atomic, write_json_atomic
 from heedful.modules.base import PoseModule
 
@@ -42,6 +43,20 @@ def load_labels(specs: list[str] | None, stems: list[str]) -> dict[str, MotSeque
     return out
 
 
+def _known_policy(name: str) -> bool:
+    """Whether the benchmark can run the policy called ``name`` (checked before any tracing)."""
+    from heedful.bench.policies import make_policy
+    from heedful.bench.run import config_for
+    from heedful.config import Config
+
+    try:
+        make_policy(name.partition("@")[0], (set(), set()))
+        config_for(name, Config())
+    except ValueError:
+        return False
+    return True
+
+
 def run_bench(
     sources: list[str],
     out: str | Path,
@@ -63,6 +78,7 @@ def run_bench(
     seeds: int = 3,
     pose_outputs: str = "model",
     workers: int | None = None,
+    exist_ok: bool = False,
 ) -> dict[str, Any]:
     """``objective``: the human's task (a profile, an objective file or a sentence), checked here and
     stored in the results as resolved (heedful.scene.objectives); heedful's relevance and the
@@ -84,8 +100,14 @@ def run_bench(
     n_workers = default_workers() if workers is None else check_workers(workers)  # before any tracing
     labels = load_labels(gt, stems)  # before any tracing: a bad label folder fails at once
     profile = load_profile(costs_file)
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    for src in sources:  # a folder or a missing file is refused before anything is traced
+        if not Path(src).is_file() and "://" not in str(src) and not str(src).isdigit():
+            raise ValueError(f"--source {src}: not a video file (a folder? a typo?)")
+    if policies:
+        unknown = [p for p in policies if not _known_policy(p)]
+        if unknown:
+            raise ValueError(f"--policies: unknown {', '.join(unknown)}; valid: {', '.join(POLICIES)}")
+    out_dir = claim(out, "bench", exist_ok)  # refused before any work; only heedful's files replaced
     cache_dir = Path(cache) if cache else default_cache()
     chosen = tuple(policies) if policies else POLICIES
     sweep_points = SWEEPS if sweeps else {}

@@ -123,6 +123,12 @@ def config_for(policy: str, base: Config) -> Config:
         cfg = cfg.replace(pose=dataclasses.replace(cfg.pose, value="information"))
     elif name == "heedful-drift":  # the detector's drift learned from its residuals
         cfg = cfg.replace(detection=dataclasses.replace(cfg.detection, learn_drift=True))
+    elif name.startswith("heedful") and name not in ("heedful", "heedful-uniform"):
+        raise ValueError(
+            f"unknown heedful variant {name!r}: heedful, heedful-uniform, heedful-paper, heedful-frame, "
+            "heedful-information, heedful-mot, heedful-targets, heedful-pose-information, heedful-drift, "
+            "heedful-budget-P (each may take @W)"
+        )
     if knob:
         detector = cfg.worth_of("detector")
         assert detector is not None  # the detector always has a worth

@@ -139,9 +139,19 @@ _KINDS = {"f": "float", "i": "integer", "b": "bool"}
 
 
 def save_trace(trace: Trace, directory: str | os.PathLike[str]) -> Path:
-    """Write ``trace`` to ``directory`` (replacing a previous trace there), atomically; returns it."""
+    """Write ``trace`` to ``directory`` (replacing a previous trace there), atomically; returns it.
+    Anything else at that path (a file, a folder holding other files) is refused, never deleted."""
     final = Path(directory)
     validate_trace(trace, str(final))
+    if final.exists() and not final.is_dir():
+        raise TraceError(f"{final} is a file, not a trace folder: give a new folder")
+    if final.is_dir():
+        foreign = sorted(p.name for p in final.iterdir() if p.name not in (META, ARRAYS))
+        if foreign:
+            raise TraceError(
+                f"{final} holds files that are not a trace's ({', '.join(foreign[:5])}): heedful replaces "
+                "only a trace folder (meta.json, arrays.npz); give a new folder"
+            )
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
     try:

@@ -15,7 +15,9 @@ atomically on every clean stop, Ctrl-C and SIGTERM included).
 
 from __future__ import annotations
 
+import os
 import signal
+import time
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -24,7 +26,7 @@ import numpy as np
 
 from heedful.io.records import stream_info
 from heedful.io.sinks import JsonlWriter, VideoWriter, write_json_atomic
-from heedful.io.sources import FrameSource
+from heedful.io.sources import FrameSource, SourceError
 from heedful.layouts import get_layout
 from heedful.modules.guard import fault_summary
 from heedful.pipeline import Pipeline
@@ -59,6 +61,7 @@ def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, frames
     return {
         "source": source.name,
         "frames": frames,
+        "status": _status(runner.stopped_by),
         "stopped_by": runner.stopped_by,
         "truncated": bool(getattr(source, "truncated", False)),
         "source_fps": source.fps,
@@ -127,6 +130,12 @@ def run_source(
     except ValueError:  # not in the main thread: leave signals alone
         old_handlers = {}
     written = 0
+    # the summary says "running" from the start: a run killed before its end leaves that behind
+    # (heedful.io.outdir reports it as killed), never a summary of another run
+    write_json_atomic(
+        out / "summary.json",
+        {"status": "running", "pid": os.getpid(), "source": source.name, "started_wall": time.time()},
+    )
     try:
         with JsonlWriter(out) as lines:
             try:
@@ -149,6 +158,8 @@ def run_source(
                     history.append(live.started)
                     if bar is not None:
                         bar.update(1 + live.dropped_before)
+            except SourceError as exc:  # a camera or stream that died for good mid-run
+                runner.stopped_by = f"source failed: {exc}"
             except KeyboardInterrupt:
                 runner.stopped_by = "interrupted (Ctrl-C)"
             except _Stop as stop:
@@ -166,6 +177,8 @@ def run_source(
             cv2.destroyAllWindows()
         for sig, handler in old_handlers.items():
             signal.signal(sig, handler)
+        if runner.stopped_by == "end of source" and getattr(source, "truncated", False):
+            runner.stopped_by = "truncated"  # the decoder failed before the container's end
         summary = _summary(runner, pipeline, source, written, extra_summary or {})
         write_json_atomic(out / "summary.json", summary)
     return summary
@@ -181,10 +194,19 @@ def frame_line(live: LiveFrame, source: FrameSource, pipeline: Pipeline, log: st
     return data
 
 
+def _status(stopped_by: str) -> str:
+    """finished (end of source, truncated, max frames), interrupted (a signal, the user) or
+    failed (the source died mid-run)."""
+    if stopped_by.startswith("source failed"):
+        return "failed"
+    if stopped_by.startswith(("interrupted", "terminated", "closed by")):
+        return "interrupted"
+    return "finished"
+
+
 def display_problem() -> str | None:
     """Why ``--show`` cannot open a window here (None when it can): no display to draw on, or an
     OpenCV built without a GUI."""
-    import os
     import sys
 
     import cv2
