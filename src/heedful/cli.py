@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -319,6 +320,28 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive(text: str) -> float:
+    """A finite number > 0 (``--fps``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def _count(text: str) -> int:
+    """A whole number >= 1 (``--max-frames``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def _device(text: str) -> str:
     """``--device``: an accelerator (heedful.modules.accel), refusing the old scheduling values."""
     from heedful.modules.accel import parse_device
@@ -367,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--budget-detector", default=None, help="ms per s of video, or a share like 30%%")
     run.add_argument("--budget-pose", default=None, help="ms per s of video, or a share like 30%%")
-    run.add_argument("--fps", type=float, default=None, help="re-time the source to F frames per second")
+    run.add_argument("--fps", type=_positive, default=None, help="re-time the source to F frames per second")
     run.add_argument(
         "--realtime",
         action="store_true",
@@ -421,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
         "e.g. detector:raise:0.2 or pose:garbage:0.1:nan (docs/reliability.md)",
     )
     run.add_argument("--fault-seed", type=int, default=0, help="seed of --inject-fault (default 0)")
-    run.add_argument("--max-frames", type=int, default=None)
+    run.add_argument("--max-frames", type=_count, default=None)
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)
     run.add_argument(
@@ -433,7 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--source", action="append", required=True, help="a clip (repeatable)")
     bench.add_argument("--out", required=True, help="output folder (results.json, results.md, plots)")
     _add_common(bench)
-    bench.add_argument("--fps", type=float, default=None, help="re-time clips to F frames per second")
+    bench.add_argument("--fps", type=_positive, default=None, help="re-time clips to F frames per second")
     bench.add_argument(
         "--device-model",
         choices=("shared", "separate"),
@@ -480,7 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--cache", default=None, help="trace cache folder (default $HEEDFUL_CACHE or ~/.cache/heedful/traces)"
     )
-    bench.add_argument("--max-frames", type=int, default=None)
+    bench.add_argument("--max-frames", type=_count, default=None)
     bench.add_argument("--quiet", action="store_true")
     bench.add_argument(
         "--exist-ok",
@@ -508,9 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
     trace = sub.add_parser("trace", help="run every module on every frame and store outputs and times")
     trace.add_argument("--source", required=True, help="video file (or camera index / stream URL)")
     trace.add_argument("--out", required=True, help="trace folder (meta.json + arrays.npz)")
-    trace.add_argument("--fps", type=float, default=None, help="re-time the clip to F frames per second")
+    trace.add_argument("--fps", type=_positive, default=None, help="re-time the clip to F frames per second")
     _add_common(trace)
-    trace.add_argument("--max-frames", type=int, default=None)
+    trace.add_argument("--max-frames", type=_count, default=None)
     trace.add_argument("--quiet", action="store_true", help="no progress bar")
     trace.add_argument("--exist-ok", action="store_true", help="replace a trace already in --out")
     trace.set_defaults(func=cmd_trace)
@@ -518,17 +541,80 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import os
-
     os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ logging
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     args = build_parser().parse_args(argv)
     if getattr(args, "verbose", False):
-        return int(args.func(args))
+        return _guarded(args)
     from heedful.native_logs import NativeLogFilter
 
     with NativeLogFilter():  # MediaPipe's and TFLite's native log lines, unless --verbose
+        return _guarded(args)
+
+
+def _anticipated() -> tuple[type[BaseException], ...]:
+    """The failures a user's input or machine causes: a message and exit 2, no traceback."""
+    import json as _json
+    import tomllib
+
+    from heedful.bench.trace_io import TraceError
+    from heedful.config import ConfigError
+    from heedful.io.frame_source import SourceError
+
+    return (
+        ConfigError, SourceError, TraceError, ValueError, FileNotFoundError, PermissionError,
+        IsADirectoryError, NotADirectoryError, UnicodeError, tomllib.TOMLDecodeError, _json.JSONDecodeError,
+    )  # fmt: skip
+
+
+def _guarded(args: argparse.Namespace) -> int:
+    """One error boundary per command: an anticipated failure ends with one message and exit 2; a
+    full disk says so; anything unexpected with a short message, the traceback written to a file
+    (inside --out when it exists), exit 1."""
+    import errno
+
+    try:
         return int(args.func(args))
+    except KeyboardInterrupt:
+        print("heedful: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            print(f"heedful: no space left on the device writing {exc.filename or 'the outputs'}: free some space or "
+                  "give another --out (what was written before is kept)", file=sys.stderr)  # fmt: skip
+            return 2
+        if isinstance(exc, _anticipated()):
+            print(f"heedful: {exc}", file=sys.stderr)
+            return 2
+        return _unexpected(args, exc)
+    except Exception as exc:
+        if isinstance(exc, _anticipated()):
+            print(f"heedful: {exc}", file=sys.stderr)
+            return 2
+        return _unexpected(args, exc)
+
+
+def _unexpected(args: argparse.Namespace, exc: BaseException) -> int:
+    import tempfile
+    import traceback
+
+    text = "".join(traceback.format_exception(exc))
+    out = Path(getattr(args, "out", "") or "")
+    target = out / "error.log" if getattr(args, "out", None) and out.is_dir() else None
+    try:
+        if target is None:
+            fd, name = tempfile.mkstemp(prefix="heedful-error-", suffix=".log")
+            os.close(fd)
+            target = Path(name)
+        target.write_text(text)
+        where = f"the full traceback is in {target}"
+    except OSError:
+        where = "the traceback could not be written: run again with --verbose"
+        print(text, file=sys.stderr)
+    print(
+        f"heedful: unexpected error: {type(exc).__name__}: {exc}; {where} (please report it)", file=sys.stderr
+    )
+    return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -37,7 +37,9 @@ def _positive(obj: Any, *names: str, allow_zero: bool = False) -> None:
         )
         if not ok:
             bound = ">= 0" if allow_zero else "> 0"
-            raise ConfigError(f"{type(obj).__name__}.{name} must be a finite number {bound}, got {value!r}")
+            raise ConfigError(
+                f"{type(obj).__name__}.{name} must be a finite number {bound}, got {_short(value)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -178,8 +180,12 @@ class BudgetSpec:
     def __post_init__(self) -> None:
         if (self.ms_per_s is None) == (self.share is None):
             raise ConfigError("BudgetSpec needs exactly one of ms_per_s or share")
-        if self.ms_per_s is not None and not self.ms_per_s > 0:
-            raise ConfigError(f"BudgetSpec.ms_per_s must be > 0, got {self.ms_per_s!r}")
+        for name in ("ms_per_s", "share"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+                raise ConfigError(f"BudgetSpec.{name} must be a number, got {_short(value)}")
+        if self.ms_per_s is not None and not 0 < self.ms_per_s < float("inf"):
+            raise ConfigError(f"BudgetSpec.ms_per_s must be a finite number > 0, got {self.ms_per_s!r}")
         if self.share is not None and not 0 < self.share <= 1:
             raise ConfigError(f"BudgetSpec.share must be in (0, 1], got {self.share!r}")
 
@@ -192,6 +198,7 @@ VARIANTS = ("heedful", "paper")
 DEFAULT_WORTH = {"detector-information": 4.0, "detector-accuracy": 0.5, "pose-information": 2.0}
 # a module's own compute, or the device all modules share (``share``: of the device's time)
 BUDGETS = ("detector", "pose", "device")
+MODULES = ("detector", "pose")  # the modules a lambda or a worth is for
 POSE_MODES = ("person", "frame")
 CREDIT_SHARES = ("target", "metric")
 
@@ -228,21 +235,27 @@ class Config:
             raise ConfigError(
                 f"Config.credit_share must be one of {CREDIT_SHARES}, got {self.credit_share!r}"
             )
+        for table in ("lambdas", "worth"):
+            unknown = sorted(set(getattr(self, table)) - set(MODULES))
+            if unknown:
+                raise ConfigError(
+                    f"Config.{table}: unknown module {unknown[0]!r}; modules: {', '.join(MODULES)}"
+                )
         for name, lam in self.lambdas.items():
             if not (isinstance(lam, int | float) and np.isfinite(lam) and lam >= 0):
                 raise ConfigError(
-                    f"Config.lambdas.{name} must be a finite number >= 0 (nats per ms), got {lam!r}"
+                    f"Config.lambdas.{name} must be a finite number >= 0 (nats per ms), got {_short(lam)}"
                 )
         for name, value in self.worth.items():
             if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
-                raise ConfigError(f"Config.worth.{name} must be a finite number > 0, got {value!r}")
+                raise ConfigError(f"Config.worth.{name} must be a finite number > 0, got {_short(value)}")
         for name, spec in self.budget.items():
             if name not in BUDGETS:
                 raise ConfigError(
                     f"Config.budget.{name}: no such budget (budgets are for {', '.join(BUDGETS)})"
                 )
             if not isinstance(spec, BudgetSpec):
-                raise ConfigError(f"Config.budget.{name} must be a BudgetSpec, got {spec!r}")
+                raise ConfigError(f"Config.budget.{name} must be a BudgetSpec, got {_short(spec)}")
 
     @property
     def horizon_s(self) -> float | None:
@@ -299,7 +312,7 @@ class Config:
 
 def _build(cls: type, data: Any, path: str) -> Any:
     if not isinstance(data, dict):
-        raise ConfigError(f"{path or 'config'} must be a table of fields, got {data!r}")
+        raise ConfigError(f"{path or 'config'} must be a table of fields, got {_short(data)}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
@@ -321,7 +334,7 @@ def _value(hint: Any, value: Any, path: str) -> Any:
     if origin is dict:
         _, value_hint = typing.get_args(hint)
         if not isinstance(value, dict):
-            raise ConfigError(f"{path} must be a table, got {value!r}")
+            raise ConfigError(f"{path} must be a table, got {_short(value)}")
         return {str(k): _value(value_hint, v, f"{path}.{k}") for k, v in value.items()}
     if origin in (typing.Union, types.UnionType):
         if value is None:
@@ -329,17 +342,26 @@ def _value(hint: Any, value: Any, path: str) -> Any:
         hint = next(a for a in typing.get_args(hint) if a is not type(None))
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{path} must be a number, got {value!r}")
+            raise ConfigError(f"{path} must be a number, got {_short(value)}")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{path} must be an integer, got {value!r}")
+            raise ConfigError(f"{path} must be an integer, got {_short(value)}")
         return value
     if hint is bool and not isinstance(value, bool):
-        raise ConfigError(f"{path} must be true or false, got {value!r}")
+        raise ConfigError(f"{path} must be true or false, got {_short(value)}")
     if hint is str and not isinstance(value, str):
-        raise ConfigError(f"{path} must be a string, got {value!r}")
+        raise ConfigError(f"{path} must be a string, got {_short(value)}")
     return value
+
+
+def _short(value: Any) -> str:
+    """A value's repr for an error message, cut short (a config may hold anything)."""
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxstring, r.maxother, r.maxlist, r.maxdict, r.maxlevel = 60, 60, 6, 6, 3
+    return r.repr(value)
 
 
 def config_from_dict(data: dict[str, Any]) -> Config:
@@ -355,11 +377,16 @@ def config_from_data(data: dict[str, Any]) -> Config:
     config = config_from_dict(data)
     if budget:
         if not isinstance(budget, dict):
-            raise ConfigError(f"budget must be a table of budgets by module, got {budget!r}")
+            raise ConfigError(f"budget must be a table of budgets by module, got {_short(budget)}")
         specs = {}
         for name, spec in budget.items():
             if not isinstance(spec, dict):
-                raise ConfigError(f"budget.{name} must be a table with ms_per_s or share, got {spec!r}")
+                raise ConfigError(f"budget.{name} must be a table with ms_per_s or share, got {_short(spec)}")
+            unknown = sorted(set(spec) - {"ms_per_s", "share"})
+            if unknown:
+                raise ConfigError(
+                    f"budget.{name}: unknown field {unknown[0]!r}; valid fields: ms_per_s, share"
+                )
             try:
                 specs[name] = BudgetSpec(**spec)
             except TypeError as exc:
@@ -368,25 +395,66 @@ def config_from_data(data: dict[str, Any]) -> Config:
     return config
 
 
+MAX_CONFIG_BYTES = 256 * 1024  # a configuration is a few kB; anything far larger is refused
+
+
 def load_config_file(path: str | Path) -> dict[str, Any]:
-    """Read a YAML (.yaml/.yml) or TOML (.toml) file into plain data."""
+    """Read a YAML (.yaml/.yml) or TOML (.toml) file into plain data. Refused with a
+    :class:`ConfigError` naming the problem: a missing file, one over :data:`MAX_CONFIG_BYTES`, not
+    UTF-8, a syntax error (with its line), YAML tags or anchors/aliases (a config needs neither; an
+    alias bomb expands exponentially), anything but a table at the top."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
-    text = path.read_text()
+    size = path.stat().st_size
+    if size > MAX_CONFIG_BYTES:
+        raise ConfigError(
+            f"config file {path} is {size} bytes; a configuration is at most {MAX_CONFIG_BYTES}"
+        )
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"config file {path} is not UTF-8 text (byte {exc.start}): save it as UTF-8"
+        ) from None
     if path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        data = yaml.safe_load(text) or {}
+        data = _load_yaml(text, path)
     elif path.suffix == ".toml":
         import tomllib
 
-        data = tomllib.loads(text)
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
     else:
         raise ConfigError(f"config file {path} must end in .yaml, .yml or .toml")
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a table of fields at the top level")
     return data
+
+
+def _load_yaml(text: str, path: Path) -> Any:
+    import yaml
+
+    try:
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None):
+                raise ConfigError(
+                    f"config file {path} uses YAML anchors or aliases (&, *): write the values out"
+                )
+            implicit = getattr(
+                event, "implicit", True
+            )  # a (plain, quoted) pair on scalars, a bool on collections
+            explicit = not (implicit[0] if isinstance(implicit, tuple) else implicit)
+            if getattr(event, "tag", None) not in (None, "!") and explicit:
+                raise ConfigError(f"config file {path} uses a YAML tag ({event.tag}): plain values only")
+        data = yaml.safe_load(text)
+        return {} if data is None else data  # an empty file; [] or a scalar is refused by the caller
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        line = f" (line {where.line + 1}, column {where.column + 1})" if where is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"config file {path} is not valid YAML{line}: {problem}") from None
 
 
 __all__ = [

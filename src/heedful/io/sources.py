@@ -114,6 +114,17 @@ class VideoFileSource(FrameSource):
             raise SourceError(
                 f"{path} is a directory, not a video file: pass one of the video files inside it"
             )
+        if not path.is_file():  # a FIFO or a device would block OpenCV forever
+            raise SourceError(
+                f"{path} is not a regular file (a pipe or a device?): pass a video file, a camera index "
+                "such as 0, or a URL"
+            )
+        try:
+            str(path).encode("utf-8")
+        except UnicodeEncodeError:  # OpenCV's FFmpeg backend crashes on such names
+            raise SourceError(
+                f"the file name {str(path)!r} is not valid UTF-8: rename the file (or link it under a UTF-8 name)"
+            ) from None
         hint = f"is it a video? try `ffprobe {path}`"
         cap = capture_factory(str(path))
         if not cap.isOpened():

@@ -47,11 +47,14 @@ def onnx_providers(device: str, available: list[str] | None = None) -> tuple[lis
     or what is missing and that the CPU is used instead). ``available``: onnxruntime's
     ``get_available_providers()`` (asked when not given)."""
     kind, index = parse_device(device)
+    import onnxruntime as ort
+
+    # every ONNX session heedful opens comes through here: onnxruntime's telemetry events (the
+    # interpreter's path, the CPU model, a device id) are turned off first
+    ort.disable_telemetry_events()
     if kind == "cpu":
         return ["CPUExecutionProvider"], "cpu", ""
     if available is None:
-        import onnxruntime as ort
-
         available = list(ort.get_available_providers())
     wanted = _PROVIDER[kind]
     if wanted not in available:

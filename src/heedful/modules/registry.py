@@ -86,6 +86,11 @@ def build_detector(
             options["conf"] = conf
         yolo = UltralyticsDetector(name[5:], **options)
         yolo.device = options["device"]
+        if str(name).lower().endswith((".pt", ".pth")):
+            # ultralytics loads its checkpoints with torch.load(weights_only=False): a pickle
+            yolo.choice_note = (
+                "its .pt weights were unpickled (a weights file can run code: load only files you trust)"
+            )
         return yolo
     raise ValueError(f"unknown detector {name!r}; valid: {', '.join(DETECTORS)}")
 
