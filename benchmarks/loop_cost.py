@@ -9,10 +9,8 @@ moving actors (half of them people) and the truth modules (:class:`TruthDetector
 analysis, tracker predict and update, relevance, rewards, selector, pose carrying, budgets).
 ``step_ms`` is the same measured from outside ``step`` (it also holds building the record's
 track list). Frames are rendered before they are timed. The loop is single-threaded Python and
-numpy; OpenCV's own threads are left at their default. Every case runs three times: modules
-on the guard's thread (the default: short calls co-located on the loop's CPU), on the
-guard's thread without co-location (``guard.colocate_max_ms: null``) and in the loop's own
-thread (``guard.timeout_s: null``).
+numpy; OpenCV's own threads are left at their default. Every case runs twice: modules on the
+guard's thread (the default) and in the loop's own thread (``guard.timeout_s: null``).
 
 Writes ``<out>/loop_cost.json`` (per case: mean, p50, p99 ms per frame, plus machine info) and
 ``<out>/loop_cost.md`` (a table). Target: mean < 2 ms, p99 < 5 ms per frame.
@@ -41,26 +39,16 @@ TARGET_MEAN_MS = 2.0
 TARGET_P99_MS = 5.0
 TRACK_COUNTS = (1, 5, 20)
 VARIANTS = ("heedful", "paper")
-# where the modules run: on the guard's thread, with a deadline (the default: a short call runs
-# on the loop's CPU), on the guard's thread wherever the OS puts it (``guard.colocate_max_ms:
-# null``), or in the loop's own thread (``guard.timeout_s: null``: no hang protection, no handoff)
-MODULE_THREADS = ("guard", "guard-unpinned", "loop")
-MODULE_LABELS = {
-    "guard": "guard thread (default)",
-    "guard-unpinned": "guard thread, not co-located",
-    "loop": "loop thread",
-}
+# where the modules run: on the guard's thread, with a deadline (the default), or in the loop's
+# own thread (``guard.timeout_s: null``: no hang protection, no handoff)
+MODULE_THREADS = ("guard", "loop")
+MODULE_LABELS = {"guard": "guard thread (default)", "loop": "loop thread"}
 
 
 def config(variant: str, modules: str) -> Config:
     if modules not in MODULE_THREADS:
         raise ValueError(f"modules must be one of {MODULE_THREADS}, got {modules!r}")
-    if modules == "guard":
-        guard = GuardParams()
-    elif modules == "loop":
-        guard = GuardParams(timeout_s=None)
-    else:
-        guard = GuardParams(colocate_max_ms=None)
+    guard = GuardParams() if modules == "guard" else GuardParams(timeout_s=None)
     return Config(variant=variant, guard=guard)
 
 
@@ -292,14 +280,10 @@ def markdown(report: dict) -> str:
         "time (it also holds building the record's track list).",
         "",
         "modules on: the default runs each module call on the guard's thread, with a deadline",
-        "(docs/reliability.md); a call whose last run took at most `guard.colocate_max_ms` (5 ms) runs",
-        "with the guard's thread and the waiting loop thread pinned to the loop's CPU for the call",
-        "(`runtime/affinity.py`). The truth modules here take a fraction of a millisecond, so every",
-        "call after the first is co-located. `not co-located` is `guard.colocate_max_ms: null`: the",
-        "OS places the two threads, and each call wakes one from the other CPU and back. `loop`",
-        "thread is `guard.timeout_s: null` (called in the loop's thread, no hang protection). The loop",
-        "does the same work in all three; without co-location its CPU time rises too, not only its wall",
-        "time: the same instructions take more cycles after each cross-CPU handoff on this VM.",
+        "(docs/reliability.md): the OS places the two threads, and each call wakes one from the other",
+        "and back; the truth modules here take a fraction of a millisecond, so that handoff is most of",
+        "the difference from `loop` thread (`guard.timeout_s: null`: called in the loop's thread, no",
+        "hang protection). Real models take 20-100 ms a call, against which the handoff is noise.",
         "",
         f"Reference kernel (`reference_ms`: the loop's kind of work without heedful; lower is a faster "
         f"machine state) {report['reference_ms'][0]:.3f} ms before the cases and {report['reference_ms'][1]:.3f} ms after.",

@@ -291,7 +291,7 @@ def test_cli_takes_the_live_flags(
     args = build_parser().parse_args(
         ["run", "--source", "a.mp4", "--out", "o", "--realtime", "--policy", "always"]
     )
-    assert args.realtime and args.policy == "always" and args.device == "separate"
+    assert args.realtime and args.policy == "always" and args.device_model == "separate"
     clip = shared_data / "clips" / "carphone-seated.mp4"
     argv = ["run", "--source", str(clip), "--out", str(tmp_path / "o"), "--pose", "none", "--policy", "bogus"]
     assert main(argv) == 2

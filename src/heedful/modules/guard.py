@@ -51,7 +51,6 @@ from typing import Any
 import numpy as np
 
 from heedful.modules.validate import Checked, check_detections, check_poses
-from heedful.runtime import affinity
 from heedful.runtime.workers import ModuleWorker, RunResult
 from heedful.types import Frame
 
@@ -75,20 +74,12 @@ class GuardParams:
     backoff_max_s: float = 30.0  # longest wait
     slow_factor: float = 5.0  # a run this many times over the module's cost estimate is slow ...
     slow_min_ms: float = 50.0  # ... and over this many ms (per crop for pose): timer noise is not
-    # a call expected to take at most this many wall ms (the last call's time per crop x crops)
-    # runs on the loop's CPU: the guard's thread and the waiting loop thread are pinned to it for
-    # the call (None: never; runtime/affinity.py)
-    colocate_max_ms: float | None = 5.0
 
     def __post_init__(self) -> None:
         for name in ("timeout_s", "warmup_timeout_s"):
             value = getattr(self, name)
             if value is not None and not _finite(value, 0.0, strict=True):
                 raise ValueError(f"GuardParams.{name} must be None or a finite number > 0 s, got {value!r}")
-        if self.colocate_max_ms is not None and not _finite(self.colocate_max_ms, 0.0, strict=False):
-            raise ValueError(
-                f"GuardParams.colocate_max_ms must be None or a finite number >= 0 ms, got {self.colocate_max_ms!r}"
-            )
         for name in ("backoff_s", "backoff_max_s", "slow_min_ms"):
             if not _finite(getattr(self, name), 0.0, strict=False):
                 raise ValueError(
@@ -158,8 +149,6 @@ class GuardedModule:
         self.runs = 0  # runs judged by :meth:`finish`
         self.late_returns = 0  # abandoned calls that came back (their results discarded)
         self._worker: ModuleWorker | None = None
-        self._worker_mask: set[int] | None = None  # the CPUs the worker may use when not pinned
-        self._pinned_cpu: int | None = None  # the CPU the worker is pinned to (None: its mask)
         self._last_ms: float | None = None  # wall ms per item of the last call (None: no call yet)
         self._t = 0.0  # the latest stream time seen
         self._warned = 0
@@ -193,7 +182,7 @@ class GuardedModule:
             except Exception as exc:  # the fault is the module's: recorded, not raised
                 error = exc
         else:
-            result = self._run(deadline, frame, *args, colocate=self._colocate(items))
+            result = self._run(deadline, frame, *args)
             if result is None:
                 self.hung, self._last_ms = True, None
                 return Attempt(faults=[self.abandon(t, frame.index, time.perf_counter() - start, items)])
@@ -265,7 +254,6 @@ class GuardedModule:
         if self._worker is not None:
             self._worker.close(timeout=0.0 if self.hung else 1.0)
             self._worker = None
-            self._worker_mask, self._pinned_cpu = None, None
 
     # -- figures ----------------------------------------------------------------------------------
     def summary(self, t_end: float | None = None) -> dict[str, Any]:
@@ -337,52 +325,14 @@ class GuardedModule:
             self.degraded_s += max(t - since, 0.0)
             self.degraded, self._degraded_since = False, None
 
-    def _colocate(self, items: int) -> bool:
-        """Whether this call is expected to be short enough to run on the loop's CPU: the last
-        call's wall time per item x ``items`` within ``colocate_max_ms`` (no call yet, or the last
-        one hung: not). The wall time, not the cost estimate: a simulated or profiled cost prices
-        the run in the rewards but says nothing of how long the call holds the loop."""
-        limit, last = self.params.colocate_max_ms, self._last_ms
-        if limit is None or last is None or not affinity.SUPPORTED:
-            return False
-        return last * max(items, 1) <= limit
-
-    def _run(self, timeout: float, *args: Any, colocate: bool = False) -> RunResult | None:
-        """``module(*args)`` on the guard's own thread; None when it is not back within ``timeout``.
-
-        ``colocate``: the call runs on the CPU the loop's thread is on: the worker is pinned to it,
-        and so is the loop's thread while it waits (its own mask is given back after), so that
-        neither wake-up crosses CPUs (runtime/affinity.py)."""
+    def _run(self, timeout: float, *args: Any) -> RunResult | None:
+        """``module(*args)`` on the guard's own thread; None when it is not back within ``timeout``."""
         if self._worker is None:
             self._worker = ModuleWorker(f"guard-{self.name}", self.module)
             weakref.finalize(self, self._worker.close, 0.0)  # the thread ends with its guard
         worker = self._worker
-        cpu = affinity.current_cpu() if colocate else None
-        own = affinity.mask() if cpu is not None else None
-        if cpu is not None and (own is None or not affinity.set_mask(0, {cpu})):
-            cpu = None
-        self._pin_worker(cpu)
-        try:
-            worker.submit(None, *args)
-            result = worker.wait(timeout)
-        finally:
-            if own is not None and cpu is not None:
-                affinity.set_mask(0, own)
-        if result is None:  # abandoned: a hung call must not share the loop's CPU
-            self._pin_worker(None)
-        return result
-
-    def _pin_worker(self, cpu: int | None) -> None:
-        """Pin the worker's thread to ``cpu``, or give it back its own mask (None)."""
-        worker = self._worker
-        if worker is None or cpu == self._pinned_cpu or not worker.native_id:
-            return
-        if self._worker_mask is None:
-            self._worker_mask = affinity.mask(worker.native_id)
-            if self._worker_mask is None:  # a mask that cannot be read could not be given back
-                return
-        if affinity.set_mask(worker.native_id, {cpu} if cpu is not None else self._worker_mask):
-            self._pinned_cpu = cpu
+        worker.submit(None, *args)
+        return worker.wait(timeout)
 
     def _reap(self) -> None:
         """Collect an abandoned call that came back."""

@@ -80,11 +80,6 @@ class ModuleWorker:
             return self._busy or bool(self._done)
 
     @property
-    def native_id(self) -> int | None:
-        """The worker thread's id in the operating system (its CPU affinity is set by it)."""
-        return self._thread.native_id
-
-    @property
     def running_since(self) -> float | None:
         """``clock()`` when the run in flight started running (None: idle, or waiting for the device);
         the live runtime's hang detection measures from here (modules/guard.py)."""
