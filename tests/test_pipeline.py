@@ -315,12 +315,9 @@ def test_stale_pose_is_refreshed_at_max_age() -> None:
     assert np.all(gaps > 0.5) and np.all(gaps < 0.5 + 2.5 / FPS)
     refreshed = [r for r in records[1:] if r.pose_targets]
     assert all(r.decisions["pose"].g1_reason == "pose stale" for r in refreshed)
-    # the paper variant has no such trigger
+    # the paper variant has no such trigger: never "pose stale", on any frame
     _, paper = run(scene, config.replace(variant="paper"), seconds=3.0, pose=True)
-    assert (
-        sum(bool(r.pose_targets) for r in paper[1:]) == 0
-        or paper[1].decisions["pose"].g1_reason != "pose stale"
-    )
+    assert all(r.decisions["pose"].g1_reason != "pose stale" for r in paper)
 
 
 def test_estimated_poses_follow_the_box_between_runs() -> None:

@@ -213,8 +213,9 @@ def test_a_module_holding_the_gil_runs_in_a_process() -> None:
             assert runner._remote, "the spinning detector should run in a child process"
     assert sum("detector" in f.arrived for f in frames) >= 10
     assert len(frames[-1].record.tracks) == 2
-    assert det.cost.count >= 5  # the child's measured times reach the parent's estimate
-    assert det.cost.ms == pytest.approx(60, abs=20) or det.cost.fixed
+    # the child's measured times reach the parent's estimate: a 60 ms spin is never measured
+    # shorter (a loaded machine only makes it longer; the cost itself is the truth module's fixed one)
+    assert det.cost.count >= 5 and min(det.cost.recent) >= 59.0
 
 
 def test_run_source_writes_the_live_figures(tmp_path: Path) -> None:
