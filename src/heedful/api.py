@@ -96,17 +96,19 @@ def make_pipeline(
     policy: str = "heedful",
     objective: Any = "generic",
     relevance_in: str | None = None,
+    objectives_dir: str | None = None,
 ) -> tuple[Pipeline, Any, Any]:
     """The scheduling loop ``heedful run`` runs: ``policy`` by name (the benchmark's heedful
     variants set the configuration as there, ``heedful-uniform`` runs with relevance 1), task
     relevance for ``objective`` (a name, a file or free text; docs/relevance.md) and, with
-    ``relevance_in``, external relevance updates tailed from a JSON-lines file. Returns the
+    ``relevance_in``, external relevance updates tailed from a JSON-lines file (naming objective
+    files only inside ``objectives_dir``). Returns the
     pipeline, its relevance model and the updates' reader (None without; ``stop()`` it when done)."""
     from heedful.bench.run import config_for, relevance_for
     from heedful.scene.relevance import build_task_relevance
 
     chosen = live_policy(policy)
-    relevance, reader = build_task_relevance(objective, relevance_in)
+    relevance, reader = build_task_relevance(objective, relevance_in, objectives_dir=objectives_dir)
     uniform = policy.partition("@")[0] == "heedful-uniform"
     pipeline = Pipeline(
         detector,
@@ -146,6 +148,7 @@ def track(
     device_model: str = "separate",
     max_frames: int | None = None,
     relevance_in: str | None = None,
+    objectives_dir: str | None = None,
     warmup: bool = True,
     keep_images: bool = True,
     log: str = "compact",
@@ -175,7 +178,9 @@ def track(
         det = build_detector(detector, models_dir, device=device, conf=conf, classes=classes)
         pose_module = build_pose(pose, device=device)
         fix_costs(costs, {"detector": det, "pose": pose_module})
-        pipeline, _, reader = make_pipeline(det, pose_module, cfg, policy, objective, relevance_in)
+        pipeline, _, reader = make_pipeline(
+            det, pose_module, cfg, policy, objective, relevance_in, objectives_dir
+        )
     except BaseException:
         stream.close()
         raise

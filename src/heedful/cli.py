@@ -114,7 +114,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
         # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
         pipeline, relevance, relevance_in = make_pipeline(
-            detector, pose, config, args.policy, args.objective, args.relevance_in
+            detector, pose, config, args.policy, args.objective, args.relevance_in, args.objectives_dir
         )
     except (FileNotFoundError, ValueError, ImportError) as exc:
         source.close()
@@ -449,6 +449,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)
     run.add_argument(
         "--relevance-in", default=None, help="JSON-lines file of external relevance, tailed while running"
+    )
+    run.add_argument(
+        "--objectives-dir",
+        default=None,
+        help="the folder whose objective files --relevance-in may name (default: none; profiles and sentences only)",
     )
     run.set_defaults(func=cmd_run)
 

@@ -155,12 +155,36 @@ def test_an_external_objective_change_is_an_event() -> None:
     store = ExternalRelevance()
     model = TaskRelevance("eating", external=store)
     store.submit({"t": 0.1, "objective": "reading"})
-    store.submit({"objective": "cooking"})  # not a profile: recorded, the objective is kept
+    with pytest.raises(ValueError, match="unknown objective 'cooking'"):
+        store.submit({"objective": "cooking"})  # not a profile: refused where it is submitted
     r0 = model.relevance(_state(0.0))
-    assert model.objective.name == "eating" and model.events[0]["event"] == "objective-error"
+    assert model.objective.name == "eating" and model.events == []
     r1 = model.relevance(_state(0.1))
     assert model.objective.name == "reading"
     assert model.events[-1] == {"t": 0.1, "event": "objective", "from": "eating", "to": "reading"}
     assert r0[0] > 0.5 > r1[0] and r1[1] > 0.5 > r0[1]  # the cup and the book swap
     with pytest.raises(ValueError, match="exactly one"):
         store.submit({"objective": "reading", "class": "cup", "relevance": 0.5})
+
+
+def test_the_feed_names_objective_files_only_from_the_allowed_folder(tmp_path: Path) -> None:
+    """A feed line naming any file made the frame loop read and parse it (a 35 s stall on a big
+    file): objective files come only from the folder given, and are resolved on the submitting
+    (the feed reader's) thread, so the loop only swaps an Objective in."""
+    allowed = tmp_path / "objectives"
+    allowed.mkdir()
+    good = allowed / "kitchen.json"
+    good.write_text('{"name": "kitchen", "priors": {"cup": 0.9}}')
+    elsewhere = tmp_path / "secret.json"
+    elsewhere.write_text('{"name": "secret", "priors": {"cup": 0.1}}')
+    store = ExternalRelevance(objectives_dir=allowed)
+    with pytest.raises(ValueError, match="must be a file in"):
+        store.submit({"objective": str(elsewhere)})
+    with pytest.raises(ValueError, match="must be a file in"):
+        store.submit({"objective": str(allowed / ".." / "secret.json")})  # no way out of the folder
+    store.submit({"objective": str(good)})
+    resolved = store.poll_objective(0.0)
+    assert resolved is not None and resolved.name == "kitchen"  # already an Objective
+    with pytest.raises(ValueError, match="--objectives-dir"):
+        ExternalRelevance().submit({"objective": str(good)})  # no folder given: no files at all
+    ExternalRelevance().submit({"objective": "reading"})  # profiles always

@@ -24,6 +24,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from heedful.scene.objectives import PROFILES, Objective, resolve_objective
+
+OBJECTIVE_SUFFIXES = (".json", ".yaml", ".yml", ".toml")
+
 
 @dataclass(frozen=True)
 class ExternalValue:
@@ -47,14 +51,18 @@ def _value(relevance: Any) -> float | None:
 
 
 class ExternalRelevance:
-    """Thread-safe store of external relevance per track id and per class name."""
+    """Thread-safe store of external relevance per track id and per class name. An objective
+    change is resolved where it is submitted (the feed reader's thread, never the frame loop's);
+    an objective *file* is accepted only from ``objectives_dir`` (None: none; profiles and
+    sentences always)."""
 
-    def __init__(self) -> None:
+    def __init__(self, objectives_dir: str | Path | None = None) -> None:
+        self.objectives_dir = None if objectives_dir is None else Path(objectives_dir).resolve()
         self._lock = threading.Lock()
         self._pending: list[tuple[Key, ExternalValue]] = []
         self._tracks: dict[int, ExternalValue] = {}
         self._classes: dict[str, ExternalValue] = {}
-        self._objectives: list[tuple[float | None, str]] = []
+        self._objectives: list[tuple[float | None, Objective]] = []
         self._seq = 0
 
     def _put(self, key: Key, relevance: Any, t: float | None, fixed: bool) -> None:
@@ -76,11 +84,26 @@ class ExternalRelevance:
         self._put(("class", str(class_name)), relevance, t, fixed)
 
     def set_objective(self, objective: str, t: float | None = None) -> None:
-        """Change the task (a profile name, an objective file or a sentence) from stream time ``t``."""
+        """Change the task (a profile name, a sentence, or an objective file in ``objectives_dir``)
+        from stream time ``t``; resolved here, so a bad one is refused to the caller."""
+        spec = str(objective).strip()
+        path = Path(spec)
+        if spec.lower() not in PROFILES and (path.suffix in OBJECTIVE_SUFFIXES or path.exists()):
+            inside = self.objectives_dir is not None and path.resolve().is_relative_to(self.objectives_dir)
+            if not inside or not path.resolve().is_file():
+                where = (
+                    f"in {self.objectives_dir}"
+                    if self.objectives_dir
+                    else "in a folder given by --objectives-dir"
+                )
+                raise ValueError(
+                    f"an objective file from the relevance feed must be a file {where}; got {spec[:200]!r}"
+                )
+        resolved = resolve_objective(spec)
         with self._lock:
-            self._objectives.append((None if t is None else float(t), str(objective)))
+            self._objectives.append((None if t is None else float(t), resolved))
 
-    def poll_objective(self, now: float) -> str | None:
+    def poll_objective(self, now: float) -> Objective | None:
         """The latest objective submitted that is due at ``now`` (None when there is none)."""
         with self._lock:
             due = [o for t, o in self._objectives if t is None or t <= now]
@@ -180,8 +203,9 @@ class JsonlRelevanceReader:
                 try:
                     self.store.submit(json.loads(text))
                     accepted += 1
-                except ValueError as exc:  # json.JSONDecodeError is a ValueError
-                    self.errors.append(f"{self.path}:{self._lineno}: {exc}")
+                except (ValueError, ImportError) as exc:  # json.JSONDecodeError is a ValueError
+                    self.errors.append(f"{self.path}:{self._lineno}: {str(exc)[:300]}")
+                    del self.errors[:-100]  # the last 100: a hostile feed cannot fill the memory
             self.lines += accepted
             return accepted
 

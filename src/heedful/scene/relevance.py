@@ -220,7 +220,12 @@ class TaskRelevance:
                 self.set_objective(spec, float(state.t))
             except (ValueError, ImportError) as exc:
                 self.events.append(
-                    {"t": float(state.t), "event": "objective-error", "to": spec, "error": str(exc)}
+                    {
+                        "t": float(state.t),
+                        "event": "objective-error",
+                        "to": spec.name,
+                        "error": str(exc)[:300],
+                    }
                 )
         with self._lock:
             dt = 0.0 if self._t is None else max(float(state.t) - self._t, 0.0)
@@ -265,11 +270,13 @@ def build_task_relevance(
     objective: Objective | str | None = "generic",
     relevance_in: str | None = None,
     params: RelevanceParams | None = None,
+    objectives_dir: str | None = None,
 ) -> tuple[TaskRelevance, JsonlRelevanceReader | None]:
     """The model of ``heedful run``: ``objective`` (name, file or text) and, with ``relevance_in``, a
     JSON-lines file of external updates tailed on a background thread (read once before the first
-    frame; call the reader's ``stop()`` when done)."""
-    store = ExternalRelevance() if relevance_in else None
+    frame; call the reader's ``stop()`` when done); the feed may name objective files only inside
+    ``objectives_dir``."""
+    store = ExternalRelevance(objectives_dir) if relevance_in else None
     model = TaskRelevance(objective, params, store)
     if store is None or relevance_in is None:
         return model, None
