@@ -285,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{killed} of {len(rows)} killed")
     if args.out:
         out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
         (out / "mutants.json").write_text(json.dumps(rows, indent=1) + "\n")
         lines = [
             "# Mutation check",

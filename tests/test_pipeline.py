@@ -580,3 +580,19 @@ def test_repeated_and_backward_timestamps_are_repaired() -> None:
     assert reasons == ["repeated", "backward", "repeated", "backward"]
     assert [rep["index"] for rep in pipeline.timebase.repairs] == [3, 6, 9, 11]
     assert all(len(r.tracks) == 3 for r in records)
+
+
+def test_a_pose_with_no_confident_keypoint_is_not_written() -> None:
+    """An empty pose (a run that found nobody, carried) is nobody's: the record leaves it out
+    (350 of 531 poses on a kitchen clip were such), and keeps the others."""
+    from heedful.layouts import COCO17
+    from heedful.pipeline import FrameRecord
+    from heedful.types import KEYPOINT_MIN_CONF, Poses
+
+    conf = np.zeros((3, 17))
+    conf[0] = 0.9
+    conf[1] = KEYPOINT_MIN_CONF  # at the threshold: not seen
+    conf[2, 5] = KEYPOINT_MIN_CONF + 0.01  # one keypoint seen is enough
+    poses = Poses(np.zeros((3, 17, 2)), conf, COCO17, track_id=np.array([4, 5, 6]))
+    record = FrameRecord(index=0, t=0.0, ran=[], decisions={}, tracks=[], poses=poses, scheduler_ms=0.0)
+    assert [p["track_id"] for p in record.to_dict()["poses"]] == [4, 6]

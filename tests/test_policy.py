@@ -209,3 +209,22 @@ def test_pose_valued_in_accuracy_is_priced_per_person_at_the_detectors_price_per
     own = Pipeline(TruthDetector(scene), TruthPose(scene), Config(worth={"pose": 3.0}))
     own.step(frames[0])
     assert own.lams["pose"] == pytest.approx(3.0 / own.pose.cost.prior_ms)
+
+
+def test_one_run_at_a_time_takes_newcomers_then_the_stalest_then_the_best_per_ms() -> None:
+    """When a pose run holds fewer people than were chosen (docs/rewards.md, "One run at a
+    time"): a person never posed goes first whatever the rewards say, then stale poses oldest
+    first, then the rest by reward per ms."""
+    from heedful.policy import HeedfulPolicy
+    from heedful.scheduler import cap_targets
+
+    age = np.array([0.2, 3.0, 1.5, 0.0, 0.4])
+    reward = np.array([9.0, 0.1, 0.2, -1.0, 5.0])  # the newcomer's reward is the worst
+    run_cost = np.full(5, 70.0)
+    new = np.array([False, False, False, True, False])
+    stale = np.array([False, True, True, False, False])
+    priority = HeedfulPolicy._priority(age, reward, run_cost, new, stale)
+    chosen = np.ones(5, bool)
+    assert np.flatnonzero(cap_targets(chosen, priority, 1)).tolist() == [3]
+    assert np.flatnonzero(cap_targets(chosen, priority, 3)).tolist() == [1, 2, 3]
+    assert np.argsort(-priority, kind="stable").tolist() == [3, 1, 2, 0, 4]

@@ -12,6 +12,7 @@ from heedful.rewards.accuracy import (
     held_value,
     iou_of_errors,
     iou_thresholds,
+    metric_shares,
     track_loss,
 )
 from heedful.rewards.learned import RunGap
@@ -96,3 +97,12 @@ def test_a_tracking_user_credits_a_box_once_it_overlaps_by_half() -> None:
         DetectionRewardParams(credit_iou_min=0.9, credit_iou_max=0.5)
     with pytest.raises(ConfigError, match="value must be one of"):
         DetectionRewardParams(value="nats")
+
+
+def test_metric_shares_are_each_targets_share_of_the_frames_ap() -> None:
+    """COCO's box AP is a mean over classes of a mean over each class' boxes: with two people and
+    a cup, a person's frame of credit is a quarter of the frame's AP and the cup's a half."""
+    np.testing.assert_allclose(metric_shares(np.array([0, 0, 41])), [0.25, 0.25, 0.5])
+    np.testing.assert_allclose(metric_shares(np.array([5, 5, 5, 5])), [0.25] * 4)  # one class: 1 / people
+    assert metric_shares(np.array([], dtype=np.int64)).shape == (0,)
+    assert metric_shares(np.array([0, 41, 41, 73])).sum() == pytest.approx(1.0)  # the frame's AP, shared
