@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
-import heedful.modules.registry as registry
 from heedful.cli import build_parser, main
 from heedful.io.sinks import read_jsonl
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
@@ -26,19 +25,9 @@ def _scene() -> SyntheticScene:
 
 
 @pytest.fixture
-def clip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+def clip(truth_clip: Callable[..., Path]) -> Path:
     """A 1 s synthetic clip, with the detector and pose modules replaced by the scene's truth."""
-    scene = _scene()
-    path = tmp_path / "scene.mp4"
-    writer = cv2.VideoWriter(
-        str(path), cv2.VideoWriter_fourcc(*"mp4v"), scene.fps, (scene.width, scene.height)
-    )
-    for frame in scene.frames(1.0):
-        writer.write(cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
-    writer.release()
-    monkeypatch.setattr(registry, "build_detector", lambda *a, **k: TruthDetector(scene))
-    monkeypatch.setattr(registry, "build_pose", lambda *a, **k: TruthPose(scene))
-    return path
+    return truth_clip(_scene(), 1.0, "scene.mp4", "mp4v")
 
 
 def _tracks(records: list[dict], cls: str) -> list[dict]:

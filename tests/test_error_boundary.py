@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import errno
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-import heedful.modules.registry as registry
 from heedful.cli import main
-from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
+from heedful.synthetic import Actor, SyntheticScene
 
 CONFIGS = {
     "alias-bomb.yaml": 'a: &a ["x","x","x","x","x","x","x","x","x"]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a]\n',
@@ -42,18 +42,8 @@ WHY = {
 
 
 @pytest.fixture
-def clip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    scene = SyntheticScene(actors=[Actor("person", (200, 100), (120, 300), class_id=0)])
-    path = tmp_path / "scene.avi"
-    writer = cv2.VideoWriter(
-        str(path), cv2.VideoWriter_fourcc(*"MJPG"), scene.fps, (scene.width, scene.height)
-    )
-    for frame in scene.frames(0.5):
-        writer.write(cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
-    writer.release()
-    monkeypatch.setattr(registry, "build_detector", lambda *a, **k: TruthDetector(scene))
-    monkeypatch.setattr(registry, "build_pose", lambda *a, **k: TruthPose(scene))
-    return path
+def clip(truth_clip: Callable[..., Path]) -> Path:
+    return truth_clip(SyntheticScene(actors=[Actor("person", (200, 100), (120, 300), class_id=0)]), 0.5)
 
 
 def _refused(capsys: pytest.CaptureFixture, code: int, why: str) -> None:

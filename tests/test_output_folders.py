@@ -4,6 +4,7 @@ its own folders, deletes only what it wrote, and its summary says how the run re
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -11,7 +12,6 @@ import numpy as np
 import pytest
 
 import heedful.io.sources as sources
-import heedful.modules.registry as registry
 from heedful.bench.trace import Trace
 from heedful.bench.trace_io import TraceError, save_trace
 from heedful.cli import main
@@ -26,19 +26,9 @@ def _scene() -> SyntheticScene:
 
 
 @pytest.fixture
-def clip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+def clip(truth_clip: Callable[..., Path]) -> Path:
     """A 1 s synthetic clip, with the detector and pose modules replaced by the scene's truth."""
-    scene = _scene()
-    path = tmp_path / "scene.avi"
-    writer = cv2.VideoWriter(
-        str(path), cv2.VideoWriter_fourcc(*"MJPG"), scene.fps, (scene.width, scene.height)
-    )
-    for frame in scene.frames(1.0):
-        writer.write(cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
-    writer.release()
-    monkeypatch.setattr(registry, "build_detector", lambda *a, **k: TruthDetector(scene))
-    monkeypatch.setattr(registry, "build_pose", lambda *a, **k: TruthPose(scene))
-    return path
+    return truth_clip(_scene(), 1.0)
 
 
 def _run(clip: Path, out: Path, *extra: str) -> int:
