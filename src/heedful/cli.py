@@ -217,28 +217,15 @@ def cmd_trace(args: argparse.Namespace) -> int:
     import time
 
     from heedful.bench.trace import TraceInterrupted, record_trace
-    from heedful.bench.trace_io import save_trace
+    from heedful.bench.trace_io import TraceError, check_trace_folder, save_trace
     from heedful.io.sources import SourceError
     from heedful.modules.registry import build_detector, build_pose
 
-    out = Path(args.out)
-    if out.exists():
-        held = sorted(p.name for p in out.iterdir()) if out.is_dir() else None
-        if held is None or set(held) - {"meta.json", "arrays.npz"}:
-            what = (
-                "is a file" if held is None else f"holds files that are not a trace's ({', '.join(held[:5])})"
-            )
-            print(
-                f"heedful: --out {out} {what}: give a new folder (heedful never deletes what it did not write)",
-                file=sys.stderr,
-            )
-            return 2
-        if held and not args.exist_ok:
-            print(
-                f"heedful: --out {out} holds a trace: pass --exist-ok to replace it, or give a new folder",
-                file=sys.stderr,
-            )
-            return 2
+    try:
+        check_trace_folder(args.out, replace=args.exist_ok)  # before any model loads
+    except TraceError as exc:
+        print(f"heedful: --out {exc}", file=sys.stderr)
+        return 2
     try:
         detector = build_detector(args.detector, args.models_dir)
         pose = build_pose(args.pose)

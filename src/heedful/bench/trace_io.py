@@ -143,15 +143,7 @@ def save_trace(trace: Trace, directory: str | os.PathLike[str]) -> Path:
     Anything else at that path (a file, a folder holding other files) is refused, never deleted."""
     final = Path(directory)
     validate_trace(trace, str(final))
-    if final.exists() and not final.is_dir():
-        raise TraceError(f"{final} is a file, not a trace folder: give a new folder")
-    if final.is_dir():
-        foreign = sorted(p.name for p in final.iterdir() if p.name not in (META, ARRAYS))
-        if foreign:
-            raise TraceError(
-                f"{final} holds files that are not a trace's ({', '.join(foreign[:5])}): heedful replaces "
-                "only a trace folder (meta.json, arrays.npz); give a new folder"
-            )
+    check_trace_folder(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
     try:
@@ -174,6 +166,25 @@ def save_trace(trace: Trace, directory: str | os.PathLike[str]) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return final
+
+
+def check_trace_folder(directory: str | os.PathLike[str], replace: bool = True) -> None:
+    """What :func:`save_trace` may write to: nothing yet, or a trace folder (meta.json and
+    arrays.npz, replaced only when ``replace``); anything else is refused, never deleted."""
+    final = Path(directory)
+    keep = "give a new folder (heedful never deletes what it did not write)"
+    if final.exists() and not final.is_dir():
+        raise TraceError(f"{final} is a file, not a trace folder: {keep}")
+    if final.is_dir():
+        held = sorted(p.name for p in final.iterdir())
+        foreign = [name for name in held if name not in (META, ARRAYS)]
+        if foreign:
+            raise TraceError(
+                f"{final} holds files that are not a trace's ({', '.join(foreign[:5])}): heedful replaces "
+                f"only a trace folder (meta.json, arrays.npz); {keep}"
+            )
+        if held and not replace:
+            raise TraceError(f"{final} holds a trace: pass --exist-ok to replace it, or give a new folder")
 
 
 def _umask() -> int:
