@@ -83,15 +83,18 @@ def claim(
                     "earlier run: move them, or give a new folder"
                 )
             earlier = [n for n in names if n != MANIFEST]
-            killed = _killed_note(folder)
-            if earlier and "still writing" in killed:
-                raise OutputFolderError(f"{flag} {folder}: {killed.removeprefix('; ')}; give another folder")
+            state, pid = _earlier_run(folder)
+            if earlier and state == "running":
+                raise OutputFolderError(
+                    f"{flag} {folder}: a run is still writing it: process {pid}; give another folder"
+                )
             if earlier and dry_run and exist_ok:
                 return folder
             if earlier and not exist_ok:
+                note = "; that run was killed: its summary still says running" if state == "killed" else ""
                 raise OutputFolderError(
                     f"{flag} {folder} holds an earlier `heedful {command}` ({', '.join(earlier[:5])}"
-                    f"{killed}): pass --exist-ok to replace it, or give a new folder"
+                    f"{note}): pass --exist-ok to replace it, or give a new folder"
                 )
             for name in earlier:  # only the manifest's patterns: checked just above
                 path = folder / name
@@ -137,18 +140,20 @@ def _read_manifest(folder: Path) -> dict | None:
     return data if isinstance(data, dict) and data.get("written_by") == "heedful" else None
 
 
-def _killed_note(folder: Path) -> str:
-    """ "; it was killed" when the earlier run's summary still says running and its process is gone."""
+def _earlier_run(folder: Path) -> tuple[str | None, int | None]:
+    """How the earlier run in ``folder`` ended, from its summary: ("running", pid) while its
+    process lives, ("killed", None) when its summary still says running and the process is gone,
+    (None, None) otherwise (it finished, or left no summary)."""
     try:
         summary = json.loads((folder / "summary.json").read_text())
     except (OSError, ValueError):
-        return ""
+        return None, None
     if not isinstance(summary, dict) or summary.get("status") != "running":
-        return ""
+        return None, None
     pid = summary.get("pid")
     if isinstance(pid, int) and _alive(pid):
-        return f"; a run is still writing it: process {pid}"
-    return "; that run was killed: its summary still says running"
+        return "running", pid
+    return "killed", None
 
 
 def _alive(pid: int) -> bool:
