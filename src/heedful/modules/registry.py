@@ -41,7 +41,7 @@ def build_detector(
     all)."""
     if conf is not None and not 0.0 <= conf <= 1.0:
         raise ValueError(f"conf must be within [0, 1], got {conf}")
-    parse_device(device)
+    kind, index = parse_device(device)  # checked before any model loads
     folder = Path(models_dir) if models_dir else default_models_dir()
     if name == "auto":
         from heedful.modules.onnx_detector import find_default_model
@@ -70,13 +70,12 @@ def build_detector(
         if classes is not None and list(classes) != ["person"]:
             raise ValueError(f"the mediapipe detector finds people only; classes {list(classes)} asked for")
         detector = MediaPipePersonDetector() if conf is None else MediaPipePersonDetector(min_score=conf)
-        if parse_device(device)[0] != "cpu":
+        if kind != "cpu":
             detector.device_note = f"{device} requested: MediaPipe's person detector runs on the CPU"
         return detector
     if name.startswith("yolo:"):
         from heedful.modules.ultralytics_detector import UltralyticsDetector
 
-        kind, index = parse_device(device)
         if kind in ("tensorrt", "openvino"):
             raise ValueError(
                 f"--device {device}: the yolo: detector takes cpu or cuda[:N] (export the model for {kind})"
