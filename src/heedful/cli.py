@@ -570,16 +570,11 @@ def _guarded(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("heedful: interrupted", file=sys.stderr)
         return 130
-    except OSError as exc:
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+    except Exception as exc:
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
             print(f"heedful: no space left on the device writing {exc.filename or 'the outputs'}: free some space or "
                   "give another --out (what was written before is kept)", file=sys.stderr)  # fmt: skip
             return 2
-        if isinstance(exc, _anticipated()):
-            print(f"heedful: {exc}", file=sys.stderr)
-            return 2
-        return _unexpected(args, exc)
-    except Exception as exc:
         if isinstance(exc, _anticipated()):
             print(f"heedful: {exc}", file=sys.stderr)
             return 2
