@@ -91,7 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         injections = _fault_specs(args.inject_fault)
         parse_costs(args.costs)
         live_policy(args.policy)
-        resolve_objective(args.objective)
+        objective = resolve_objective(args.objective)  # once: a sentence runs the semantic model
         claim(args.out, "run", args.exist_ok, dry_run=True)
     except (ValueError, FileNotFoundError) as exc:  # OutputFolderError is a ValueError
         prefix = "--" if str(exc).startswith("costs:") else ""
@@ -114,7 +114,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
         # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
         pipeline, relevance, relevance_in = make_pipeline(
-            detector, pose, config, args.policy, args.objective, args.relevance_in, args.objectives_dir
+            detector, pose, config, args.policy, objective, args.relevance_in, args.objectives_dir
         )
     except (FileNotFoundError, ValueError, ImportError) as exc:
         source.close()
