@@ -149,14 +149,16 @@ def test_a_hang_ends_on_release_and_returns_the_real_output() -> None:
     out: list[object] = []
     worker = threading.Thread(target=lambda: out.append(inj(frame(sc))))
     worker.start()
-    time.sleep(0.1)
-    assert worker.is_alive() and not out
+    while inj.hanging == 0 and worker.is_alive():
+        time.sleep(0.01)
+    assert inj.hanging == 1 and worker.is_alive() and not out
     inj.release()
-    worker.join(2.0)
-    assert not worker.is_alive() and isinstance(out[0], Detections) and len(out[0]) == 2
+    worker.join()
+    assert inj.hanging == 0 and isinstance(out[0], Detections) and len(out[0]) == 2
+    short = FaultInjector(TruthDetector(sc), "hang", calls={1}, hang_s=0.05)
     start = time.perf_counter()
-    FaultInjector(TruthDetector(sc), "hang", calls={1}, hang_s=0.05)(frame(sc))
-    assert time.perf_counter() - start < 1.0
+    assert len(short(frame(sc))) == 2 and short.hanging == 0  # ends by itself, unreleased
+    assert time.perf_counter() - start >= 0.05  # after its hang (a lower bound from the wait)
 
 
 def test_slow_takes_ten_times_the_cost_estimate_by_default() -> None:

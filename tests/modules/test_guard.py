@@ -170,12 +170,10 @@ def test_a_hung_call_is_abandoned_and_no_other_call_starts_until_it_returns() ->
     frames = list(sc.frames(4.0))
     records: list[FrameRecord] = []
     try:
-        start = time.perf_counter()
         for frame in frames[:40]:  # the backoff (0.1 s: 3 frames) is long over by frame 40
             records.append(pipe.step(frame))
-        # the hung call blocks for 20 s unless released: 40 frames done well before that means the
-        # loop never waited on it (a bound from the hang, not from this machine's speed)
-        assert time.perf_counter() - start < 20.0, "the loop never waits on a hung module"
+        # the hung call still blocks (until released): the loop went on without waiting for it
+        assert det.hanging == 1, "the loop never waits on a hung module"
         (fault,) = faults(records)
         assert fault["kind"] == "timeout" and fault["frame"] == 2
         found = re.fullmatch(
@@ -188,7 +186,7 @@ def test_a_hung_call_is_abandoned_and_no_other_call_starts_until_it_returns() ->
         assert ran(records, "detector")[-1] == 2 and all(r.degraded == ["detector"] for r in records[2:])
         assert not any(t["measured"] for r in records[2:] for t in r.tracks)  # the hung run never fused
         det.release()
-        deadline = time.perf_counter() + 5.0
+        deadline = time.perf_counter() + 30.0  # a poll: ends as soon as it holds
         for frame in frames[40:]:
             records.append(pipe.step(frame))
             if "detector" in records[-1].ran or time.perf_counter() > deadline:
@@ -352,13 +350,12 @@ def test_live_runtime_abandons_a_hung_run_even_reading_as_fast_as_possible(devic
     config = Config(lambdas=EVERY_FRAME, guard=GuardParams(timeout_s=0.2))
     pipe = Pipeline(det, pose, config)  # type: ignore[arg-type]
     runner = LiveRunner(pipe, device=device)
-    start = time.perf_counter()
     try:
         frames = list(runner.frames(_array_source(sc, 1.5, realtime=False)))
+        # the hung run still blocks (until released): the loop went on without it
+        assert det.hanging == 1, "the loop went on without the hung detector"
     finally:
         det.release()
-    # the hung run blocks for 20 s: 45 frames done before that means the loop went on without it
-    assert time.perf_counter() - start < 20.0, "the loop went on without the hung detector"
     assert [f.index for f in frames] == list(range(45)), "nothing dropped, nothing stuck"
     records = [f.record for f in frames]
     (fault,) = faults(records)
@@ -396,17 +393,16 @@ def test_warm_up_faults_are_logged_and_the_stream_starts(caplog: pytest.LogCaptu
     pose = FaultInjector(TruthPose(sc), "hang", calls={1}, hang_s=20.0)
     pipe = Pipeline(det, pose, Config(guard=GuardParams(warmup_timeout_s=0.1)))  # type: ignore[arg-type]
     try:
-        start = time.perf_counter()
         with caplog.at_level(logging.WARNING, logger="heedful.modules.guard"):
             warm_up(pipe, W, H)
-        assert time.perf_counter() - start < 20.0  # the hung warm-up (20 s) was not waited for
+        assert pose.hanging == 1  # the hung warm-up run was not waited for: it still blocks
         assert "detector failed its warm-up run: InjectedFault" in caplog.text
         assert "pose: no result from its warm-up run after 0.1 s" in caplog.text
         assert pipe.guards["pose"].hung and not pipe.guards["pose"].ready(0.0)
         assert pipe.guards["detector"].ready(0.0) and pipe.guards["detector"].summary()["total"] == 0
     finally:
         pose.release()
-    deadline = time.perf_counter() + 5.0
+    deadline = time.perf_counter() + 30.0  # a poll: ends as soon as it holds
     while not pipe.guards["pose"].ready(0.0) and time.perf_counter() < deadline:
         time.sleep(0.01)
     assert pipe.guards["pose"].ready(0.0)

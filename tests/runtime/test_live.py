@@ -1,4 +1,10 @@
-"""The live runtime against the real clock, with modules whose delay is known (they sleep)."""
+"""The live runtime against the real clock, with modules whose delay is known (they sleep).
+
+Every assertion here holds at any machine speed: counts, orderings, the policy's own invariants
+read from the runner's records, and lower bounds that a sleep guarantees (a loaded machine only
+lengthens a sleep). How many runs fit in a second, busy shares and latencies are real-time
+figures: ``benchmarks/live_timing.py`` measures them against what the delays predict
+(docs/live_timing.md)."""
 
 from __future__ import annotations
 
@@ -20,7 +26,6 @@ from heedful.runtime.workers import Mailbox
 from heedful.synthetic import Actor, SlowTruthDetector, SlowTruthPose, SyntheticScene
 
 FPS = 30.0
-PERIOD_MS = 1000.0 / FPS
 
 
 def _scene(speed: float = 0.0, width: int = 640, height: int = 360) -> SyntheticScene:
@@ -101,27 +106,50 @@ def test_mailbox_keeps_the_newest_frame_and_counts_drops() -> None:
     assert box.get() is None
 
 
+def _restarts_when_free(frames: list[LiveFrame], name: str) -> None:
+    """``parallel``'s invariant, read from the runner's records: ``name`` starts again on the frame
+    its previous result was fused on, or, when the result came in after that frame's decision, on
+    the next processed frame; never later, and never while a run is in flight."""
+    starts = [i for i, f in enumerate(frames) if name in f.started]
+    arrivals = [i for i, f in enumerate(frames) if name in f.arrived]
+    # the detector starts on the first frame; a pose module once the first boxes are fused
+    first = 0 if name == "detector" else next(i for i, f in enumerate(frames) if "detector" in f.arrived)
+    assert starts[0] == first and len(starts) >= 3
+    for k, (a, b) in enumerate(zip(starts, starts[1:])):
+        fused = [i for i in arrivals if a < i <= b]  # run k's result, fused before run k+1 started
+        assert len(fused) == 1, (name, k, a, b, arrivals)
+        assert b - fused[0] <= 1, f"{name} idle from frame {fused[0]} to {b}"
+        assert frames[fused[0]].arrived_from[name] == frames[a].index  # the result of run k
+
+
 def test_one_run_in_flight_per_module_and_modules_overlap() -> None:
     counting = Counting()
     runner, frames, _ = _run(ParallelPolicy(), det_ms=100, pose_ms=60, counting=counting)
     assert counting.most == {"detector": 1, "pose": 1}
     assert all(w.in_flight_max == 1 for w in runner.workers.values())
-    assert counting.overlap > 5, "the detector and the pose module should run at the same time"
-    # parallel re-runs a module on the first frame after it is free: a 100 ms detector every 4
-    # frame periods (133 ms: 15 runs in 2 s, busy 75 %), a 60 ms pose every 2 (30 runs)
+    assert counting.overlap > 0, "the detector and the pose module should run at the same time"
+    # parallel re-runs a module on the first frame after it is free (how many runs that makes a
+    # second on this machine is a real-time figure: benchmarks/live_timing.py)
+    _restarts_when_free(frames, "detector")
+    _restarts_when_free(frames, "pose")
     runs = runner.stats.summary(["detector", "pose"])["modules"]
-    assert 13 <= runs["detector"]["runs"] <= 16
-    assert 25 <= runs["pose"]["runs"] <= 31
-    assert 0.6 < runs["detector"]["busy_share"] < 0.85
-    assert runs["detector"]["inference_ms_mean"] == pytest.approx(100, abs=15)
+    assert runs["detector"]["runs"] == sum("detector" in f.started for f in frames)
+    # a 100 ms detector every 4 frame periods at best: at most 2 s / 133 ms = 15 runs (a sleep is
+    # never shorter than asked, so this bound holds on any machine), and each ran >= 100 ms
+    assert runs["detector"]["runs"] <= 16 and runs["pose"]["runs"] <= 31
+    assert runs["detector"]["inference_ms_mean"] >= 100.0
+    busy = runner.stats.modules["detector"].busy_s
+    assert runs["detector"]["busy_share"] == pytest.approx(busy / runner.stats.wall_s)
+    assert busy >= 0.1 * (runs["detector"]["runs"] - 1)  # every finished run slept its 100 ms
 
 
 def test_shared_device_has_one_run_in_flight_in_all() -> None:
     counting = Counting()
-    runner, _, _ = _run(ParallelPolicy(), det_ms=60, pose_ms=40, device="shared", counting=counting)
+    runner, frames, _ = _run(ParallelPolicy(), det_ms=60, pose_ms=40, device="shared", counting=counting)
     assert counting.total_most == 1 and counting.overlap == 0
-    # runs queue behind each other: both modules run, each about once per 100 ms + a frame
-    assert runner.stats.modules["detector"].started >= 10 and runner.stats.modules["pose"].started >= 10
+    # runs queue behind each other: both modules keep running, each restarted once it is free
+    assert runner.stats.modules["detector"].started >= 3 and runner.stats.modules["pose"].started >= 3
+    _restarts_when_free(frames, "detector")
 
 
 def test_synchronous_always_decides_on_the_newest_frame_and_drops_the_rest() -> None:
@@ -131,24 +159,29 @@ def test_synchronous_always_decides_on_the_newest_frame_and_drops_the_rest() -> 
     assert s["frames_received"] == 60
     assert s["frames_dropped"] == s["frames_received"] - s["frames_processed"] > 30
     assert sum(f.dropped_before for f in frames) == s["frames_dropped"]
-    assert indices == sorted(indices) and np.diff(indices).max() >= 4  # ~150 ms per frame: 4-5 periods
-    # the newest frame is taken: it waited at most one frame period before its 150 ms of modules
-    late = [f.latency_ms for f in frames[1:]]
-    assert np.percentile(late, 90) < 150 + PERIOD_MS + 25  # a loaded machine may delay the odd frame
+    assert indices == sorted(indices) and np.diff(indices).max() >= 4  # >= 150 ms per frame: 4-5 periods
+    # the newest frame is taken: the frame processed next is the last one that arrived while the
+    # loop was busy (every one before it is dropped, none after it is skipped)
+    assert all(f.index - prev.index == f.dropped_before + 1 for prev, f in zip(frames, frames[1:]))
+    # a synchronous frame is ready no sooner than its modules took (a bound from the sleeps)
+    assert min(f.latency_ms for f in frames[1:]) >= 150.0
     assert all(f.started == ["detector", "pose"] for f in frames[1:])
 
 
 def test_async_loop_keeps_up_where_the_synchronous_one_cannot() -> None:
     _, heedful, _ = _run(HeedfulPolicy(), det_ms=100, pose_ms=50)
     _, always, _ = _run(AlwaysPolicy(), det_ms=100, pose_ms=50)
-    lat_h = np.percentile([f.latency_ms for f in heedful], 95)
-    lat_a = np.percentile([f.latency_ms for f in always], 95)
     # the synchronous loop cannot answer sooner than its modules take (100 + 50 ms: a lower bound
-    # a loaded machine only raises); the async one is far quicker than that (relative, not a bound
-    # on this machine's speed)
-    assert lat_a >= 140 and lat_h < lat_a / 3
-    dropped_h = sum(f.dropped_before for f in heedful)
-    assert dropped_h <= 3 < sum(f.dropped_before for f in always)
+    # a loaded machine only raises); the async one never waits for a run, so it answers sooner
+    # and keeps more frames, one run against the other (the figures: benchmarks/live_timing.py)
+    lat_h = np.median([f.latency_ms for f in heedful])
+    lat_a = np.median([f.latency_ms for f in always])
+    assert lat_a >= 150 and lat_h < lat_a
+    assert sum(f.dropped_before for f in heedful) < sum(f.dropped_before for f in always)
+    # no async frame waited for its module: a run's result is fused on a later frame than the one
+    # that started it (100 ms at 30 FPS: 3 frames later at least, by the sleep)
+    lateness = [f.index - f.arrived_from["detector"] for f in heedful if "detector" in f.arrived]
+    assert lateness and min(lateness) >= 3
 
 
 def _center_error(frames: list[LiveFrame], scene: SyntheticScene, at_job: bool = False) -> list[float]:

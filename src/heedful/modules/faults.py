@@ -108,6 +108,7 @@ class FaultInjector:
         self.settings = settings
         self.count = 0  # calls so far
         self.injected = 0
+        self.hanging = 0  # calls blocked in a hang now: a caller that went on without one sees 1
         self.log: list[tuple[int, str, str]] = []
         self._lock = threading.Lock()  # the live runtime calls from a worker thread
         self._release = threading.Event()
@@ -142,7 +143,13 @@ class FaultInjector:
         if s.kind == "raise":
             raise InjectedFault(f"injected fault: {self.module.name} raised on call {number}")
         if s.kind == "hang":
-            self._release.wait(s.hang_s)
+            with self._lock:
+                self.hanging += 1
+            try:
+                self._release.wait(s.hang_s)
+            finally:
+                with self._lock:
+                    self.hanging -= 1
             return self.module(frame, *args)
         if s.kind == "slow":
             items = len(np.asarray(args[0]).reshape(-1, 4)) if self.module.kind == "pose" and args else 1

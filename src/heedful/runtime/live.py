@@ -329,7 +329,9 @@ class LiveRunner:
                     pose_age[tid] = (ready - seen) * 1000.0
         if frame.index % 256 == 0:
             self._prune()
-        dropped = (self.mailbox.dropped if self.mailbox else 0) - self._dropped_seen
+        # the drops before this frame was taken (read after processing, the drops since would be
+        # counted on the wrong frame)
+        dropped = (self.mailbox.dropped_at_get if self.mailbox else 0) - self._dropped_seen
         self._dropped_seen += dropped
         latency = (ready - arrival) * 1000.0
         self.stats.processed(latency)

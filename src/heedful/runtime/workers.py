@@ -163,6 +163,7 @@ class Mailbox:
         self._cv = threading.Condition()
         self.closed = False
         self.dropped = 0
+        self.dropped_at_get = 0  # ``dropped`` when the last item was taken: the drops before it
         self.dropped_indices: deque[int] = deque(maxlen=10000)
 
     def put(self, item: Any, index: int = -1, stop: threading.Event | None = None) -> bool:
@@ -194,6 +195,7 @@ class Mailbox:
                 self._cv.wait(timeout)
             if self._items:
                 _, item = self._items.popleft()
+                self.dropped_at_get = self.dropped
                 self._cv.notify_all()
                 return item
             if self.closed:
