@@ -96,14 +96,14 @@ def cpu_pass(n: int, variant: str, modules: str, frames: int, warmup: int) -> np
     return np.array(out)
 
 
-PHASES = {  # what the loop's time goes to: (owner attribute of the pipeline, method) -> label
+PHASES = {  # what the loop's time goes to: (owner attribute of the pipeline or stage:NAME, method) -> label
     ("scene", "analyze"): "scene analysis",
     ("tracker", "predict"): "tracker predict",
     ("policy", "detector"): "detector decision",
-    ("", "apply_detections"): "tracker update",
+    ("stage:detector", "apply"): "tracker update",
     ("policy", "pose"): "pose decision",
-    ("", "apply_poses"): "pose memory",
-    ("", "_carried_poses"): "carried poses",
+    ("stage:pose", "apply"): "pose memory",
+    ("stage:pose", "_carried_poses"): "carried poses",
 }
 
 
@@ -127,7 +127,10 @@ def phase_pass(n: int, variant: str, modules: str, frames: int, warmup: int) -> 
         return call
 
     for (owner, name), label in PHASES.items():
-        obj = getattr(pipeline, owner) if owner else pipeline
+        if owner.startswith("stage:"):
+            obj: object = pipeline.stages[owner.removeprefix("stage:")]
+        else:
+            obj = getattr(pipeline, owner) if owner else pipeline
         setattr(obj, name, timed(getattr(obj, name), label))
     counting, total = False, 0.0
     images = [scene.render(i / scene.fps) for i in range(warmup + frames)]  # as run_case: before timing

@@ -36,6 +36,9 @@ def _same(a: dict, b: dict) -> None:
     for key in keep:
         if key == "decisions":  # decided on the same state: the same numbers
             assert json.dumps(a[key], sort_keys=True) == json.dumps(b[key], sort_keys=True)
+        elif key == "faults":  # a run slower than its estimate is a wall-clock fact (a loaded
+            # machine's; its output is used all the same): the rest must agree
+            assert [f for f in a[key] if f["kind"] != "slow"] == [f for f in b[key] if f["kind"] != "slow"]
         else:
             assert a[key] == b[key], key
 

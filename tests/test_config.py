@@ -214,7 +214,10 @@ def test_worth_based_default_lambda() -> None:
     assert c.lam("detector", 20.0) == pytest.approx(0.2)  # 4 nats per 20 ms
     assert c.lam("pose", 30.0, keypoints=17) == pytest.approx(3.0 * 17 / 30.0)  # worth per keypoint
     assert c.lam("detector", 0.0) == pytest.approx(4.0 / 1e-6)  # zero cost guarded
-    assert c.lam("other", 8.0) == pytest.approx(0.5)  # unknown module: worth 4
+    # a declared stage with no worth of its own: the detector's worth per ms (4 nats per 20 ms)
+    assert c.lam("other", 8.0, detector_ms=20.0) == pytest.approx(4.0 / 20.0)
+    with pytest.raises(ValueError, match="priced per ms as the detector"):
+        c.lam("other", 8.0)
     configured = c.replace(lambdas={"detector": 0.01})
     assert configured.lam("detector", 20.0) == 0.01 and configured.lam("pose", 30.0, 17) == c.lam(
         "pose", 30.0, 17

@@ -97,13 +97,14 @@ def make_pipeline(
     objective: Any = "generic",
     relevance_in: str | None = None,
     objectives_dir: str | None = None,
+    stages: list[Any] | None = None,
 ) -> tuple[Pipeline, Any, Any]:
     """The scheduling loop ``heedful run`` runs: ``policy`` by name (the benchmark's heedful
     variants set the configuration as there, ``heedful-uniform`` runs with relevance 1), task
     relevance for ``objective`` (a name, a file or free text; docs/relevance.md) and, with
     ``relevance_in``, external relevance updates tailed from a JSON-lines file (naming objective
-    files only inside ``objectives_dir``). Returns the
-    pipeline, its relevance model and the updates' reader (None without; ``stop()`` it when done)."""
+    files only inside ``objectives_dir``); ``stages``: declared modules beyond the detector and
+    pose (``heedful.stages.plugins.load_all``). Returns the pipeline, its relevance model and the updates' reader (None without; ``stop()`` it when done)."""
     from heedful.bench.run import config_for, relevance_for
     from heedful.scene.relevance import build_task_relevance
 
@@ -116,6 +117,7 @@ def make_pipeline(
         config_for(policy, config or Config()),
         policy=chosen,
         relevance=relevance_for(policy) if uniform else relevance,
+        stages=stages or (),
     )
     return pipeline, relevance, reader
 
@@ -135,6 +137,7 @@ def track(
     *,
     detector: str = "auto",
     pose: str = "wholebody",
+    modules: str | None = None,
     models_dir: str | Path | None = None,
     device: str = "cpu",
     conf: float | None = None,
@@ -155,7 +158,9 @@ def track(
 ) -> Iterator[Result]:
     """Run heedful on ``source`` (a video file, a camera index or a stream URL) and yield one
     :class:`~heedful.results.Result` per processed frame, as ``heedful run`` would with the same
-    options: ``detector`` / ``pose`` / ``models_dir`` (the modules, docs/modules.md), ``device``
+    options: ``detector`` / ``pose`` / ``models_dir`` (the modules, docs/modules.md), ``modules``
+    (the scheduled modules, e.g. "detector,pose,aruco": any installed under the ``heedful.modules``
+    entry points, docs/extending.md; default the detector and pose), ``device``
     (their accelerator: cpu, cuda[:N], tensorrt[:N], openvino), ``conf`` / ``classes`` (the
     detections kept: a score threshold, class names),
     ``objective`` (the human's task), ``policy``, ``config`` (a :class:`~heedful.config.Config`,
@@ -168,9 +173,11 @@ def track(
     (no :meth:`~heedful.results.Result.plot`); ``log``: what each result's record holds,
     "compact" or "full" (docs/output.md; ``heedful run --log``)."""
     from heedful.modules.registry import build_detector, build_pose
+    from heedful.stages.plugins import load_all, resolve_modules
 
     if log not in LOG_LEVELS:
         raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
+    pose, names = resolve_modules(modules, pose)
     cfg = _config(config)
     spec: str | int | Path = int(source) if isinstance(source, str) and source.isdigit() else source
     stream = open_source(spec, fps=fps, realtime=realtime)
@@ -179,7 +186,7 @@ def track(
         pose_module = build_pose(pose, device=device)
         fix_costs(costs, {"detector": det, "pose": pose_module})
         pipeline, _, reader = make_pipeline(
-            det, pose_module, cfg, policy, objective, relevance_in, objectives_dir
+            det, pose_module, cfg, policy, objective, relevance_in, objectives_dir, load_all(names)
         )
     except BaseException:
         stream.close()
@@ -201,7 +208,7 @@ def _results(
     from heedful.runtime.offline import frame_line
 
     runner = LiveRunner(pipeline, device=device_model)
-    modules = ["detector"] + (["pose"] if pipeline.pose is not None else [])
+    modules = list(pipeline.stages)
     history: deque[list[str]] = deque(maxlen=120)
     try:
         with source:

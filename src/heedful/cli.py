@@ -55,7 +55,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="auto | yolox | picodet | fastestdet | onnx:PATH | mediapipe | yolo:MODEL",
     )
-    p.add_argument("--pose", default="wholebody", help="wholebody | body | rtm:PATH | none")
+    p.add_argument("--pose", default="wholebody", help="wholebody | parts | body | rtm:PATH | none")
     p.add_argument(
         "--models-dir",
         default=None,
@@ -76,6 +76,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from heedful.modules.registry import build_detector, build_pose
     from heedful.runtime.offline import display_problem, run_source
     from heedful.scene.objectives import resolve_objective
+    from heedful.stages.plugins import load_all, resolve_modules
 
     problem = display_problem() if args.show else None
     if problem:
@@ -88,6 +89,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"heedful: bad configuration: {exc}", file=sys.stderr)
         return 2
     try:
+        pose_spec, names = resolve_modules(args.modules, args.pose)
         injections = _fault_specs(args.inject_fault)
         parse_costs(args.costs)
         live_policy(args.policy)
@@ -108,19 +110,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         detector = build_detector(
             args.detector, args.models_dir, device=args.device, conf=args.conf, classes=classes
         )
-        pose = build_pose(args.pose, device=args.device)
+        pose = build_pose(pose_spec, device=args.device)
         fix_costs(args.costs, {"detector": detector, "pose": pose})
         detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
+        stages = load_all(names)
         # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
         # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
         pipeline, relevance, relevance_in = make_pipeline(
-            detector, pose, config, args.policy, objective, args.relevance_in, args.objectives_dir
+            detector, pose, config, args.policy, objective, args.relevance_in, args.objectives_dir, stages
         )
     except (FileNotFoundError, ValueError, ImportError) as exc:
         source.close()
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
-    print(f"heedful: {modules_note(detector, pose)}", file=sys.stderr)
+    print(f"heedful: {modules_note(detector, pose, stages)}", file=sys.stderr)
     try:
         out = claim(args.out, "run", args.exist_ok)  # an earlier run's files go only now
     except OutputFolderError as exc:
@@ -194,6 +197,40 @@ def _fault_line(faults: dict[str, Any]) -> str:
         kinds = ", ".join(f"{kind} {n}" for kind, n in figures["counts"].items() if n)
         parts.append(f"{name} {figures['total']} ({kinds}; degraded {figures['degraded_s']:.1f} s)")
     return "; ".join(parts)
+
+
+def cmd_modules(args: argparse.Namespace) -> int:
+    """The modules ``--modules`` may name: the built-in detector and pose (as ``--detector`` and
+    ``--pose`` choose them) and every stage installed under the ``heedful.modules`` entry points,
+    each with what it runs on, what it depends on, its backend and its cost estimate (the prior the
+    scheduler starts from; ``heedful profile`` measures the built-in ones on this machine)."""
+    from heedful.modules.registry import build_detector, build_pose
+    from heedful.stages.plugins import GROUP, installed, load
+
+    rows = [("module", "runs on", "depends on", "backend", "cost estimate", "from")]
+    detector = build_detector(args.detector, args.models_dir)
+    rows.append(("detector", "frame", "-", detector.backend, f"{detector.cost.prior_ms:.0f} ms", "built in"))
+    pose = build_pose(args.pose)
+    if pose is not None:
+        cost = f"{pose.cost.prior_ms:.0f} ms per person"
+        rows.append(("pose", "people", "detector", pose.backend, cost, "built in"))
+    for name, ep in sorted(installed().items()):
+        origin = f"{ep.dist.name} {ep.dist.version}" if ep.dist is not None else ep.value
+        try:
+            stage = load(name)
+        except Exception as exc:  # one broken plugin does not hide the others
+            rows.append((name, "?", "?", f"not loadable: {exc}", "?", origin))
+            continue
+        unit = " per person" if stage.runs_on == "people" else ""
+        deps = ",".join(stage.depends_on) or "-"
+        cost = f"{stage.module.cost.prior_ms:.0f} ms{unit}"
+        rows.append((name, stage.runs_on, deps, str(stage.module.backend), cost, origin))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for row in rows:
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
+    if not installed():
+        print(f"(no module installed under the {GROUP!r} entry points: docs/extending.md)")
+    return 0
 
 
 def cmd_profile(args: argparse.Namespace) -> int:
@@ -340,11 +377,12 @@ def _device(text: str) -> str:
     return text
 
 
-def modules_note(detector: Any, pose: Any) -> str:
+def modules_note(detector: Any, pose: Any, stages: list[Any] = ()) -> str:  # type: ignore[assignment]
     """The one-line note of the modules a run uses: each backend, its device and why, if it is
-    not the one asked for."""
+    not the one asked for (``stages``: the declared ones beyond detector and pose)."""
     parts = []
-    for name, module in (("detector", detector), ("pose", pose)):
+    named = [("detector", detector), ("pose", pose), *((st.name, st.module) for st in stages)]
+    for name, module in named:
         if module is None:
             parts.append(f"{name} none")
             continue
@@ -388,6 +426,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="heedful",
         help="heedful | heedful-uniform | heedful-paper | heedful-frame | heedful@W | parallel (each module "
         "whenever free) | always (synchronous loop) | interval-N | diff-T | detect-when-lost",
+    )
+    run.add_argument(
+        "--modules",
+        default=None,
+        help="the modules scheduled, e.g. detector,pose,aruco (default detector,pose; any installed "
+        "under the heedful.modules entry points: `heedful modules` lists them, docs/extending.md)",
     )
     run.add_argument("--device", type=_device, default="cpu", help=DEVICE_HELP)
     run.add_argument(
@@ -519,6 +563,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     prof.add_argument("--device", type=_device, default="cpu", help=DEVICE_HELP)
     prof.set_defaults(func=cmd_profile)
+
+    mods = sub.add_parser("modules", help="list the modules heedful can schedule, with cost estimates")
+    _add_common(mods)
+    mods.set_defaults(func=cmd_modules)
 
     trace = sub.add_parser("trace", help="run every module on every frame and store outputs and times")
     trace.add_argument("--source", required=True, help="video file (or camera index / stream URL)")

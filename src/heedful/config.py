@@ -237,9 +237,14 @@ class Config:
             )
         for table in ("lambdas", "worth"):
             unknown = sorted(set(getattr(self, table)) - set(MODULES))
+            if unknown:  # a module installed under the heedful.modules entry points is known too
+                from heedful.stages.plugins import installed
+
+                known = [*MODULES, *sorted(installed())]
+                unknown = [name for name in unknown if name not in known]
             if unknown:
                 raise ConfigError(
-                    f"Config.{table}: unknown module {unknown[0]!r}; modules: {', '.join(MODULES)}"
+                    f"Config.{table}: unknown module {unknown[0]!r}; modules: {', '.join(known)}"
                 )
         for name, lam in self.lambdas.items():
             if not (isinstance(lam, int | float) and np.isfinite(lam) and lam >= 0):
@@ -266,15 +271,18 @@ class Config:
         self, module: str, nominal_cost_ms: float, keypoints: float = 1, detector_ms: float | None = None
     ) -> float:
         """lambda_j: the configured one, else worth_j (per keypoint for pose valued in information)
-        over the nominal cost; pose valued in accuracy with no worth of its own is priced per ms
-        as the detector's worth is (over its nominal cost ``detector_ms``): one price per ms of
-        device time (a configured ``lambdas.detector`` prices the detector alone)."""
+        over the nominal cost; pose valued in accuracy, and any declared stage (docs/extending.md),
+        with no worth of its own is priced per ms as the detector's worth is (over its nominal
+        cost ``detector_ms``): one price per ms of device time (a configured ``lambdas.detector``
+        prices the detector alone)."""
         if module in self.lambdas:
             return float(self.lambdas[module])
         worth = self.worth_of(module)
-        if worth is None:  # pose priced as the detector's worth per ms of device time
+        if worth is None:  # priced as the detector's worth per ms of device time
             if detector_ms is None:
-                raise ValueError("pose valued in accuracy without a worth of its own needs detector_ms")
+                raise ValueError(
+                    f"{module} without a worth of its own is priced per ms as the detector: needs detector_ms"
+                )
             detector = self.worth_of("detector")
             assert detector is not None  # the detector always has a worth
             return float(detector / max(detector_ms, 1e-6))
@@ -304,7 +312,7 @@ class Config:
             return DEFAULT_WORTH["detector-" + self.detector_value]
         if module == "pose":
             return None if self.pose_value == "accuracy" else DEFAULT_WORTH["pose-information"]
-        return DEFAULT_WORTH["detector-information"]
+        return None  # a declared stage: priced per ms of device time as the detector
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)

@@ -6,13 +6,14 @@ update -> pose decision (after the detector, so a person found on this frame is 
 pose run on the selected people -> carried poses for the rest -> budget update -> a
 :class:`FrameRecord` saying what ran and why.
 
-The phases are public so that a streaming driver (the simulated clock of the benchmark, the live
-runtime) can run modules asynchronously: :meth:`begin`, then :meth:`decide_and_start` (each
-module's decision and, for those to run, a job, :meth:`detector_job` / :meth:`pose_job`, handed to
-the driver's start) and, when a result arrives, possibly frames later, :meth:`apply_detections` /
-:meth:`apply_poses`, which fuse it at the time of the frame it was computed on; :meth:`finish`
-closes the frame. :meth:`step` is all of it, synchronously. Who decides is a
-:class:`~heedful.policy.Policy` (heedful's by default).
+The modules are :class:`~heedful.stages.base.Stage` s (the module contract: the detector, the pose
+module and any others declared, in dependency order); the loop names none of them. The phases are
+public so that a streaming driver (the simulated clock of the benchmark, the live runtime) can run
+modules asynchronously: :meth:`begin`, then :meth:`decide_and_start` (each stage's decision and,
+for those to run, a job (``stage.job``) handed to the driver's start) and, when a result arrives,
+possibly frames later, :meth:`apply_attempt`, which fuses it at the time of the frame it was
+computed on (``stage.apply``); :meth:`finish` closes the frame. :meth:`step` is all of it,
+synchronously. Who decides is a :class:`~heedful.policy.Policy` (heedful's by default).
 """
 
 from __future__ import annotations
@@ -27,15 +28,17 @@ from heedful.config import Config
 from heedful.modules.base import DetectorModule, PoseModule
 from heedful.modules.guard import Attempt, GuardedModule
 from heedful.policy import HeedfulPolicy, Policy
-from heedful.rewards import pose as pose_rewards
 from heedful.scene.regions import SceneAnalysis, SceneAnalyzer
 from heedful.scene.relevance import DEFAULT_THRESHOLD, RelevanceModel, SceneState, UniformRelevance
 from heedful.scheduler import Decision
+from heedful.stages.base import Job, Stage, in_dependency_order
+from heedful.stages.detector import DetectorStage
+from heedful.stages.pose import PoseStage
 from heedful.timebase import TimeBase
 from heedful.tracking import kalman
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
-from heedful.types import KEYPOINT_MIN_CONF, Detections, Frame, Poses
+from heedful.types import KEYPOINT_MIN_CONF, Frame, Poses
 
 LOG_LEVELS = ("compact", "full")  # what a frame's record holds (FrameRecord.to_dict)
 
@@ -58,6 +61,7 @@ class FrameRecord:
     degraded: list[str] = field(default_factory=list)  # modules degraded on this frame
     # the unchanged output (xy, confidence) of the pose runs that arrived late on this frame
     pose_measurements: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    outputs: dict[str, object] = field(default_factory=dict)  # per declared stage beyond detector and pose
 
     def to_dict(self, log: str = "full") -> dict:
         """``log``: "full" (every decision's gain, terms and price, the scene's figures, each
@@ -96,6 +100,8 @@ class FrameRecord:
             "faults": self.faults,
             "degraded": self.degraded,
         }
+        if self.outputs:
+            out["outputs"] = self.outputs
         if full:
             out["scene"] = self.scene
         return out
@@ -126,33 +132,7 @@ class FrameContext:
     # the time of its source frame
     fresh: dict[int, tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
     faults: list[dict] = field(default_factory=list)  # module faults met on this frame
-
-
-@dataclass
-class DetectorJob:
-    """A detector run started on frame ``index`` (time ``t``), with the tracks as they were."""
-
-    index: int
-    t: float
-    snapshot: dict[str, np.ndarray] | None  # None: fused on the frame it was started on (no late result)
-
-
-@dataclass
-class PoseJob:
-    """A pose run started on frame ``index`` on ``targets`` with their boxes then."""
-
-    index: int
-    t: float
-    targets: list[int]
-    boxes: np.ndarray  # (m, 4) xyxy
-    sizes: np.ndarray  # (m, 2) w, h of the tracks' state
-    box_var: np.ndarray  # (m,) positional variance of the boxes
-
-    def subset(self, rows: np.ndarray) -> PoseJob:
-        """The job on the people at ``rows`` only (a result whose other rows were rejected)."""
-        rows = np.asarray(rows, dtype=int)
-        targets = [self.targets[i] for i in rows.tolist()]
-        return PoseJob(self.index, self.t, targets, self.boxes[rows], self.sizes[rows], self.box_var[rows])
+    poses: Poses | None = None  # every person's pose on this frame (the pose stage's finish)
 
 
 @dataclass
@@ -161,12 +141,22 @@ class Launch:
 
     wanted: list[str] = field(default_factory=list)  # modules whose decision was to run
     started: list[str] = field(default_factory=list)  # of which started on this frame
-    pose_wanted: list[int] = field(default_factory=list)  # the people the pose decision chose
-    pose_started: list[int] = field(default_factory=list)  # those it was started on
+    # per stage on people: the targets its decision chose, and those it was started on
+    targets_wanted: dict[str, list[int]] = field(default_factory=dict)
+    targets_started: dict[str, list[int]] = field(default_factory=dict)
+
+    @property
+    def pose_wanted(self) -> list[int]:
+        return self.targets_wanted.get("pose", [])
+
+    @property
+    def pose_started(self) -> list[int]:
+        return self.targets_started.get("pose", [])
 
 
 class Pipeline:
-    """Schedules a detector and (optionally) a pose module over a stream of frames."""
+    """Schedules a detector, (optionally) a pose module and any other declared stages over a stream
+    of frames."""
 
     def __init__(
         self,
@@ -176,6 +166,7 @@ class Pipeline:
         relevance: RelevanceModel | None = None,
         clock: Callable[[], float] = time.perf_counter,
         policy: Policy | None = None,
+        stages: list[Stage] | tuple[Stage, ...] = (),
     ) -> None:
         self.config = config or Config()
         self.detector = detector
@@ -188,14 +179,19 @@ class Pipeline:
         self.timebase = TimeBase()
         self.relevance: dict[int, float] = {}
         self.pose_pending: set[int] = set()  # people whose pose run is in flight
-        self._last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # the last frame's, for relevance
         self._people: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
+        declared = [DetectorStage(detector)] + ([PoseStage(pose)] if pose is not None else []) + list(stages)
+        # the scheduled modules, each after those it depends on (stages/base.py: the contract)
+        self.stages: dict[str, Stage] = {stage.name: stage for stage in in_dependency_order(declared)}
+        for stage in self.stages.values():
+            stage.bind(self)
         self.policy = policy or HeedfulPolicy()
         self.policy.bind(self)
         # every run of a module goes through its guard (modules/guard.py)
-        self.guards = {"detector": GuardedModule(detector, self.config.guard, "detector")}
-        if pose is not None:
-            self.guards["pose"] = GuardedModule(pose, self.config.guard, "pose")
+        self.guards = {
+            name: GuardedModule(st.module, self.config.guard, name) for name, st in self.stages.items()
+        }
 
     @property
     def lams(self) -> dict[str, float]:
@@ -220,15 +216,11 @@ class Pipeline:
         """Decide, run and integrate every module on ``frame``, one after another."""
         ctx = self.begin(frame)
 
-        def run(name: str, job: DetectorJob | PoseJob) -> None:
-            guard = self.guards[name]
+        def run(name: str, job: Job) -> None:
             t_run = self.clock()
-            if isinstance(job, PoseJob):
-                attempt = guard.call(ctx.t, frame, job.boxes, np.array(job.targets))
-            else:
-                attempt = guard.call(ctx.t, frame)
+            attempt = self.guards[name].call(ctx.t, frame, *self.stages[name].args(job))
             ctx.module_ms[name] = (self.clock() - t_run) * 1000.0
-            self.apply_attempt(ctx, job, attempt)  # fused now: the pose decision sees the detections
+            self.apply_attempt(ctx, job, attempt, name)  # fused now: later decisions see it
 
         self.decide_and_start(ctx, lambda name: self.guards[name].ready(ctx.t), run, late=False)
         return self.finish(ctx)
@@ -237,32 +229,33 @@ class Pipeline:
         self,
         ctx: FrameContext,
         may_start: Callable[[str], bool],
-        start: Callable[[str, DetectorJob | PoseJob], None],
+        start: Callable[[str, Job], None],
         late: bool = True,
     ) -> Launch:
         """The decisions of one frame, for every driver (:meth:`step`, the simulated clock, the live
-        runtime): the detector's, then the pose module's (after the detector, so that a result
-        ``start`` fuses at once is seen). A module whose decision is to run gets a job and is handed
-        to ``start`` when ``may_start(name)`` allows (its guard is ready, no run of it in flight).
-        ``late``: a detector result may arrive on a later frame (:meth:`detector_job`)."""
+        runtime): each stage's in dependency order (the detector's before the pose module's, so that
+        a result ``start`` fuses at once is seen). A stage whose decision is to run gets a job
+        (``stage.job``; a stage on people, on the targets its decision chose) and is handed to
+        ``start`` when ``may_start(name)`` allows (its guard is ready, no run of it in flight).
+        ``late``: a result may arrive on a later frame (the job keeps what fusing it then needs)."""
         out = Launch()
-        det = self.policy.detector(ctx)
-        ctx.decisions["detector"] = det
-        if det.run:
-            out.wanted.append("detector")
-            if may_start("detector"):
-                start("detector", self.detector_job(ctx, late))
-                out.started.append("detector")
-        if self.pose is not None:
-            dec, targets = self.policy.pose(ctx)
-            ctx.decisions["pose"] = dec
-            out.pose_wanted = list(targets)
-            if targets:
-                out.wanted.append("pose")
-                if may_start("pose"):
-                    start("pose", self.pose_job(ctx, targets))
-                    out.started.append("pose")
-                    out.pose_started = list(targets)
+        for name, stage in self.stages.items():
+            decision, targets = self.policy.decide(stage, ctx)
+            ctx.decisions[name] = decision
+            if stage.runs_on == "people":
+                out.targets_wanted[name] = list(targets)
+                if not targets:
+                    continue
+            elif not decision.run:
+                continue
+            out.wanted.append(name)
+            if may_start(name):
+                job = stage.job(ctx, list(targets), late)
+                ctx.charged_ms[name] = ctx.charged_ms.get(name, 0.0) + stage.charge_ms(job)
+                start(name, job)
+                out.started.append(name)
+                if stage.runs_on == "people":
+                    out.targets_started[name] = list(targets)
         return out
 
     # -- phases ----------------------------------------------------------------------------------
@@ -286,119 +279,42 @@ class Pipeline:
         self.relevance = dict(zip(prev_ids.tolist(), rel.tolist())) if len(rel) == len(prev_ids) else {}
         ctx = FrameContext(frame, t, dt, analysis, moving, start)
         ctx.died = self.tracker.drop_outside((frame.height, frame.width))
+        for stage in self.stages.values():
+            stage.begin(ctx)
         return ctx
 
-    def detector_job(self, ctx: FrameContext, late: bool = True) -> DetectorJob:
-        """Start the detector on this frame. ``late``: its result may arrive on a later frame, so
-        the tracks are kept as they are now to fuse it at this frame's time (``False`` for a run
-        fused before the frame closes, as :meth:`step`'s)."""
-        hook = getattr(self.policy, "detector_submitted", None)
-        if hook is not None:
-            hook(ctx.t)
-        ctx.charged_ms["detector"] = ctx.charged_ms.get("detector", 0.0) + self.detector.cost_ms
-        return DetectorJob(ctx.frame.index, ctx.t, self.tracker.snapshot() if late else None)
-
-    def apply_detections(self, ctx: FrameContext, job: DetectorJob, detections: Detections) -> None:
-        """Fuse a detector result computed on ``job``'s frame: at that frame's time, then
-        predicted forward to now when it arrives late (docs/streaming.md)."""
-        tr, size = self.tracker, (ctx.frame.height, ctx.frame.width)
-        late = ctx.t - job.t
-        if late > 0:
-            if job.snapshot is None:
-                raise ValueError(
-                    f"detector result of frame {job.index} arrived at t={ctx.t} (started at t={job.t}) but its "
-                    "job kept no snapshot of the tracks: start a run that may land late with detector_job(ctx, late=True)"
-                )
-            tr.restore(job.snapshot)
-            tr.observed[:] = False  # observed: by this run (not by one fused on the snapshot's frame)
-        result = tr.update(detections, job.t, size)
-        fused = getattr(self.policy, "detections_fused", None)
-        if fused is not None:  # the run's residuals and births: what the value model learns from
-            fused(result)
-        if late > 0:
-            moving = np.array([ctx.moving.get(int(i), True) for i in tr.ids], dtype=bool)
-            if len(tr):
-                observed = tr.observed.copy()
-                tr.predict(late, *self.config.motion.scales(moving, late))
-                tr.observed[:] = observed  # observed, on the frame it was computed on
-            result.died += tr.drop_outside(size)
-        ctx.born += result.born
-        ctx.died += result.died
-        for tid in result.born:
-            self.relevance[tid] = self.config.detection.new_object_relevance
-
-    def pose_job(self, ctx: FrameContext, targets: list[int]) -> PoseJob:
-        """Start the pose module on ``targets`` (track ids) of this frame."""
-        assert self.pose is not None
-        tr = self.tracker
-        row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
-        rows = np.array([row_of[tid] for tid in targets], dtype=int)
-        sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
-        pos = tr.blocks[rows, 0]  # position variances
-        box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
-        hook = getattr(self.policy, "pose_submitted", None)
-        if hook is not None:  # before the run is recorded: the policy reads the ages it ends
-            hook(list(targets), ctx.t)
-        self.pose_pending.update(targets)
-        ctx.targets = list(targets)
-        ctx.charged_ms["pose"] = ctx.charged_ms.get("pose", 0.0) + self.pose.cost_ms * len(targets)
-        return PoseJob(ctx.frame.index, ctx.t, list(targets), tr.xyxy[rows], sizes, box_var)
-
-    def apply_poses(self, ctx: FrameContext, job: PoseJob, out: Poses) -> None:
-        """Store a pose result computed on ``job``'s frame; it is carried with each box from then."""
-        assert self.pose is not None
-        pp = self.config.pose
-        self.pose_pending.difference_update(job.targets)
-        live = set(self.tracker.ids.tolist())
-        base = pose_rewards.sigma_base(self.pose.layout.sigma_array, job.sizes[:, 0], job.sizes[:, 1])
-        s = np.minimum(np.maximum(out.confidence, pp.confidence_eps), 1 - pp.confidence_eps)
-        if self.config.variant == "heedful":
-            sigmas = pose_rewards.keypoint_sigma(s, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
-        else:
-            sigmas = pose_rewards.keypoint_sigma(s, base)
-        rows = [i for i, tid in enumerate(job.targets) if tid in live]
-        ids = [job.targets[i] for i in rows]
-        self.memory.record_many(
-            ids, out.xy[rows], out.confidence[rows], job.boxes[rows], job.t, sigmas[rows], job.box_var[rows]
-        )
-        # measured on the frame it arrives on, carried with the box from then on (estimated)
-        for i, tid in zip(rows, ids):
-            ctx.fresh[tid] = (out.xy[i], out.confidence[i], job.t)
-        hook = getattr(self.policy, "pose_completed", None)
-        if hook is not None:
-            hook(float(out.confidence.sum(axis=1).max(initial=0.0)))
-
-    def apply_attempt(self, ctx: FrameContext, job: DetectorJob | PoseJob, attempt: Attempt) -> None:
-        """Fuse a guarded run: its faults go to the frame's record; nothing usable is not fused (the
-        tracks carry on, predicted, as on a frame without the module); a pose result with some rows
-        rejected is fused for the others (modules/guard.py)."""
+    def apply_attempt(self, ctx: FrameContext, job: Job, attempt: Attempt, name: str) -> None:
+        """Fuse a guarded run of stage ``name``: its faults go to the frame's record; nothing usable
+        is not fused (the estimates carry on, as on a frame without the module); a result on people
+        with some rows rejected is fused for the others (modules/guard.py)."""
+        stage = self.stages[name]
         ctx.faults += attempt.faults
-        if isinstance(job, PoseJob):
-            self.pose_pending.difference_update(job.targets)
+        stage.settle(job)
         if attempt.output is None:
             return
-        if isinstance(job, DetectorJob):
-            self.apply_detections(ctx, job, attempt.output)
-        else:
-            self.apply_poses(ctx, job if attempt.keep is None else job.subset(attempt.keep), attempt.output)
+        stage.apply(ctx, job if attempt.keep is None else stage.subset(job, attempt.keep), attempt.output)
 
     def finish(self, ctx: FrameContext) -> FrameRecord:
-        """Carry the poses not refreshed, account compute, and record the frame."""
-        poses = self._carried_poses(ctx) if self.pose is not None else None
-        self.memory.prune(self.tracker.ids)
-        self.pose_pending.intersection_update(self.tracker.ids.tolist())
+        """Carry what was not refreshed (each stage's estimate), account compute, record the frame."""
+        for stage in self.stages.values():
+            stage.finish(ctx)
         charged = self._charged_ms(ctx)
         self.policy.account(ctx, charged)
-        ran: list[str] = [name for name in ("detector", "pose") if name in ctx.module_ms]
+        ran: list[str] = [name for name in self.stages if name in ctx.module_ms]
         sched_ms = (self.clock() - ctx.start) * 1000.0 - sum(ctx.module_ms.values())
         a = ctx.analysis
+        outputs = {
+            name: out
+            for name, st in self.stages.items()
+            if not st.builtin and (out := st.outputs(ctx)) is not None
+        }
         return FrameRecord(
             index=ctx.frame.index,
             t=ctx.t,
             ran=ran,
             decisions=ctx.decisions,
             tracks=self._track_dicts(ctx.t),
-            poses=poses,
+            poses=ctx.poses,
             scheduler_ms=sched_ms,
             module_ms=ctx.module_ms,
             pose_targets=ctx.targets,
@@ -406,57 +322,17 @@ class Pipeline:
             faults=ctx.faults,
             degraded=[name for name, guard in self.guards.items() if guard.degraded],
             pose_measurements={tid: (xy, conf) for tid, (xy, conf, t) in ctx.fresh.items() if t != ctx.t},
+            outputs=outputs,
         )
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _carried_poses(self, ctx: FrameContext) -> Poses:
-        """Every person's pose on this frame, with its age (since its source frame): measured where a
-        run on them arrived here, estimated (carried) elsewhere; people never posed have none. The
-        keypoints are the run's own where it was computed on this frame, else the memo carried
-        with the current box (a late run's too: its unchanged output is in the record's
-        ``pose_measurements``, docs/output.md says why)."""
-        assert self.pose is not None
-        tr, pp, layout = self.tracker, self.config.pose, self.pose.layout
-        rows = self.person_index()
-        person_ids = tr.ids[rows].tolist()
-        fresh = ctx.fresh
-        slots = self.memory.slots(person_ids)
-        is_fresh = (
-            np.array([tid in fresh for tid in person_ids], dtype=bool) if fresh else np.zeros(len(rows), bool)
-        )
-        keep = is_fresh | (slots >= 0)
-        if not keep.any():
-            self._last_poses = {}
-            return Poses.empty(layout)
-        rows, slots, is_fresh = rows[keep], slots[keep], is_fresh[keep]
-        ids = [tid for tid, kept in zip(person_ids, keep.tolist()) if kept]
-        boxes = tr.xyxy[rows]
-        on_frame = np.array([fresh[tid][2] == ctx.t if tid in fresh else False for tid in ids], dtype=bool)
-        carried = np.flatnonzero(~on_frame)
-        k = layout.num_keypoints
-        xy, conf = np.empty((len(ids), k, 2)), np.empty((len(ids), k))
-        source_t = np.empty(len(ids))
-        if len(carried):  # poses of the people not run on, carried with their boxes in one batch
-            xy[carried], conf[carried] = self.memory.carry(
-                slots[carried], boxes[carried], ctx.t, pp.confidence_eps, self.config.horizon_s
-            )
-            table = self.memory.table
-            assert table is not None  # people with a memo have a table row
-            source_t[carried] = table.t_last[slots[carried]]
-        for row in np.flatnonzero(on_frame).tolist():
-            xy[row], conf[row], source_t[row] = fresh[ids[row]]
-        age_ms = np.maximum(ctx.t - source_t, 0.0) * 1000.0
-        poses = Poses.of_checked(xy, conf, layout, boxes, np.array(ids, dtype=np.int64), ~is_fresh, age_ms)
-        self._last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
-        return poses
-
     def _charged_ms(self, ctx: FrameContext) -> dict[str, float]:
         """Compute charged to the budgets on this frame: a module whose cost is fixed (simulated
         or profiled, ``cost.fixed``) is charged that cost per run (per crop for pose), as its
         reward prices it; any other module its measured time when it ran here, else its estimate."""
         charged = dict(ctx.charged_ms)
-        for name, module in (("detector", self.detector), ("pose", self.pose)):
-            cost = getattr(module, "cost", None)
+        for name, stage in self.stages.items():
+            cost = getattr(stage.module, "cost", None)
             if name in ctx.module_ms and cost is not None and not cost.fixed:
                 charged[name] = ctx.module_ms[name]
         return charged
@@ -469,7 +345,7 @@ class Pipeline:
             xyxy=tr.xyxy.copy(),
             class_name=tr.class_name.copy(),
             moving=np.asarray(moving, bool),
-            poses=dict(self._last_poses),
+            poses=dict(self.last_poses),
             layout_name=None if self.pose is None else self.pose.layout.name,
         )
 

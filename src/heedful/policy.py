@@ -29,6 +29,7 @@ from heedful.tracking import kalman
 
 if TYPE_CHECKING:
     from heedful.pipeline import FrameContext, Pipeline
+    from heedful.stages.base import Stage
     from heedful.tracking.tracker import UpdateResult
 
 
@@ -39,6 +40,16 @@ class Policy:
 
     def bind(self, pipe: Pipeline) -> None:
         self.pipe = pipe
+
+    def decide(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        """``stage``'s decision on this frame and, for a stage on people, the targets chosen: the
+        built-in stages by :meth:`detector` and :meth:`pose`, any other by :meth:`other`
+        (``stage.decide_with`` picks)."""
+        return stage.decide_with(self, ctx)
+
+    def other(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        """A declared stage beyond the detector and pose (stages/base.py)."""
+        raise NotImplementedError(f"policy {self.name!r} does not schedule stage {stage.name!r}")
 
     def detector(self, ctx: FrameContext) -> Decision:
         raise NotImplementedError
@@ -74,6 +85,11 @@ class HeedfulPolicy(Policy):
             # for; heedful prices each person's run by the keypoints it will produce relative to
             # these (docs/rewards.md). Valued in accuracy a run is priced per person (its crop)
             self._kp_ref = None if "pose" in cfg.lambdas or not per_keypoint else float(count)
+        for name, stage in pipe.stages.items():  # declared stages: the detector's price per ms
+            if not stage.builtin:
+                self._lams[name] = cfg.lam(
+                    name, stage.module.cost.prior_ms, detector_ms=pipe.detector.cost.prior_ms
+                )
         # worth-derived pose lambda per keypoint: re-derived from the keypoints the backend produces
         self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas and per_keypoint
         # valued in accuracy: the frames between a person's pose starts (learned online: the
@@ -118,6 +134,26 @@ class HeedfulPolicy(Policy):
     @property
     def lams(self) -> dict[str, float]:
         return self._lams
+
+    # -- declared stages ----------------------------------------------------------------------
+    def other(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        """A declared stage beyond detector and pose, priced by its own value (``stage.value``, in
+        the detector's unit) against its cost at its lambda: the configured one, else the
+        detector's worth per ms of device time (one price per ms; docs/extending.md). A stage on
+        people is not priced by this policy yet: it says so."""
+        if stage.runs_on != "frame":
+            raise NotImplementedError(
+                f"heedful's policy prices declared stages on the whole frame; {stage.name!r} runs on people"
+            )
+        value = stage.value(ctx)
+        gain = max(float(value.gain), 0.0)
+        cost = float(stage.module.cost_ms)
+        lam = self._lams[stage.name] * self.device_price
+        rho = reward(gain, lam, cost)
+        why = value.why if value.g1 else ""
+        return Decision(
+            stage.name, value.g1, why, gain, cost, lam, rho, decide(rho, value.g1), terms=value.terms
+        ), []
 
     # -- detector ---------------------------------------------------------------------------
     def detector(self, ctx: FrameContext) -> Decision:

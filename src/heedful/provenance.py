@@ -59,9 +59,7 @@ def module_provenance(module: Any) -> dict[str, Any]:
 def provenance(pipeline: Any) -> dict[str, Any]:
     """The run's provenance: heedful's version, Python and the platform, the libraries, each
     module and the configuration the loop ran with (every parameter, resolved)."""
-    modules = {"detector": module_provenance(pipeline.detector)}
-    if pipeline.pose is not None:
-        modules["pose"] = module_provenance(pipeline.pose)
+    modules = {name: module_provenance(stage.module) for name, stage in pipeline.stages.items()}
     return {
         "heedful": __version__,
         "python": platform.python_version(),

@@ -128,13 +128,14 @@ def test_late_results_are_shown_measured_on_arrival_then_estimated() -> None:
     det, pose = TraceDetector(trace, cost_ms=50.0), TracePose(trace, cost_ms=40.0)
     pipe = Pipeline(det, pose, Config(), policy=ParallelPolicy())
     outputs: dict[int, tuple[float, np.ndarray]] = {}  # frame index -> (source t, the model's poses)
-    apply_poses = pipe.apply_poses
+    stage = pipe.stages["pose"]
+    apply_poses = stage.apply
 
     def spy(ctx, job, out):  # type: ignore[no-untyped-def]
         outputs[ctx.frame.index] = (job.t, out.xy.copy())
         apply_poses(ctx, job, out)
 
-    pipe.apply_poses = spy  # type: ignore[method-assign]
+    stage.apply = spy  # type: ignore[method-assign]
     sim = StreamSimulator(pipe, det.run_ms, pose.run_ms, device="separate", charge_scheduler=False)
     out = sim.run(frames)
     period_ms = 1000.0 / FPS

@@ -31,6 +31,7 @@ from heedful.scheduler import Decision
 
 if TYPE_CHECKING:
     from heedful.pipeline import FrameContext
+    from heedful.stages.base import Stage
 
 
 def _decision(module: str, run: bool, why: str, cost: float) -> Decision:
@@ -38,10 +39,23 @@ def _decision(module: str, run: bool, why: str, cost: float) -> Decision:
 
 
 class _AllPeople(Policy):
-    """Pose on every tracked person whenever :meth:`pose_now` says so."""
+    """Pose on every tracked person whenever :meth:`pose_now` says so; any other declared stage
+    when :meth:`stage_now` says so (on every tracked person, for a stage on people)."""
 
     def pose_now(self, ctx: FrameContext) -> bool:
         return True
+
+    def stage_now(self, ctx: FrameContext, name: str) -> bool:
+        """When a declared stage beyond detector and pose runs: with the pose module by default."""
+        return self.pose_now(ctx)
+
+    def other(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        run = self.stage_now(ctx, stage.name)
+        cost = float(stage.module.cost_ms)
+        if stage.runs_on == "frame":
+            return _decision(stage.name, run, self.name, cost), []
+        ids = self.pipe.tracker.ids[self.pipe.person_index()].tolist() if run else []
+        return _decision(stage.name, bool(ids), self.name, cost * len(ids)), ids
 
     def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
         pipe = self.pipe
@@ -122,6 +136,9 @@ class DiffThresholdPolicy(_AllPeople):
     def pose_now(self, ctx: FrameContext) -> bool:
         return self._changed(ctx, "pose")
 
+    def stage_now(self, ctx: FrameContext, name: str) -> bool:
+        return self._changed(ctx, name)
+
 
 class DetectWhenLostPolicy(_AllPeople):
     """MediaPipe's detect-when-lost rule (module docstring): re-detect while fewer than
@@ -183,6 +200,9 @@ class OraclePolicy(_AllPeople):
 
     def pose_now(self, ctx: FrameContext) -> bool:
         return ctx.frame.index in self.needs_pose
+
+    def stage_now(self, ctx: FrameContext, name: str) -> bool:
+        raise ValueError(f"the oracle knows the frames that need the detector and pose, not {name!r}")
 
 
 def _detect_when_lost(name: str) -> DetectWhenLostPolicy:

@@ -8,9 +8,9 @@ processed, and a module the policy wants while it is busy is waited for (a file 
 so no decision is lost), while the modules still run concurrently with each other and the loop.
 
 Per frame, as :class:`~heedful.runtime.replay.StreamSimulator` does against simulated time:
-``begin`` -> fuse every finished result (``apply_detections`` / ``apply_poses`` at the time of the
-frame it was computed on) -> ask the policy per module; a module that is free and chosen is given
-its job (``detector_job`` / ``pose_job``) -> ``finish``. At most one run per module is in flight;
+``begin`` -> fuse every finished result (``Pipeline.apply_attempt``: the stage's ``apply`` at the
+time of the frame it was computed on) -> ask the policy per stage; a module that is free and
+chosen is given its job (``stage.job``) -> ``finish``. At most one run per module is in flight;
 ``device="shared"`` also makes the modules' runs execute one at a time, queued behind each other
 (the simulator's shared-device model, e.g. for one GPU). The ``always`` policy
 is the naive synchronous loop instead (``synchronous``): ``Pipeline.step`` per frame, every module
@@ -37,9 +37,10 @@ from typing import Any
 import numpy as np
 
 from heedful.io.frame_source import FrameSource
-from heedful.pipeline import DetectorJob, FrameContext, Pipeline, PoseJob
+from heedful.pipeline import FrameContext, Pipeline
 from heedful.runtime.live_stats import LiveFrame, LiveStats, Sample
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
+from heedful.stages.base import Job
 from heedful.types import Frame
 
 __all__ = ["DEVICES", "LiveFrame", "LiveRunner", "is_synchronous", "warm_up"]
@@ -53,15 +54,13 @@ def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
     first live frames do not pay lazy initialisation (the cost estimates skip their first runs).
     Through the guards: a module failing or hanging here is logged and the stream starts anyway."""
     frame = Frame(0, 0.0, np.full((height, width, 3), 114, np.uint8), "warm-up")
-    pipeline.guards["detector"].warm_up(frame)
-    if pipeline.pose is not None:
-        box = np.array([[width * 0.25, height * 0.1, width * 0.75, height * 0.9]])
-        pipeline.guards["pose"].warm_up(frame, box, np.array([-1]))
+    for name, stage in pipeline.stages.items():
+        pipeline.guards[name].warm_up(frame, *stage.warm_up_args(width, height))
 
 
-def _items(job: Any) -> int:
-    """Crops of a pose job, 1 for a detector job."""
-    return len(job.targets) if isinstance(job, PoseJob) else 1
+def _items(job: Job) -> int:
+    """Crops of a job on people, 1 for a run on the frame."""
+    return job.items
 
 
 def is_synchronous(policy: Any) -> bool:
@@ -111,7 +110,9 @@ class LiveRunner:
         self._abandoned: set[str] = set()  # modules whose run in flight is past its deadline
 
     # -- workers --------------------------------------------------------------------------------
-    def _worker(self, name: str, module: Any) -> ModuleWorker:
+    def _worker(self, name: str) -> ModuleWorker:
+        stage = self.pipe.stages[name]
+        module = stage.module
         call: Callable[..., Any] = module
         if not getattr(module, "releases_gil", True):
             if module.spawn_factory() is None:
@@ -122,11 +123,7 @@ class LiveRunner:
                 remote = RemoteModule(module)
                 self._remote.append(remote)
                 call = remote
-        if name == "detector":
-            measure: Callable[[], float] = lambda: float(module.last_ms)  # noqa: E731
-        else:
-            measure = lambda: float(sum(module.last_crop_ms))  # noqa: E731
-        return ModuleWorker(name, call, measure, self.clock, device=self._device_lock)
+        return ModuleWorker(name, call, stage.measured_ms, self.clock, device=self._device_lock)
 
     def _free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> bool:
         """Whether ``name`` can start now (a result that came in since the last look is fused first)."""
@@ -142,9 +139,7 @@ class LiveRunner:
         self.mailbox = box = Mailbox(drop)
         self.stats.mode = "realtime" if drop else "fast"
         if not self.synchronous:
-            self.workers["detector"] = self._worker("detector", self.pipe.detector)
-            if self.pipe.pose is not None:
-                self.workers["pose"] = self._worker("pose", self.pipe.pose)
+            self.workers = {name: self._worker(name) for name in self.pipe.stages}
         self.stats.start()
         self._reader = threading.Thread(target=self._read, args=(source, box, max_frames), daemon=True)
         self._reader.start()
@@ -225,9 +220,8 @@ class LiveRunner:
             waited += self._make_free(name, ctx, arrived)
             return self._free(name, ctx, arrived) and pipe.guards[name].ready(ctx.t)
 
-        def start(name: str, job: DetectorJob | PoseJob) -> None:
-            args = (frame, job.boxes, np.array(job.targets)) if isinstance(job, PoseJob) else (frame,)
-            self._submit(name, job, args, arrival, run_ms, ctx)
+        def start(name: str, job: Job) -> None:
+            self._submit(name, job, (frame, *pipe.stages[name].args(job)), arrival, run_ms, ctx)
 
         launch = pipe.decide_and_start(ctx, may_start, start)
         started, wanted = launch.started, launch.wanted
@@ -279,8 +273,7 @@ class LiveRunner:
             if deadline is not None and now - since > deadline:
                 self._abandoned.add(name)
                 ctx.faults.append(guard.abandon(ctx.t, job.index, now - since, _items(job)))
-                if isinstance(job, PoseJob):
-                    self.pipe.pose_pending.difference_update(job.targets)
+                self.pipe.stages[name].settle(job)
 
     def _collect(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
         """Fuse every finished result, in the order they finished."""
@@ -307,7 +300,7 @@ class LiveRunner:
             ctx.t, result.job.index, frame.width, frame.height, result.output, result.error,
             result.end - result.start, _items(result.job),
         )  # fmt: skip
-        self.pipe.apply_attempt(ctx, result.job, attempt)
+        self.pipe.apply_attempt(ctx, result.job, attempt, result.module)
         if attempt.output is None:
             return
         self._out_arrival[result.module] = arrival

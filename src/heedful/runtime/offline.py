@@ -41,12 +41,11 @@ class _Stop(Exception):
 
 def _summary(runner: LiveRunner, pipeline: Pipeline, source: FrameSource, frames: int, extra: dict) -> dict:
     """``frames``: the lines written to frames.jsonl (a stop may fall between processing and writing)."""
-    names = ["detector"] + (["pose"] if pipeline.pose is not None else [])
+    names = list(pipeline.stages)
     live = runner.stats.summary(names)
     modules: dict[str, Any] = {}
-    for name, module in (("detector", pipeline.detector), ("pose", pipeline.pose)):
-        if module is None:
-            continue
+    for name, stage in pipeline.stages.items():
+        module = stage.module
         figures = live["modules"][name]
         modules[name] = {
             "backend": module.backend,
@@ -108,7 +107,7 @@ def run_source(
     if warmup and source.width and source.height:
         warm_up(pipeline, source.width, source.height)
     history: deque[list[str]] = deque(maxlen=120)
-    modules = ["detector"] + (["pose"] if pipeline.pose is not None else [])
+    modules = list(pipeline.stages)
     writer = VideoWriter(out / "annotated.mp4", fps=source.fps or 30.0) if video_out else None
     bar = _progress(source, progress)
     stops = (signal.SIGINT, signal.SIGTERM)

@@ -4,7 +4,7 @@ Frames arrive at their timestamps. A module started on frame k is busy for its c
 measured time of that run, or a cost profile) and its output becomes available only when it
 finishes; at each frame the system's state is whatever has arrived by then plus the tracker's
 prediction, and a result that arrives late is fused at the time of the frame it was computed on
-(``Pipeline.apply_detections``). At most one run per module is in flight; a policy is asked every
+(the stage's ``apply``, ``stages/``). At most one run per module is in flight; a policy is asked every
 frame (what it *wants* is recorded, for keyframe accuracy) but a busy module is not started.
 
 Two device models:
@@ -30,7 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from heedful.pipeline import DetectorJob, FrameRecord, Pipeline, PoseJob
+from heedful.pipeline import FrameRecord, Pipeline
+from heedful.stages.base import Job
+from heedful.stages.detector import DetectorJob
+from heedful.stages.pose import PoseJob
 from heedful.types import Frame
 
 DEVICES = ("shared", "separate")
@@ -95,7 +98,7 @@ class StreamSimulator:
             raise ValueError(f"loop_ms must be a number of ms >= 0, got {loop_ms}")
         self.loop_ms = loop_ms  # modelled loop cost per frame (None: the measured CPU time)
         self._flight: dict[str, _InFlight] = {}
-        self._free_at: dict[str, float] = {"device": -np.inf, "detector": -np.inf, "pose": -np.inf}
+        self._free_at: dict[str, float] = {"device": -np.inf} | {name: -np.inf for name in pipeline.stages}
         self._last_t: dict[str, float] = {}
         self._t0: float | None = None
 
@@ -110,28 +113,21 @@ class StreamSimulator:
         arrived = self._deliver(ctx, now)
         run_ms: dict[str, float] = {}
 
-        def start(name: str, job: DetectorJob | PoseJob) -> None:
+        def start(name: str, job: Job) -> None:
             nonlocal arrived
+            stage = pipe.stages[name]
             call0 = time.perf_counter()
-            if isinstance(job, PoseJob):
-                assert pipe.pose is not None
-                result: Any = pipe.pose(frame, job.boxes, np.array(job.targets))
-            else:
-                result = pipe.detector(frame)
+            result: Any = stage.module(frame, *stage.args(job))
             ctx.module_ms[name] = (time.perf_counter() - call0) * 1000.0  # the lookup, not the model
             if isinstance(job, PoseJob):
-                assert pipe.pose is not None
-                ms = (
-                    self.pose_ms(frame.index, job.boxes)
-                    if self.pose_ms
-                    else pipe.pose.cost_ms * len(job.targets)
-                )
-            else:
+                ms = self.pose_ms(frame.index, job.boxes) if self.pose_ms else stage.charge_ms(job)
+            elif isinstance(job, DetectorJob):
                 ms = self.detector_ms(frame.index)
+            else:
+                ms = stage.charge_ms(job)
             self._start(name, job, result, ms, now, wall0)
             run_ms[name] = ms
-            if name == "detector":
-                arrived += self._deliver(ctx, now)  # offline: fused before the pose decision
+            arrived += self._deliver(ctx, now)  # offline: fused before the next stage's decision
 
         launch = pipe.decide_and_start(ctx, lambda name: name not in self._flight, start)
         started, wanted = launch.started, launch.wanted
@@ -178,9 +174,6 @@ class StreamSimulator:
         done = sorted((f for f in self._flight.values() if f.finish <= now), key=lambda f: f.finish)
         for flight in done:
             del self._flight[flight.module]
-            if isinstance(flight.job, DetectorJob):
-                self.pipe.apply_detections(ctx, flight.job, flight.result)
-            elif isinstance(flight.job, PoseJob):
-                self.pipe.apply_poses(ctx, flight.job, flight.result)
+            self.pipe.stages[flight.module].apply(ctx, flight.job, flight.result)
             self._last_t[flight.module] = flight.job.t
         return [f.module for f in done]

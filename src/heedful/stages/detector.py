@@ -1,0 +1,75 @@
+"""The detector stage: one run on the whole frame; its boxes update the pipeline's tracker, which
+carries them (predicted) while it is skipped. Valued by the policies themselves (``policy.py``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from heedful.stages.base import Job, Stage
+from heedful.types import Detections
+
+if TYPE_CHECKING:
+    from heedful.pipeline import FrameContext
+    from heedful.policy import Policy
+    from heedful.scheduler import Decision
+
+
+@dataclass
+class DetectorJob(Job):
+    """A detector run started on frame ``index`` (time ``t``), with the tracks as they were."""
+
+    snapshot: dict[str, np.ndarray] | None  # None: fused on the frame it was started on (no late result)
+
+
+class DetectorStage(Stage):
+    name = "detector"
+    runs_on = "frame"
+    builtin = True
+
+    def decide_with(self, policy: Policy, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        return policy.detector(ctx), []
+
+    def job(self, ctx: FrameContext, targets: list[int], late: bool = True) -> DetectorJob:
+        """Start the detector on this frame. ``late``: its result may arrive on a later frame, so
+        the tracks are kept as they are now to fuse it at this frame's time (``False`` for a run
+        fused before the frame closes, as :meth:`Pipeline.step`'s)."""
+        pipe = self.pipe
+        assert pipe is not None
+        hook = getattr(pipe.policy, "detector_submitted", None)
+        if hook is not None:
+            hook(ctx.t)
+        return DetectorJob(ctx.frame.index, ctx.t, pipe.tracker.snapshot() if late else None)
+
+    def apply(self, ctx: FrameContext, job: Job, output: Detections) -> None:
+        """Fuse a detector result computed on ``job``'s frame: at that frame's time, then
+        predicted forward to now when it arrives late (docs/streaming.md)."""
+        pipe = self.pipe
+        assert pipe is not None and isinstance(job, DetectorJob)
+        tr, size = pipe.tracker, (ctx.frame.height, ctx.frame.width)
+        late = ctx.t - job.t
+        if late > 0:
+            if job.snapshot is None:
+                raise ValueError(
+                    f"detector result of frame {job.index} arrived at t={ctx.t} (started at t={job.t}) but its "
+                    "job kept no snapshot of the tracks: start a run that may land late with late=True"
+                )
+            tr.restore(job.snapshot)
+            tr.observed[:] = False  # observed: by this run (not by one fused on the snapshot's frame)
+        result = tr.update(output, job.t, size)
+        fused = getattr(pipe.policy, "detections_fused", None)
+        if fused is not None:  # the run's residuals and births: what the value model learns from
+            fused(result)
+        if late > 0:
+            moving = np.array([ctx.moving.get(int(i), True) for i in tr.ids], dtype=bool)
+            if len(tr):
+                observed = tr.observed.copy()
+                tr.predict(late, *pipe.config.motion.scales(moving, late))
+                tr.observed[:] = observed  # observed, on the frame it was computed on
+            result.died += tr.drop_outside(size)
+        ctx.born += result.born
+        ctx.died += result.died
+        for tid in result.born:
+            pipe.relevance[tid] = pipe.config.detection.new_object_relevance

@@ -1,0 +1,166 @@
+"""The pose stage: one run on chosen person tracks (a crop each); its keypoints go into the
+pose memory, which carries each person's pose with their box while they are skipped. Valued by
+the policies themselves (``policy.py``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from heedful.rewards import pose as pose_rewards
+from heedful.stages.base import Job, Stage
+from heedful.types import Poses
+
+if TYPE_CHECKING:
+    from heedful.pipeline import FrameContext
+    from heedful.policy import Policy
+    from heedful.scheduler import Decision
+
+
+@dataclass
+class PoseJob(Job):
+    """A pose run started on frame ``index`` on ``targets`` with their boxes then."""
+
+    targets: list[int]
+    boxes: np.ndarray  # (m, 4) xyxy
+    sizes: np.ndarray  # (m, 2) w, h of the tracks' state
+    box_var: np.ndarray  # (m,) positional variance of the boxes
+
+    @property
+    def items(self) -> int:
+        return len(self.targets)
+
+    def subset(self, rows: np.ndarray) -> PoseJob:
+        """The job on the people at ``rows`` only (a result whose other rows were rejected)."""
+        rows = np.asarray(rows, dtype=int)
+        targets = [self.targets[i] for i in rows.tolist()]
+        return PoseJob(self.index, self.t, targets, self.boxes[rows], self.sizes[rows], self.box_var[rows])
+
+
+class PoseStage(Stage):
+    name = "pose"
+    runs_on = "people"
+    depends_on = ("detector",)
+    builtin = True
+
+    def decide_with(self, policy: Policy, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        return policy.pose(ctx)
+
+    def job(self, ctx: FrameContext, targets: list[int], late: bool = True) -> PoseJob:
+        """Start the pose module on ``targets`` (track ids) of this frame."""
+        pipe = self.pipe
+        assert pipe is not None
+        tr = pipe.tracker
+        row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
+        rows = np.array([row_of[tid] for tid in targets], dtype=int)
+        sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
+        pos = tr.blocks[rows, 0]  # position variances
+        box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
+        hook = getattr(pipe.policy, "pose_submitted", None)
+        if hook is not None:  # before the run is recorded: the policy reads the ages it ends
+            hook(list(targets), ctx.t)
+        pipe.pose_pending.update(targets)
+        ctx.targets = list(targets)
+        return PoseJob(ctx.frame.index, ctx.t, list(targets), tr.xyxy[rows], sizes, box_var)
+
+    def args(self, job: Job) -> tuple:
+        assert isinstance(job, PoseJob)
+        return (job.boxes, np.array(job.targets))
+
+    def measured_ms(self) -> float:
+        return float(sum(self.module.last_crop_ms))
+
+    def warm_up_args(self, width: int, height: int) -> tuple:
+        box = np.array([[width * 0.25, height * 0.1, width * 0.75, height * 0.9]])
+        return (box, np.array([-1]))
+
+    def settle(self, job: Job) -> None:
+        assert self.pipe is not None and isinstance(job, PoseJob)
+        self.pipe.pose_pending.difference_update(job.targets)
+
+    def subset(self, job: Job, keep: np.ndarray) -> Job:
+        assert isinstance(job, PoseJob)
+        return job.subset(keep)
+
+    def apply(self, ctx: FrameContext, job: Job, output: Poses) -> None:
+        """Store a pose result computed on ``job``'s frame; it is carried with each box from then."""
+        pipe = self.pipe
+        assert pipe is not None and isinstance(job, PoseJob)
+        pp = pipe.config.pose
+        pipe.pose_pending.difference_update(job.targets)
+        live = set(pipe.tracker.ids.tolist())
+        base = pose_rewards.sigma_base(self.module.layout.sigma_array, job.sizes[:, 0], job.sizes[:, 1])
+        s = np.minimum(np.maximum(output.confidence, pp.confidence_eps), 1 - pp.confidence_eps)
+        if pipe.config.variant == "heedful":
+            sigmas = pose_rewards.keypoint_sigma(s, base, pp.sigma_floor_px, pp.sigma_floor_fraction)
+        else:
+            sigmas = pose_rewards.keypoint_sigma(s, base)
+        rows = [i for i, tid in enumerate(job.targets) if tid in live]
+        ids = [job.targets[i] for i in rows]
+        pipe.memory.record_many(
+            ids,
+            output.xy[rows],
+            output.confidence[rows],
+            job.boxes[rows],
+            job.t,
+            sigmas[rows],
+            job.box_var[rows],
+        )
+        # measured on the frame it arrives on, carried with the box from then on (estimated)
+        for i, tid in zip(rows, ids):
+            ctx.fresh[tid] = (output.xy[i], output.confidence[i], job.t)
+        hook = getattr(pipe.policy, "pose_completed", None)
+        if hook is not None:
+            hook(float(output.confidence.sum(axis=1).max(initial=0.0)))
+
+    def finish(self, ctx: FrameContext) -> None:
+        """Every person's pose on this frame (``ctx.poses``), then forget the people gone."""
+        pipe = self.pipe
+        assert pipe is not None
+        ctx.poses = self._carried_poses(ctx)
+        pipe.memory.prune(pipe.tracker.ids)
+        pipe.pose_pending.intersection_update(pipe.tracker.ids.tolist())
+
+    def _carried_poses(self, ctx: FrameContext) -> Poses:
+        """Every person's pose on this frame, with its age (since its source frame): measured where a
+        run on them arrived here, estimated (carried) elsewhere; people never posed have none. The
+        keypoints are the run's own where it was computed on this frame, else the memo carried
+        with the current box (a late run's too: its unchanged output is in the record's
+        ``pose_measurements``, docs/output.md says why)."""
+        pipe = self.pipe
+        assert pipe is not None
+        tr, pp, layout = pipe.tracker, pipe.config.pose, self.module.layout
+        rows = pipe.person_index()
+        person_ids = tr.ids[rows].tolist()
+        fresh = ctx.fresh
+        slots = pipe.memory.slots(person_ids)
+        is_fresh = (
+            np.array([tid in fresh for tid in person_ids], dtype=bool) if fresh else np.zeros(len(rows), bool)
+        )
+        keep = is_fresh | (slots >= 0)
+        if not keep.any():
+            pipe.last_poses = {}
+            return Poses.empty(layout)
+        rows, slots, is_fresh = rows[keep], slots[keep], is_fresh[keep]
+        ids = [tid for tid, kept in zip(person_ids, keep.tolist()) if kept]
+        boxes = tr.xyxy[rows]
+        on_frame = np.array([fresh[tid][2] == ctx.t if tid in fresh else False for tid in ids], dtype=bool)
+        carried = np.flatnonzero(~on_frame)
+        k = layout.num_keypoints
+        xy, conf = np.empty((len(ids), k, 2)), np.empty((len(ids), k))
+        source_t = np.empty(len(ids))
+        if len(carried):  # poses of the people not run on, carried with their boxes in one batch
+            xy[carried], conf[carried] = pipe.memory.carry(
+                slots[carried], boxes[carried], ctx.t, pp.confidence_eps, pipe.config.horizon_s
+            )
+            table = pipe.memory.table
+            assert table is not None  # people with a memo have a table row
+            source_t[carried] = table.t_last[slots[carried]]
+        for row in np.flatnonzero(on_frame).tolist():
+            xy[row], conf[row], source_t[row] = fresh[ids[row]]
+        age_ms = np.maximum(ctx.t - source_t, 0.0) * 1000.0
+        poses = Poses.of_checked(xy, conf, layout, boxes, np.array(ids, dtype=np.int64), ~is_fresh, age_ms)
+        pipe.last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
+        return poses
