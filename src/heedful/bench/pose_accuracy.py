@@ -235,18 +235,78 @@ def evaluate_reference_track(
     }
 
 
+PART_NAMES = ("body", "face", "left_hand", "right_hand")
+FOUND_CLIPS = (  # under the shared data folder
+    "clips/bottles-hand.mp4",
+    "clips/one-by-one-person.mp4",
+    "clips/seated-webcam.mp4",
+    "clips/carphone-seated.mp4",
+    "gt/tfjs_pose_squats/pose_squats.mp4",  # one person, hands in view and large
+)
+
+
+def found_on_clips(
+    modules: dict[str, PoseModule], data_root: Path, every: int = 10, frames: int = 600
+) -> dict[str, Any]:
+    """Where there are no labels: how often each whole-body module (one with ``last_parts``)
+    produced each part, on every ``every``-th of a clip's first ``frames`` frames, run on the
+    largest person box YOLOX-Nano finds there (the same box for every module), and its crop time."""
+    from heedful.io.sources import open_source
+    from heedful.modules.registry import build_detector
+
+    detector = build_detector("auto", data_root / "models")
+    out: dict[str, Any] = {}
+    for clip in FOUND_CLIPS:
+        path = data_root / clip
+        if not path.is_file():
+            continue
+        found: dict[str, list[list[bool]]] = {name: [] for name in modules}
+        times: dict[str, list[float]] = {name: [] for name in modules}
+        with open_source(path) as source:
+            for i, frame in enumerate(source):
+                if i >= frames:
+                    break
+                if i % every:
+                    continue
+                dets = detector(frame)
+                people = dets.xyxy[dets.class_name == "person"]
+                if not len(people):
+                    continue
+                area = (people[:, 2] - people[:, 0]) * (people[:, 3] - people[:, 1])
+                box = people[int(np.argmax(area))][None]
+                for name, module in modules.items():
+                    module(frame, box)
+                    found[name].append([bool(getattr(module, "last_parts", {}).get(p)) for p in PART_NAMES])
+                    times[name].append(float(module.last_crop_ms[0]))
+        out[Path(clip).name] = {
+            name: {
+                "crops": len(found[name]),
+                "found_fraction": dict(zip(PART_NAMES, np.mean(found[name], axis=0).tolist()))
+                if found[name]
+                else {},
+                "crop_ms_median": float(np.median(times[name][1:] or times[name])) if times[name] else None,
+            }
+            for name in modules
+        }
+    return out
+
+
 def run_all(data_root: Path) -> dict[str, Any]:
-    """Every evaluation on the shared data folder: holistic and pose on COCO-WholeBody and PoseTrack18."""
+    """Every evaluation on the shared data folder: holistic, parts (Pose + Hands + Face Mesh on
+    their own crops) and pose on COCO-WholeBody and PoseTrack18, and the whole-body modules' parts
+    found on the shared clips."""
     from heedful.modules.mediapipe_holistic import MediaPipeWholeBody
+    from heedful.modules.mediapipe_parts import MediaPipeParts
     from heedful.modules.mediapipe_pose import MediaPipePose
 
     wb = data_root / "gt" / "coco_wholebody"
     pt = data_root / "gt" / "posetrack18"
     sq = data_root / "gt" / "tfjs_pose_squats"
-    holistic, pose = MediaPipeWholeBody(), MediaPipePose()
+    holistic, parts, pose = MediaPipeWholeBody(), MediaPipeParts(), MediaPipePose()
     out: dict[str, Any] = {
         "coco_wholebody": {
             "holistic": evaluate_wholebody(holistic, wb / "test_coco_wholebody.json", wb),
+            "parts": evaluate_wholebody(parts, wb / "test_coco_wholebody.json", wb),
             "pose": evaluate_wholebody(pose, wb / "test_coco_wholebody.json", wb),
         },
         "posetrack18": {
@@ -254,6 +314,7 @@ def run_all(data_root: Path) -> dict[str, Any]:
             "pose": evaluate_posetrack(pose, pt / "test_posetrack18_val.json", pt / "images"),
         },
     }
+    out["found_on_clips"] = found_on_clips({"holistic": holistic, "parts": parts}, data_root)
     if (sq / "pose_squats.full.json").is_file():
         ref = MediaPipePose(layout="mediapipe33")
         out["tfjs_pose_squats"] = evaluate_reference_track(
@@ -276,8 +337,12 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     for name, section in result.items():
-        for backend, res in section.items() if name != "tfjs_pose_squats" else []:
+        for backend, res in section.items() if name in ("coco_wholebody", "posetrack18") else []:
             print(name, backend, {k: v and round(v, 3) for k, v in res["mean_oks"].items()}, res["crop_ms"])
+    for clip, by_module in result["found_on_clips"].items():
+        for backend, res in by_module.items():
+            found = {k: round(v, 2) for k, v in res["found_fraction"].items()}
+            print("found", clip, backend, res["crops"], found, res["crop_ms_median"])
     if "tfjs_pose_squats" in result:
         print("tfjs_pose_squats", {k: v for k, v in result["tfjs_pose_squats"].items() if k != "crop_ms"})
     return 0

@@ -4,7 +4,8 @@ Detector names: ``auto`` (the COCO detector when a model is found, else the embe
 detector), ``yolox`` / ``picodet`` / ``fastestdet`` (the ONNX files in the models directory),
 ``onnx:PATH`` (any YOLOX/PicoDet/FastestDet-layout ONNX file), ``mediapipe`` (BlazePose person
 detector, pip only), ``yolo:MODEL`` (ultralytics, ``bash scripts/install-extras.sh yolo``).
-Pose names: ``wholebody`` (MediaPipe Holistic mapped to COCO-WholeBody-133), ``body`` (MediaPipe
+Pose names: ``wholebody`` (MediaPipe Holistic mapped to COCO-WholeBody-133), ``parts`` (MediaPipe
+Pose, Hands and Face Mesh, each on its own crop, merged onto COCO-WholeBody-133), ``body`` (MediaPipe
 Pose mapped to COCO-17), ``rtm:POSE_ONNX`` (an rtmlib RTMW/DWPose/RTMPose ONNX file, ``heedful[rtm]``),
 ``none``.
 """
@@ -24,7 +25,7 @@ ONNX_FILES = {
     "fastestdet": "FastestDet.onnx",
 }
 DETECTORS = ("auto", *ONNX_FILES, "onnx:PATH", "mediapipe", "yolo:MODEL")
-POSES = ("wholebody", "body", "rtm:PATH", "none")
+POSES = ("wholebody", "parts", "body", "rtm:PATH", "none")
 
 
 def build_detector(
@@ -111,6 +112,10 @@ def build_pose(name: str, *, device: str = "cpu") -> PoseModule | None:
         from heedful.modules.mediapipe_holistic import MediaPipeWholeBody
 
         module = MediaPipeWholeBody()
+    elif name == "parts":
+        from heedful.modules.mediapipe_parts import MediaPipeParts
+
+        module = MediaPipeParts()
     elif name == "body":
         from heedful.modules.mediapipe_pose import MediaPipePose
 

@@ -1,0 +1,254 @@
+"""Whole-body pose from three MediaPipe models, each on its own crop: ``body`` (MediaPipe Pose on the
+person box), ``hands`` (MediaPipe Hands on a crop around each wrist, placed from the body's wrist,
+index and pinky points) and ``face`` (Face Mesh on a crop around the head, placed from the body's
+nose, eyes, ears and mouth), merged onto COCO-WholeBody-133 with Holistic's tables
+(:func:`heedful.modules.mediapipe_holistic.holistic_to_wholebody`). All three ship in
+``mediapipe==0.10.21``.
+
+Why: Holistic places its hand and face crops itself and, on the COCO-WholeBody stills of the
+shared data, found no hand at all (docs/pose_accuracy.json); a hand crop of its own size lets the
+hand model see the hand at the scale it was trained for. The parts are functions of their own
+(:class:`HandReader`, :class:`FaceReader`) so that each can be scheduled as its own stage.
+
+Crops, in image pixels:
+
+* a hand: the wrist ``w`` and the middle ``m`` of the index and pinky knuckles (MediaPipe-33 15/17/19
+  left, 16/18/20 right); the palm vector ``d = m - w`` (at least a quarter of the forearm, elbow 13/14
+  to wrist, when the hand points collapse); the crop is a square of side ``HAND_SCALE |d|`` centred at
+  ``w + HAND_SHIFT d`` (the hand's middle: fingers reach about 2.2 ``|d|`` from the wrist). The crop
+  comes from the subject's own wrist, so the hand it holds is that side's (MediaPipe's handedness
+  label, which assumes a mirrored selfie image, is not needed). A wrist the body model does not see
+  (visibility below ``MIN_VISIBILITY``) gets no crop: that hand is not produced. Where the body
+  model finds no body at all (an arm reaching into the view, a close-up of hands), MediaPipe's own
+  palm detector looks for up to two hands in the person box (squared), each assigned by
+  MediaPipe's handedness, swapped (it assumes a mirrored selfie image).
+* the face: centred at the mean of the nose, eyes and mouth corners it sees; a square of side
+  ``FACE_SCALE`` times the face's width (the ears' distance, or 2.5 times the eyes' when an ear is
+  hidden). No face point seen, no crop.
+
+Confidence: MediaPipe gives no per-point score for hands and face; every point of a part produced
+gets :data:`~heedful.modules.mediapipe_holistic.PART_CONFIDENCE`, as Holistic's do, and a part not
+produced gets 0 (placed on the wrist / the nose).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from heedful.layouts import COCO_WHOLEBODY133
+from heedful.modules.base import mediapipe_files, require
+from heedful.modules.mediapipe_holistic import PART_CONFIDENCE, holistic_to_wholebody
+from heedful.modules.mediapipe_pose import MediaPipePose, TrackAwarePoseModule, landmarks_to_pixels
+
+HAND_SCALE = 4.0  # the hand crop's side over the palm vector's length: -1 to 3 |d| along it
+HAND_SHIFT = 1.0  # the crop's centre along the palm vector, from the wrist
+FACE_SCALE = 1.8  # the face crop's side over the face's width
+MIN_VISIBILITY = 0.3  # a body point the crops are placed from must be seen at least this well
+MIN_CROP_PX = 24  # smaller crops are not run (the hand and face models' input is 224 / 192 px)
+_HAND = {"left": (15, 17, 19, 13), "right": (16, 18, 20, 14)}  # wrist, pinky, index, elbow
+_FACE_CENTRE = (0, 2, 5, 9, 10)  # nose, eyes, mouth corners
+_EARS, _EYES = (7, 8), (2, 5)
+
+
+def hand_box(body_xy: np.ndarray, body_vis: np.ndarray, side: str) -> np.ndarray | None:
+    """(4,) xyxy of the crop around the subject's ``side`` hand, from the 33 body landmarks (None:
+    the wrist is not seen)."""
+    wrist, pinky, index, elbow = _HAND[side]
+    if body_vis[wrist] < MIN_VISIBILITY:
+        return None
+    w = body_xy[wrist]
+    d = (body_xy[pinky] + body_xy[index]) / 2.0 - w
+    forearm = float(np.linalg.norm(w - body_xy[elbow]))
+    length = float(np.linalg.norm(d))
+    if length < 0.25 * forearm:  # the hand points collapsed onto the wrist: along the forearm
+        d = (w - body_xy[elbow]) * 0.25 if forearm > 0 else d
+        length = float(np.linalg.norm(d))
+    half = 0.5 * max(HAND_SCALE * length, MIN_CROP_PX)
+    centre = w + HAND_SHIFT * d
+    return np.array([centre[0] - half, centre[1] - half, centre[0] + half, centre[1] + half])
+
+
+def face_box(body_xy: np.ndarray, body_vis: np.ndarray) -> np.ndarray | None:
+    """(4,) xyxy of the crop around the head, from the 33 body landmarks (None: no face point seen)."""
+    seen = [i for i in _FACE_CENTRE if body_vis[i] >= MIN_VISIBILITY]
+    if not seen:
+        return None
+    centre = body_xy[seen].mean(axis=0)
+    if min(body_vis[list(_EARS)]) >= MIN_VISIBILITY:
+        width = float(np.linalg.norm(body_xy[_EARS[0]] - body_xy[_EARS[1]]))
+    else:
+        width = 2.5 * float(np.linalg.norm(body_xy[_EYES[0]] - body_xy[_EYES[1]]))
+    half = 0.5 * max(FACE_SCALE * width, MIN_CROP_PX)
+    return np.array([centre[0] - half, centre[1] - half, centre[0] + half, centre[1] + half])
+
+
+def _crop(image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, tuple[int, int], tuple[int, int]] | None:
+    """The square crop ``box`` of ``image`` (the part outside the image padded grey, so that the
+    model sees the part at the crop's scale), its origin and size; None when too small."""
+    height, width = image.shape[:2]
+    x0, y0 = int(np.floor(box[0])), int(np.floor(box[1]))
+    side = int(np.ceil(max(box[2] - box[0], box[3] - box[1])))
+    if side < MIN_CROP_PX:
+        return None
+    out = np.full((side, side, 3), 128, np.uint8)
+    sx0, sy0 = max(x0, 0), max(y0, 0)
+    sx1, sy1 = min(x0 + side, width), min(y0 + side, height)
+    if sx1 - sx0 < 2 or sy1 - sy0 < 2:
+        return None
+    out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = image[sy0:sy1, sx0:sx1]
+    return out, (x0, y0), (side, side)
+
+
+class HandReader:
+    """MediaPipe Hands on one crop: (21, 2) image pixels of the hand found (None: none), or with
+    ``max_hands=2`` (:meth:`both`) the subject's left and right hands of a crop holding both."""
+
+    def __init__(self, min_detection_confidence: float = 0.5, max_hands: int = 1) -> None:
+        require("mediapipe", "mediapipe")
+        from mediapipe.python.solutions import hands as mp_hands
+
+        self._model = mp_hands.Hands(
+            static_image_mode=True,
+            max_num_hands=max_hands,
+            model_complexity=1,
+            min_detection_confidence=min_detection_confidence,
+        )
+        self.model_files = mediapipe_files(
+            "palm_detection/palm_detection_full.tflite", "hand_landmark/hand_landmark_full.tflite"
+        )
+
+    def __call__(self, image: np.ndarray, box: np.ndarray) -> np.ndarray | None:
+        crop = _crop(image, box)
+        if crop is None:
+            return None
+        pixels, origin, size = crop
+        result = self._model.process(pixels)
+        if not result.multi_hand_landmarks:
+            return None
+        return landmarks_to_pixels(result.multi_hand_landmarks[0], origin, size)
+
+    def both(self, image: np.ndarray, box: np.ndarray) -> dict[str, np.ndarray | None]:
+        """The hands MediaPipe's palm detector finds in ``box`` (no body needed), by the subject's
+        side. MediaPipe labels handedness as if the image were a mirrored selfie; a camera's image
+        is not mirrored, so its "Left" is the subject's right hand."""
+        out: dict[str, np.ndarray | None] = {"left": None, "right": None}
+        crop = _crop(image, box)
+        if crop is None:
+            return out
+        pixels, origin, size = crop
+        result = self._model.process(pixels)
+        for landmarks, handed in zip(result.multi_hand_landmarks or [], result.multi_handedness or []):
+            side = "right" if handed.classification[0].label == "Left" else "left"
+            if out[side] is None:
+                out[side] = landmarks_to_pixels(landmarks, origin, size)
+        return out
+
+    def close(self) -> None:
+        self._model.close()
+
+
+class FaceReader:
+    """Face Mesh on one face crop: (468, 2) image pixels, or None when no face is found."""
+
+    def __init__(self, min_detection_confidence: float = 0.5) -> None:
+        require("mediapipe", "mediapipe")
+        from mediapipe.python.solutions import face_mesh as mp_face_mesh
+
+        self._model = mp_face_mesh.FaceMesh(
+            static_image_mode=True,
+            max_num_faces=1,
+            refine_landmarks=False,
+            min_detection_confidence=min_detection_confidence,
+        )
+        self.model_files = mediapipe_files(
+            "face_detection/face_detection_short_range.tflite", "face_landmark/face_landmark.tflite"
+        )
+
+    def __call__(self, image: np.ndarray, box: np.ndarray) -> np.ndarray | None:
+        crop = _crop(image, box)
+        if crop is None:
+            return None
+        pixels, origin, size = crop
+        result = self._model.process(pixels)
+        if not result.multi_face_landmarks:
+            return None
+        return landmarks_to_pixels(result.multi_face_landmarks[0], origin, size)
+
+    def close(self) -> None:
+        self._model.close()
+
+
+class MediaPipeParts(TrackAwarePoseModule):
+    """``body`` + ``hands`` + ``face`` per person crop (module docstring), as COCO-WholeBody-133.
+    ``last_part_ms`` holds each part's time on the last crop, ``last_parts`` which were produced."""
+
+    name = "pose"
+    backend = "mediapipe:pose+hands+face_mesh"
+
+    def __init__(self, prior_ms: float = 90.0, warmup: int = 1) -> None:
+        super().__init__(prior_ms=prior_ms, warmup=warmup)
+        self.layout = COCO_WHOLEBODY133
+        self.body = MediaPipePose(layout="mediapipe33")
+        self.hands = HandReader()
+        self.palms = HandReader(max_hands=2)  # no body found: the palm detector on the person box
+        self.face = FaceReader()
+        self.model_files = (*self.body.model_files, *self.hands.model_files, *self.face.model_files)
+        self.last_parts: dict[str, bool] = {}
+        self.last_part_ms: dict[str, float] = {}
+
+    def _estimate_one(self, image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b = np.asarray(box, dtype=np.float64).reshape(4)
+        t0 = time.perf_counter()
+        body_xy, body_vis = self.body.estimate_33(image, b, self._next_track_id())
+        t1 = time.perf_counter()
+        found = bool(body_vis.any())
+        hands: dict[str, np.ndarray | None] = {"left": None, "right": None}
+        face = None
+        if found:
+            for side in hands:
+                crop = hand_box(body_xy, body_vis, side)
+                hands[side] = None if crop is None else self.hands(image, crop)
+        else:  # no body (an arm reaching in, a close-up): MediaPipe's palm detector on the box
+            side_px = max(b[2] - b[0], b[3] - b[1])
+            centre = (b[:2] + b[2:]) / 2
+            hands = self.palms.both(image, np.concatenate([centre - side_px / 2, centre + side_px / 2]))
+        t2 = time.perf_counter()
+        if found:
+            crop = face_box(body_xy, body_vis)
+            face = None if crop is None else self.face(image, crop)
+        t3 = time.perf_counter()
+        self.last_part_ms = {"body": 1e3 * (t1 - t0), "hands": 1e3 * (t2 - t1), "face": 1e3 * (t3 - t2)}
+        self.last_parts = {
+            "body": found,
+            "face": face is not None,
+            "left_hand": hands["left"] is not None,
+            "right_hand": hands["right"] is not None,
+        }
+        xy, conf = holistic_to_wholebody(
+            body_xy if found else None,
+            body_vis if found else None,
+            face,
+            hands["left"],
+            hands["right"],
+            (b[:2] + b[2:]) / 2,
+        )
+        if not found:  # hands without a body: holistic_to_wholebody keeps parts only with one
+            for side, part in (("left", slice(91, 112)), ("right", slice(112, 133))):
+                points = hands[side]
+                if points is not None:
+                    xy[part], conf[part] = points, PART_CONFIDENCE
+        return xy, conf
+
+    def close(self) -> None:
+        self.body.close()
+        self.hands.close()
+        self.palms.close()
+        self.face.close()
+
+
+def split_outputs(module: Any) -> dict[str, Any]:
+    """What a :class:`MediaPipeParts` run found and took per part (for the accuracy benchmark)."""
+    return {"parts": dict(module.last_parts), "part_ms": dict(module.last_part_ms)}
