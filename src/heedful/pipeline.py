@@ -25,10 +25,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from heedful.config import Config
+from heedful.context import FrameContext, Launch
 from heedful.modules.base import DetectorModule, PoseModule
 from heedful.modules.guard import Attempt, GuardedModule
 from heedful.policy import HeedfulPolicy, Policy
-from heedful.scene.regions import SceneAnalysis, SceneAnalyzer
+from heedful.scene.regions import SceneAnalyzer
 from heedful.scene.relevance import DEFAULT_THRESHOLD, RelevanceModel, SceneState, UniformRelevance
 from heedful.scheduler import Decision
 from heedful.stages.base import Job, Stage, in_dependency_order
@@ -110,48 +111,6 @@ class FrameRecord:
 def _keypoints(xy: np.ndarray, confidence: np.ndarray) -> list:
     """[[x, y, confidence], ...] rounded to 0.01, as the frame record writes keypoints."""
     return np.round(np.concatenate([xy, confidence[:, None]], axis=1), 2).tolist()
-
-
-@dataclass
-class FrameContext:
-    """What the loop knows about the frame being processed."""
-
-    frame: Frame
-    t: float
-    dt: float | None
-    analysis: SceneAnalysis
-    moving: dict[int, bool]  # previous frame's tracks: patch moving?
-    start: float  # clock() when the frame began
-    born: list[int] = field(default_factory=list)
-    died: list[int] = field(default_factory=list)
-    decisions: dict[str, Decision] = field(default_factory=dict)
-    module_ms: dict[str, float] = field(default_factory=dict)  # measured inference on this frame
-    charged_ms: dict[str, float] = field(default_factory=dict)  # compute charged to budgets
-    targets: list[int] = field(default_factory=list)  # people the pose module started on
-    # poses measured on this frame: the model's output that arrived here (xy, confidence), and
-    # the time of its source frame
-    fresh: dict[int, tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
-    faults: list[dict] = field(default_factory=list)  # module faults met on this frame
-    poses: Poses | None = None  # every person's pose on this frame (the pose stage's finish)
-
-
-@dataclass
-class Launch:
-    """What a frame's decisions asked for and what was started (:meth:`Pipeline.decide_and_start`)."""
-
-    wanted: list[str] = field(default_factory=list)  # modules whose decision was to run
-    started: list[str] = field(default_factory=list)  # of which started on this frame
-    # per stage on people: the targets its decision chose, and those it was started on
-    targets_wanted: dict[str, list[int]] = field(default_factory=dict)
-    targets_started: dict[str, list[int]] = field(default_factory=dict)
-
-    @property
-    def pose_wanted(self) -> list[int]:
-        return self.targets_wanted.get("pose", [])
-
-    @property
-    def pose_started(self) -> list[int]:
-        return self.targets_started.get("pose", [])
 
 
 class Pipeline:

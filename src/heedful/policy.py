@@ -28,7 +28,7 @@ from heedful.scheduler import BudgetController, Decision, cap_targets, decide, d
 from heedful.tracking import kalman
 
 if TYPE_CHECKING:
-    from heedful.pipeline import FrameContext, Pipeline
+    from heedful.context import FrameContext, Loop
     from heedful.stages.base import Stage
     from heedful.tracking.tracker import UpdateResult
 
@@ -38,7 +38,7 @@ class Policy:
 
     name = "policy"
 
-    def bind(self, pipe: Pipeline) -> None:
+    def bind(self, pipe: Loop) -> None:
         self.pipe = pipe
 
     def decide(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
@@ -71,7 +71,7 @@ class HeedfulPolicy(Policy):
 
     name = "heedful"
 
-    def bind(self, pipe: Pipeline) -> None:
+    def bind(self, pipe: Loop) -> None:
         super().bind(pipe)
         cfg = pipe.config
         self._lams = {"detector": cfg.lam("detector", pipe.detector.cost.prior_ms)}

@@ -40,7 +40,7 @@ from heedful.scheduler import Decision
 from heedful.types import box_iou
 
 if TYPE_CHECKING:
-    from heedful.pipeline import FrameContext
+    from heedful.context import FrameContext
     from heedful.runtime.replay import SimFrame
 
 PRUNE = (0.25, 0.5)  # shares of the lowest-valued runs dropped (each module, then both at the largest)

@@ -30,7 +30,7 @@ from heedful.scene.change import change_ratio, luminance_diff
 from heedful.scheduler import Decision
 
 if TYPE_CHECKING:
-    from heedful.pipeline import FrameContext
+    from heedful.context import FrameContext
     from heedful.stages.base import Stage
 
 

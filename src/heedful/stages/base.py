@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from heedful.pipeline import FrameContext, Pipeline
+    from heedful.context import FrameContext, Loop
     from heedful.policy import Policy
     from heedful.scheduler import Decision
 
@@ -70,9 +70,9 @@ class Stage:
 
     def __init__(self, module: Any) -> None:
         self.module = module
-        self.pipe: Pipeline | None = None
+        self.pipe: Loop | None = None
 
-    def bind(self, pipe: Pipeline) -> None:
+    def bind(self, pipe: Loop) -> None:
         """Called once by the pipeline that schedules this stage."""
         self.pipe = pipe
 

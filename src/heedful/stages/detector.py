@@ -12,7 +12,7 @@ from heedful.stages.base import Job, Stage
 from heedful.types import Detections
 
 if TYPE_CHECKING:
-    from heedful.pipeline import FrameContext
+    from heedful.context import FrameContext
     from heedful.policy import Policy
     from heedful.scheduler import Decision
 
