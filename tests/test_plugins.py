@@ -210,3 +210,19 @@ def test_heedful_run_schedules_it_and_writes_its_outputs(
         == 2
     )
     assert "unknown module 'markers'" in capsys.readouterr().err and not (tmp_path / "o2").exists()
+
+
+def test_a_stages_boxes_are_drawn_as_tracks_are() -> None:
+    from heedful.io.annotate import annotate, output_boxes
+
+    outputs = {"aruco": {"markers": [{"id": 7, "xyxy": [100.0, 80.0, 160.0, 140.0], "measured": False}]}}
+    assert output_boxes(outputs) == [
+        {"id": 7, "xyxy": [100.0, 80.0, 160.0, 140.0], "class": "aruco", "measured": False}
+    ]
+    assert output_boxes({"other": {"count": 3, "names": ["a"]}}) == []  # nothing box-like: nothing drawn
+    image = np.full((240, 320, 3), 90, np.uint8)
+    plain = annotate(image, [], [], [], [], [])
+    drawn = annotate(image, [], [], [], [], [], outputs=outputs)
+    changed = np.argwhere((plain != drawn).any(axis=2))
+    assert len(changed)  # the box (dashed: an estimate) and its label, around the marker only
+    assert changed[:, 1].min() >= 95 and changed[:, 1].max() <= 165 + 80 and changed[:, 0].max() <= 145

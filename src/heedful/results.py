@@ -138,6 +138,7 @@ class Result:
             self.history,
             self.modules,
             lambda name: get_layout(name).skeleton,
+            self.record.get("outputs"),
         )
 
     def to_supervision(self) -> tuple[Any, Any]:

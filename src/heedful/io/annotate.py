@@ -156,7 +156,8 @@ def place_labels(
 def _draw_tracks(img: np.ndarray, tracks: Sequence[dict[str, Any]], scale: float, thick: int) -> None:
     for tr in tracks:
         x1, y1, x2, y2 = (int(round(float(v))) for v in tr["xyxy"])
-        colour = track_colour(int(tr.get("id", -1)))
+        ident = tr.get("id", -1)
+        colour = track_colour(ident if isinstance(ident, int) else -1)
         observed = bool(tr.get("measured", True))
         relevant = tr.get("relevant")  # in the relevant set: thicker box, corner marker; not: thinner
         width = thick if relevant is None else (thick + 2 if relevant else max(1, thick - 1))
@@ -238,6 +239,30 @@ def _strip(
     return strip
 
 
+def output_boxes(outputs: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The boxes in a record's ``outputs`` (declared stages, docs/extending.md), drawn as tracks
+    are: every list under a stage's outputs whose items are dicts with an ``xyxy`` (``id`` and
+    ``measured`` used when there), labelled with the stage's name."""
+    boxes = []
+    for stage, out in (outputs or {}).items():
+        lists = out.values() if isinstance(out, dict) else [out]
+        for items in lists:
+            if not isinstance(items, list):
+                continue
+            for item in items:
+                if isinstance(item, dict) and len(item.get("xyxy", ())) == 4:
+                    ident = item.get("id", "?")
+                    boxes.append(
+                        {
+                            "id": ident if isinstance(ident, int) else "?",
+                            "xyxy": item["xyxy"],
+                            "class": stage,
+                            "measured": bool(item.get("measured", True)),
+                        }
+                    )
+    return boxes
+
+
 def annotate(
     image_rgb: np.ndarray,
     tracks: Sequence[dict[str, Any]],
@@ -246,6 +271,7 @@ def annotate(
     history: Sequence[Sequence[str]],
     modules: Sequence[str],
     skeleton_for: Callable[[str], Sequence[tuple[int, int]]] | None = None,
+    outputs: dict[str, Any] | None = None,
 ) -> np.ndarray:
     """The frame with tracks and poses drawn, above a schedule strip; a new (taller) RGB uint8 image.
 
@@ -255,7 +281,8 @@ def annotate(
     ``layout`` (name for ``skeleton_for``), ``keypoints`` ([[x, y, conf], ...]; points with conf > 0.3 and
     links between two such points are drawn) and ``measured`` (false: an estimate, muted colour). ``history`` lists the
     module names that ran on earlier frames, oldest first; ``ran`` is this frame's and is the strip's
-    rightmost (outlined) column. ``modules`` gives the strip's rows, in order.
+    rightmost (outlined) column. ``modules`` gives the strip's rows, in order. ``outputs``: the
+    record's outputs of declared stages; their boxes are drawn as tracks (:func:`output_boxes`).
     """
     img = np.ascontiguousarray(image_rgb, dtype=np.uint8).copy()
     if img.ndim != 3 or img.shape[2] != 3:
@@ -263,7 +290,7 @@ def annotate(
     width = img.shape[1]
     scale, thick = _text_scale(width), max(1, int(round(width / 450)))
     _draw_poses(img, poses, skeleton_for, thick)
-    _draw_tracks(img, tracks, scale, thick + 1)
+    _draw_tracks(img, [*tracks, *output_boxes(outputs)], scale, thick + 1)
     if not modules:
         return img
     return np.vstack([img, _strip(width, ran, history, modules)])

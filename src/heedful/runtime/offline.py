@@ -241,6 +241,7 @@ def _annotated(image: np.ndarray, data: dict, history: deque, modules: list[str]
         list(history),
         modules,
         lambda name: get_layout(name).skeleton,
+        data.get("outputs"),
     )
 
 
