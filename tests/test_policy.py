@@ -104,7 +104,7 @@ def test_each_persons_run_is_priced_by_the_keypoints_it_produces() -> None:
     rec = pipe.step(frames[0])
     assert rec.pose_targets  # everyone posed on the first frame
     policy = pipe.policy
-    ref = policy._kp_ref
+    ref = policy._parts["pose"].kp_ref
     ids = pipe.tracker.ids[pipe.person_index()]
     assert ref == pytest.approx(max(pipe.memory.get(int(i)).conf_last.sum() for i in ids))
     memo = pipe.memory.get(int(ids[0]))

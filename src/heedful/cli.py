@@ -205,6 +205,7 @@ def cmd_modules(args: argparse.Namespace) -> int:
     each with what it runs on, what it depends on, its backend and its cost estimate (the prior the
     scheduler starts from; ``heedful profile`` measures the built-in ones on this machine)."""
     from heedful.modules.registry import build_detector, build_pose
+    from heedful.stages.parts import build_part_stages
     from heedful.stages.plugins import GROUP, installed, load
 
     rows = [("module", "runs on", "depends on", "backend", "cost estimate", "from")]
@@ -214,6 +215,9 @@ def cmd_modules(args: argparse.Namespace) -> int:
     if pose is not None:
         cost = f"{pose.cost.prior_ms:.0f} ms per person"
         rows.append(("pose", "people", "detector", pose.backend, cost, "built in"))
+    for part in build_part_stages(["body", "hands", "face"]):  # the whole body's parts
+        deps, cost = ",".join(part.depends_on), f"{part.module.cost.prior_ms:.0f} ms per person"
+        rows.append((part.name, part.runs_on, deps, part.module.backend, cost, "built in"))
     for name, ep in sorted(installed().items()):
         origin = f"{ep.dist.name} {ep.dist.version}" if ep.dist is not None else ep.value
         try:

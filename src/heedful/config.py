@@ -237,10 +237,10 @@ class Config:
             )
         for table in ("lambdas", "worth"):
             unknown = sorted(set(getattr(self, table)) - set(MODULES))
-            if unknown:  # a module installed under the heedful.modules entry points is known too
-                from heedful.stages.plugins import installed
+            if unknown:  # the parts and the modules installed under the entry points are known too
+                from heedful.stages.plugins import BUILTIN, installed
 
-                known = [*MODULES, *sorted(installed())]
+                known = [*BUILTIN, *sorted(installed())]
                 unknown = [name for name in unknown if name not in known]
             if unknown:
                 raise ConfigError(

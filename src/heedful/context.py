@@ -45,6 +45,8 @@ class FrameContext:
     fresh: dict[int, tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
     faults: list[dict] = field(default_factory=list)  # module faults met on this frame
     poses: Poses | None = None  # every person's pose on this frame (the pose stage's finish)
+    part_poses: dict[str, Poses] = field(default_factory=dict)  # per keypoint stage, carried
+    part_fresh: dict[str, dict[int, tuple[np.ndarray, np.ndarray, float]]] = field(default_factory=dict)
 
 
 @dataclass
@@ -73,13 +75,17 @@ class Loop(Protocol):
     detector: DetectorModule
     pose: PoseModule | None
     tracker: Tracker
-    memory: PoseMemory
     timebase: TimeBase
     relevance: dict[int, float]
-    pose_pending: set[int]
     last_poses: dict[int, tuple[np.ndarray, np.ndarray]]
     stages: dict[str, Stage]
     policy: Any
+
+    @property
+    def memory(self) -> PoseMemory: ...
+
+    @property
+    def pose_pending(self) -> set[int]: ...
 
     def relevance_of(self, ids: np.ndarray | list[int]) -> np.ndarray: ...
 

@@ -218,6 +218,28 @@ COCO_WHOLEBODY133 = KeypointLayout(
     ),
 )
 
+
+# The parts of COCO-WholeBody as layouts of their own (the face and hand stages' outputs): the same
+# names, sigmas and links, renumbered from 0.
+def _part_links(lo: int, hi: int) -> tuple[tuple[int, int], ...]:
+    return tuple((a - lo, b - lo) for a, b in _wholebody_skeleton() if lo <= a < hi and lo <= b < hi)
+
+
+WHOLEBODY_FACE68 = KeypointLayout(
+    name="wholebody_face68",
+    names=_FACE_NAMES,
+    sigmas=_WB_FACE_SIGMAS,
+    skeleton=_part_links(23, 91),
+    groups=(("face", tuple(range(68))),),
+)
+WHOLEBODY_HANDS42 = KeypointLayout(
+    name="wholebody_hands42",
+    names=_hand_names("left") + _hand_names("right"),
+    sigmas=_WB_HAND_SIGMAS + _WB_HAND_SIGMAS,
+    skeleton=_part_links(91, 133),
+    groups=(("left_hand", tuple(range(21))), ("right_hand", tuple(range(21, 42)))),
+)
+
 # --- MediaPipe BlazePose 33 ----------------------------------------------------------------------------
 
 # fmt: off
@@ -259,7 +281,9 @@ MEDIAPIPE33 = KeypointLayout(
 # For each COCO-17 keypoint, the MediaPipe-33 index of the same point.
 MEDIAPIPE33_TO_COCO17: tuple[int, ...] = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
 
-LAYOUTS: dict[str, KeypointLayout] = {lay.name: lay for lay in (COCO17, COCO_WHOLEBODY133, MEDIAPIPE33)}
+LAYOUTS: dict[str, KeypointLayout] = {
+    lay.name: lay for lay in (COCO17, COCO_WHOLEBODY133, MEDIAPIPE33, WHOLEBODY_FACE68, WHOLEBODY_HANDS42)
+}
 
 
 def get_layout(name: str) -> KeypointLayout:

@@ -34,6 +34,7 @@ from heedful.scene.relevance import DEFAULT_THRESHOLD, RelevanceModel, SceneStat
 from heedful.scheduler import Decision
 from heedful.stages.base import Job, Stage, in_dependency_order
 from heedful.stages.detector import DetectorStage
+from heedful.stages.parts import merge_wholebody
 from heedful.stages.pose import PoseStage
 from heedful.timebase import TimeBase
 from heedful.tracking import kalman
@@ -134,10 +135,10 @@ class Pipeline:
         self.clock = clock
         self.tracker = Tracker(self.config.tracker)
         self.scene = SceneAnalyzer(self.config.scene)
-        self.memory = PoseMemory()
+        self._no_memory = PoseMemory()  # the memory and pending set of a pipeline without pose
         self.timebase = TimeBase()
         self.relevance: dict[int, float] = {}
-        self.pose_pending: set[int] = set()  # people whose pose run is in flight
+        self._no_pending: set[int] = set()
         self.last_poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # the last frame's, for relevance
         self._people: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(0, dtype=np.int64))
         declared = [DetectorStage(detector)] + ([PoseStage(pose)] if pose is not None else []) + list(stages)
@@ -151,6 +152,18 @@ class Pipeline:
         self.guards = {
             name: GuardedModule(st.module, self.config.guard, name) for name, st in self.stages.items()
         }
+
+    @property
+    def memory(self) -> PoseMemory:
+        """The whole-body pose stage's memory (each person's last pose, carried with their box)."""
+        stage = self.stages.get("pose")
+        return stage.memory if isinstance(stage, PoseStage) else self._no_memory
+
+    @property
+    def pose_pending(self) -> set[int]:
+        """The people whose whole-body pose run is in flight."""
+        stage = self.stages.get("pose")
+        return stage.pending if isinstance(stage, PoseStage) else self._no_pending
 
     @property
     def lams(self) -> dict[str, float]:
@@ -257,6 +270,8 @@ class Pipeline:
         """Carry what was not refreshed (each stage's estimate), account compute, record the frame."""
         for stage in self.stages.values():
             stage.finish(ctx)
+        if ctx.poses is None and ctx.part_poses:  # the parts' poses, as the whole body's
+            ctx.poses = merge_wholebody(ctx.part_poses)
         charged = self._charged_ms(ctx)
         self.policy.account(ctx, charged)
         ran: list[str] = [name for name in self.stages if name in ctx.module_ms]

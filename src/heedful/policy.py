@@ -15,7 +15,8 @@ budget controller.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from heedful.tracking import kalman
 if TYPE_CHECKING:
     from heedful.context import FrameContext, Loop
     from heedful.stages.base import Stage
+    from heedful.stages.pose import PoseStage
     from heedful.tracking.tracker import UpdateResult
 
 
@@ -51,6 +53,11 @@ class Policy:
         """A declared stage beyond the detector and pose (stages/base.py)."""
         raise NotImplementedError(f"policy {self.name!r} does not schedule stage {stage.name!r}")
 
+    def keypoints(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        """A keypoint stage on people (stages/pose.py): the whole-body ``pose`` by :meth:`pose`,
+        a part (``body``, ``hands``, ``face``) as any other declared stage by default."""
+        return self.pose(ctx) if stage.name == "pose" else self.other(stage, ctx)
+
     def detector(self, ctx: FrameContext) -> Decision:
         raise NotImplementedError
 
@@ -65,6 +72,19 @@ class Policy:
         return {}
 
 
+@dataclass
+class _Part:
+    """What heedful learns per keypoint stage: the keypoints its lambda is priced for (valued in
+    information; None: priced per person), whether that lambda waits for the first run's count,
+    the frames between a person's runs (the horizon of a run's value, learned online), and the
+    people there were at its last run (a person leaving is a trigger in the frame mode)."""
+
+    kp_ref: float | None
+    lam_pending: bool
+    gap: RunGap = field(default_factory=RunGap)
+    persons_at_last: set[int] = field(default_factory=set)
+
+
 class HeedfulPolicy(Policy):
     """The method: run a module iff its gain exceeds its priced cost, or G1 (the gains in box-AP
     and keypoint-AP credit in heedful's default, in nats in the paper variant)."""
@@ -75,26 +95,25 @@ class HeedfulPolicy(Policy):
         super().bind(pipe)
         cfg = pipe.config
         self._lams = {"detector": cfg.lam("detector", pipe.detector.cost.prior_ms)}
-        self._kp_ref: float | None = None
         per_keypoint = cfg.pose_value == "information"
-        if pipe.pose is not None:
-            produced = getattr(pipe.pose, "produced_mask", None)
-            count = pipe.pose.layout.num_keypoints if produced is None else int(np.sum(produced))
-            self._lams["pose"] = cfg.lam("pose", pipe.pose.cost.prior_ms, count, pipe.detector.cost.prior_ms)
-            # valued in information: the keypoints (summed confidence) the pose lambda was priced
-            # for; heedful prices each person's run by the keypoints it will produce relative to
-            # these (docs/rewards.md). Valued in accuracy a run is priced per person (its crop)
-            self._kp_ref = None if "pose" in cfg.lambdas or not per_keypoint else float(count)
-        for name, stage in pipe.stages.items():  # declared stages: the detector's price per ms
-            if not stage.builtin:
+        # what heedful learns per keypoint stage (the whole-body pose, or each part)
+        self._parts: dict[str, _Part] = {}
+        for name, stage in pipe.stages.items():
+            if stage.role == "keypoints":
+                module = stage.module
+                produced = getattr(module, "produced_mask", None)
+                count = module.layout.num_keypoints if produced is None else int(np.sum(produced))
+                self._lams[name] = cfg.lam(name, module.cost.prior_ms, count, pipe.detector.cost.prior_ms)
+                # valued in information: the keypoints (summed confidence) the lambda was priced
+                # for; heedful prices each person's run by the keypoints it will produce relative
+                # to these (docs/rewards.md). Valued in accuracy a run is priced per person (its
+                # crop); a configured lambda is kept as it is
+                fixed = name in cfg.lambdas or not per_keypoint
+                self._parts[name] = _Part(None if fixed else float(count), not fixed)
+            elif not stage.builtin:  # declared stages: the detector's price per ms
                 self._lams[name] = cfg.lam(
                     name, stage.module.cost.prior_ms, detector_ms=pipe.detector.cost.prior_ms
                 )
-        # worth-derived pose lambda per keypoint: re-derived from the keypoints the backend produces
-        self._pose_lambda_pending = pipe.pose is not None and "pose" not in cfg.lambdas and per_keypoint
-        # valued in accuracy: the frames between a person's pose starts (learned online: the
-        # horizon of a pose run's value)
-        self.pose_gap = RunGap()
         self.budgets = {
             name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self._lams[name])
             for name, spec in cfg.budget.items()
@@ -129,7 +148,6 @@ class HeedfulPolicy(Policy):
         self._held_t: float | None = None
         self._frames_since_start = 0
         self.detector_gap = RunGap()  # frames between detector starts, learned online
-        self._persons_at_last_pose: set[int] = set()
 
     @property
     def lams(self) -> dict[str, float]:
@@ -311,36 +329,40 @@ class HeedfulPolicy(Policy):
 
     # -- pose -------------------------------------------------------------------------------
     def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
-        pipe = self.pipe
-        assert pipe.pose is not None
+        return self.keypoints(self.pipe.stages["pose"], ctx)
+
+    def keypoints(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
+        """A keypoint stage's decision (the whole-body pose or a part): per person, the credit (or
+        information) a run would restore against its price, with heedful's triggers."""
+        pipe, part = self.pipe, self._parts[stage.name]
+        stage = cast("PoseStage", stage)  # a keypoint stage: its memory and runs in flight
+        memory = stage.memory
         cfg, tr = pipe.config, pipe.tracker
         idx = pipe.person_index()
         ids = tr.ids[idx]
         id_list = ids.tolist()
         persons = set(id_list)
-        slots = pipe.memory.slots(id_list)  # -1: never posed
-        age = self._pose_age(ctx, slots)
-        horizon = self._pose_horizon(age)
-        gains = self.pose_gains(ctx, idx, slots, horizon)
-        pending = pipe.pose_pending
+        slots = memory.slots(id_list)  # -1: never posed
+        age = self._pose_age(ctx, slots, stage)
+        horizon = self._pose_horizon(age, stage)
+        gains = self.pose_gains(ctx, idx, slots, horizon, stage)
+        pending = stage.pending
         running = (
             np.array([tid in pending for tid in id_list], dtype=bool) if pending else np.zeros(len(ids), bool)
         )
         new = (slots < 0) & ~running
-        stale = self._stale(slots, running, age)
-        left = bool(self._persons_at_last_pose - persons) and any(
-            tid in self._persons_at_last_pose for tid in ctx.died
-        )
-        cost = pipe.pose.cost_ms
-        lam = self._lams["pose"] * self.device_price
-        run_cost = cost * self._price_scale(slots)  # (n,) ms each person's run is priced at
+        stale = self._stale(slots, running, age, stage)
+        left = bool(part.persons_at_last - persons) and any(tid in part.persons_at_last for tid in ctx.died)
+        cost = stage.module.cost_ms
+        lam = self._lams[stage.name] * self.device_price
+        run_cost = cost * self._price_scale(slots, stage)  # (n,) ms each person's run is priced at
         price = lam * run_cost  # (n,) nats each person's run must beat
         limit = cfg.pose.max_age_s
         if self.device_budget is not None and cfg.variant == "heedful" and limit is not None:
             # under a device budget the staleness trigger is priced at every age (as the
             # detector's): a person posed before is worth at least the base price times its
             # pose's age over the maximum age, unless its run is in flight
-            floor = self._age_floor("pose", run_cost, age, limit)
+            floor = self._age_floor(stage.name, run_cost, age, limit)
             gains = np.where((slots >= 0) & ~running, np.maximum(gains, floor), gains)
             stale = np.zeros_like(stale)
         any_new, any_stale = bool(new.any()), bool(stale.any())
@@ -378,9 +400,9 @@ class HeedfulPolicy(Policy):
             )
         }
         if chosen:
-            self._persons_at_last_pose = persons
+            part.persons_at_last = persons
         gain = float(sum(g_list))
-        return Decision("pose", g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+        return Decision(stage.name, g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
 
     @staticmethod
     def _priority(
@@ -401,36 +423,38 @@ class HeedfulPolicy(Policy):
             return None
         return max(int(frames * period_ms // max(crop_ms, 1e-9)), 1)
 
-    def _price_scale(self, slots: np.ndarray) -> np.ndarray:
+    def _price_scale(self, slots: np.ndarray, stage: PoseStage | None = None) -> np.ndarray:
         """heedful: each person's run priced by the keypoints it is expected to produce (the summed
         confidence of that person's last run) over those the pose lambda was priced for, so that
         ``worth`` means nats per produced keypoint for every person, whether the backend finds a
         whole body with face and hands or the body alone. 1 in the paper variant, with a
         configured lambda, and for people never posed (or whose last run found nobody).
-        ``slots``: the people's rows in the pose memory's table (-1: never posed)."""
-        ref = self._kp_ref
-        table = self.pipe.memory.table
+        ``slots``: the people's rows in the stage's memory table (-1: never posed; ``stage``: the
+        keypoint stage, default the whole-body pose)."""
+        stage = stage or cast("PoseStage", self.pipe.stages["pose"])
+        ref = self._parts[stage.name].kp_ref
+        table = stage.memory.table
         if ref is None or ref <= 0 or self.pipe.config.variant != "heedful" or table is None:
             return np.ones(len(slots))
         have = (slots >= 0) & ~table.empty[slots]
         return np.where(have, table.confidence_sum[slots] / ref, 1.0)
 
-    def _pose_age(self, ctx: FrameContext, slots: np.ndarray) -> np.ndarray:
-        """(n,) seconds since each person's last pose run (0 for people never posed)."""
-        table = self.pipe.memory.table
+    def _pose_age(self, ctx: FrameContext, slots: np.ndarray, stage: PoseStage) -> np.ndarray:
+        """(n,) seconds since each person's last run of ``stage`` (0 for people never run on)."""
+        table = stage.memory.table
         known = slots >= 0
         age = np.zeros(len(slots))
         if table is not None and known.any():
             age[known] = ctx.t - table.t_last[slots[known]]
         return age
 
-    def _stale(self, slots: np.ndarray, running: np.ndarray, age: np.ndarray) -> np.ndarray:
+    def _stale(self, slots: np.ndarray, running: np.ndarray, age: np.ndarray, stage: PoseStage) -> np.ndarray:
         """heedful's staleness trigger: people whose last pose run is older than ``pose.max_age_s``
         (docs/rewards.md, ``age``: :meth:`_pose_age`) and not running now; never in the paper
         variant."""
         cfg = self.pipe.config
         limit = cfg.pose.max_age_s
-        if cfg.variant != "heedful" or limit is None or self.pipe.memory.table is None:
+        if cfg.variant != "heedful" or limit is None or stage.memory.table is None:
             return np.zeros(len(slots), dtype=bool)
         return (slots >= 0) & ~running & (age > limit)
 
@@ -440,34 +464,36 @@ class HeedfulPolicy(Policy):
         idx: np.ndarray,
         slots: np.ndarray | None = None,
         horizon: np.ndarray | None = None,
+        stage: PoseStage | None = None,
     ) -> np.ndarray:
         """Per-person pose gain of the people at tracker rows ``idx``, this policy's variant and
         unit (person-frames of keypoint-AP credit over the horizon, or nats; ``slots``: their rows
         in the pose memory's table, and ``horizon``: :meth:`_pose_horizon`, computed when not
-        given)."""
+        given; ``stage``: the keypoint stage, default the whole-body pose)."""
         pipe = self.pipe
-        assert pipe.pose is not None
+        stage = stage or cast("PoseStage", pipe.stages["pose"])
+        module, memory = stage.module, stage.memory
         cfg, tr, pp, t = pipe.config, pipe.tracker, pipe.config.pose, ctx.t
         n = len(idx)
         if not n:
             return np.zeros(0)
-        layout = pipe.pose.layout
+        layout = module.layout
         k = layout.num_keypoints
         person_ids = tr.ids[idx].tolist()
         if slots is None:
-            slots = pipe.memory.slots(person_ids)
+            slots = memory.slots(person_ids)
         wh = np.maximum(tr.mean[idx, 2:4], 1.0)
         w, h = wh[:, 0], wh[:, 1]
         swh = np.sqrt(tr.prior_blocks[idx, 0, 2:4])  # prior std of w, h
         sw, sh = swh[:, 0], swh[:, 1]
         rel = pipe.relevance_of(person_ids)
-        table = pipe.memory.table
+        table = memory.table
         # the people posed before, batched from the memory's table (one index per field); a person
         # whose last run found nobody is as unknown as one never posed
         known = slots >= 0
         rows = np.flatnonzero(known & ~table.empty[slots]) if table is not None else np.zeros(0, np.int64)
         if len(rows) < n:  # someone is unknown: priors first, the known rows written over them
-            default_produced = getattr(pipe.pose, "produced_mask", None)
+            default_produced = getattr(module, "produced_mask", None)
             produced = (
                 np.ones((n, k), bool)
                 if default_produced is None
@@ -499,7 +525,7 @@ class HeedfulPolicy(Policy):
             )
             own = table.sigma_last[s] ** 2
             held = own + grow[:, None]
-            conf = pipe.memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
+            conf = memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
             if len(rows) == n:  # everyone known (the usual frame): the batches are the arrays
                 produced, s_hat, held_var, own_var, carry = table.produced[s], conf, held, own, grow
             else:
@@ -516,7 +542,7 @@ class HeedfulPolicy(Policy):
             loss = acc_rewards.pose_loss(own_var, carry, sigma * sigma, base, weight)  # COCO's OKS thresholds
             share = 1.0 / max(len(pipe.person_index()), 1) if cfg.credit_share == "metric" else 1.0
             if horizon is None:
-                horizon = self._pose_horizon(self._pose_age(ctx, slots))
+                horizon = self._pose_horizon(self._pose_age(ctx, slots, stage), stage)
             return success * rel * share * horizon * loss
         return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
 
@@ -527,34 +553,33 @@ class HeedfulPolicy(Policy):
             return np.ones_like(seconds)
         return seconds / period
 
-    def _pose_horizon(self, age: np.ndarray) -> np.ndarray:
+    def _pose_horizon(self, age: np.ndarray, stage: PoseStage) -> np.ndarray:
         """(n,) frames each person's pose would be held if not re-posed now: the frames since its
         last run (``age``: :meth:`_pose_age`), or the gap between a person's pose starts learned
         online when longer (at least 1; rewards/accuracy.py: held_value's rule, per person)."""
         held = self._frames(age)
-        return np.maximum(np.maximum(held, self.pose_gap.frames or 0.0), 1.0)
+        return np.maximum(np.maximum(held, self._parts[stage.name].gap.frames or 0.0), 1.0)
 
-    def pose_submitted(self, targets: list[int], t: float) -> None:
-        """A pose run was started on ``targets`` at ``t``: the frames since each one's last run
-        are what the pose horizon learns from (people never posed have none)."""
-        table = self.pipe.memory.table
+    def keypoints_submitted(self, stage: PoseStage, targets: list[int], t: float) -> None:
+        """A run of keypoint ``stage`` was started on ``targets`` at ``t``: the frames since each
+        one's last run are what its horizon learns from (people never run on have none)."""
+        table = stage.memory.table
         if table is None:
             return
-        slots = self.pipe.memory.slots(targets)
+        slots = stage.memory.slots(targets)
         known = slots >= 0
         if known.any():
             for gap in self._frames(t - table.t_last[slots[known]]).tolist():
-                self.pose_gap.observe(int(round(gap)))
+                self._parts[stage.name].gap.observe(int(round(gap)))
 
-    def pose_completed(self, produced: float) -> None:
-        """A pose run came back; ``produced`` is the summed keypoint confidence of its best person
-        (the number of keypoints the model expects to have located)."""
-        if self._pose_lambda_pending and produced > 0 and "pose" not in self.budgets:
-            pipe = self.pipe
-            assert pipe.pose is not None
-            self._lams["pose"] = pipe.config.lam("pose", pipe.pose.cost.prior_ms, produced)
-            self._kp_ref = produced
-            self._pose_lambda_pending = False
+    def keypoints_completed(self, stage: PoseStage, produced: float) -> None:
+        """A run of keypoint ``stage`` came back; ``produced`` is the summed keypoint confidence of
+        its best person (the number of keypoints the model expects to have located)."""
+        part = self._parts[stage.name]
+        if part.lam_pending and produced > 0 and stage.name not in self.budgets:
+            self._lams[stage.name] = self.pipe.config.lam(stage.name, stage.module.cost.prior_ms, produced)
+            part.kp_ref = produced
+            part.lam_pending = False
 
     # -- budget -----------------------------------------------------------------------------
     def account(self, ctx: FrameContext, charged_ms: dict[str, float]) -> None:

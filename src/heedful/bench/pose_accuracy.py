@@ -339,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, section in result.items():
         for backend, res in section.items() if name in ("coco_wholebody", "posetrack18") else []:
             print(name, backend, {k: v and round(v, 3) for k, v in res["mean_oks"].items()}, res["crop_ms"])
-    for clip, by_module in result["found_on_clips"].items():
+    for clip, by_module in result.get("found_on_clips", {}).items():
         for backend, res in by_module.items():
             found = {k: round(v, 2) for k, v in res["found_fraction"].items()}
             print("found", clip, backend, res["crops"], found, res["crop_ms_median"])

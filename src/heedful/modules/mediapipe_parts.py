@@ -17,7 +17,8 @@ Crops, in image pixels:
   to wrist, when the hand points collapse); the crop is a square of side ``HAND_SCALE |d|`` centred at
   ``w + HAND_SHIFT d`` (the hand's middle: fingers reach about 2.2 ``|d|`` from the wrist). The crop
   comes from the subject's own wrist, so the hand it holds is that side's (MediaPipe's handedness
-  label, which assumes a mirrored selfie image, is not needed). A wrist the body model does not see
+  label, which assumes a mirrored selfie image, is not needed); where both hands are in the crop
+  (held together), the one whose wrist lies nearest the crop's wrist is taken. A wrist the body model does not see
   (visibility below ``MIN_VISIBILITY``) gets no crop: that hand is not produced. Where the body
   model finds no body at all (an arm reaching into the view, a close-up of hands), MediaPipe's own
   palm detector looks for up to two hands in the person box (squared), each assigned by
@@ -39,9 +40,10 @@ from typing import Any
 import numpy as np
 
 from heedful.layouts import COCO_WHOLEBODY133
-from heedful.modules.base import mediapipe_files, require
+from heedful.modules.base import PoseModule, mediapipe_files, require
 from heedful.modules.mediapipe_holistic import PART_CONFIDENCE, holistic_to_wholebody
 from heedful.modules.mediapipe_pose import MediaPipePose, TrackAwarePoseModule, landmarks_to_pixels
+from heedful.types import Frame, Poses
 
 HAND_SCALE = 4.0  # the hand crop's side over the palm vector's length: -1 to 3 |d| along it
 HAND_SHIFT = 1.0  # the crop's centre along the palm vector, from the wrist
@@ -120,7 +122,11 @@ class HandReader:
             "palm_detection/palm_detection_full.tflite", "hand_landmark/hand_landmark_full.tflite"
         )
 
-    def __call__(self, image: np.ndarray, box: np.ndarray) -> np.ndarray | None:
+    def __call__(
+        self, image: np.ndarray, box: np.ndarray, near: np.ndarray | None = None
+    ) -> np.ndarray | None:
+        """The hand in ``box``; with ``near`` (the wrist the crop was placed from) and several
+        hands in the crop (hands held together), the one whose wrist is nearest to it."""
         crop = _crop(image, box)
         if crop is None:
             return None
@@ -128,7 +134,10 @@ class HandReader:
         result = self._model.process(pixels)
         if not result.multi_hand_landmarks:
             return None
-        return landmarks_to_pixels(result.multi_hand_landmarks[0], origin, size)
+        hands = [landmarks_to_pixels(lms, origin, size) for lms in result.multi_hand_landmarks]
+        if near is None:
+            return hands[0]
+        return min(hands, key=lambda xy: float(np.linalg.norm(xy[0] - near)))
 
     def both(self, image: np.ndarray, box: np.ndarray) -> dict[str, np.ndarray | None]:
         """The hands MediaPipe's palm detector finds in ``box`` (no body needed), by the subject's
@@ -192,7 +201,7 @@ class MediaPipeParts(TrackAwarePoseModule):
         super().__init__(prior_ms=prior_ms, warmup=warmup)
         self.layout = COCO_WHOLEBODY133
         self.body = MediaPipePose(layout="mediapipe33")
-        self.hands = HandReader()
+        self.hands = HandReader(max_hands=2)  # the hand nearest the crop's wrist is taken
         self.palms = HandReader(max_hands=2)  # no body found: the palm detector on the person box
         self.face = FaceReader()
         self.model_files = (*self.body.model_files, *self.hands.model_files, *self.face.model_files)
@@ -210,7 +219,8 @@ class MediaPipeParts(TrackAwarePoseModule):
         if found:
             for side in hands:
                 crop = hand_box(body_xy, body_vis, side)
-                hands[side] = None if crop is None else self.hands(image, crop)
+                wrist = body_xy[_HAND[side][0]]
+                hands[side] = None if crop is None else self.hands(image, crop, wrist)
         else:  # no body (an arm reaching in, a close-up): MediaPipe's palm detector on the box
             side_px = max(b[2] - b[0], b[3] - b[1])
             centre = (b[:2] + b[2:]) / 2
@@ -252,3 +262,129 @@ class MediaPipeParts(TrackAwarePoseModule):
 def split_outputs(module: Any) -> dict[str, Any]:
     """What a :class:`MediaPipeParts` run found and took per part (for the accuracy benchmark)."""
     return {"parts": dict(module.last_parts), "part_ms": dict(module.last_part_ms)}
+
+
+# -- the parts as modules of their own (the ``hands`` and ``face`` stages) ---------------------------
+class _PartModule(PoseModule):
+    """A part of the whole body, run per person on the crop(s) its body points place: called as
+    ``module(frame, person_boxes, track_ids, body_xy, body_vis)`` with each person's 33 carried body
+    landmarks (``body_xy`` (n, 33, 2), ``body_vis`` (n, 33); rows of zero visibility, or None: no
+    body known for that person). ``last_found`` holds, per person of the last call, what was found."""
+
+    def __call__(  # type: ignore[override]
+        self,
+        frame: Frame,
+        boxes: np.ndarray,
+        track_ids: np.ndarray | None = None,
+        body_xy: np.ndarray | None = None,
+        body_vis: np.ndarray | None = None,
+    ) -> Poses:
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        n, k = len(boxes), self.layout.num_keypoints
+        xy, conf = np.zeros((n, k, 2)), np.zeros((n, k))
+        self.last_crop_ms, self.last_found = [], []
+        for i, box in enumerate(boxes):
+            start = time.perf_counter()
+            points = None if body_xy is None or body_vis is None else (body_xy[i], body_vis[i])
+            xy[i], conf[i], found = self._part(frame.image, box, points)
+            ms = (time.perf_counter() - start) * 1000.0
+            self.last_crop_ms.append(ms)
+            self.last_found.append(found)
+            self.cost.observe(ms)
+        ids = np.full(n, -1) if track_ids is None else np.asarray(track_ids)
+        return Poses(xy, np.clip(conf, 0.0, 1.0), self.layout, box=boxes, track_id=ids)
+
+    def _estimate_one(self, image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xy, conf, _ = self._part(image, box, None)
+        return xy, conf
+
+    def _part(
+        self, image: np.ndarray, box: np.ndarray, body: tuple[np.ndarray, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, bool]]:
+        raise NotImplementedError
+
+
+class MediaPipeHands(_PartModule):
+    """Both hands of a person (COCO-WholeBody's 42 hand points, subject's left first): MediaPipe
+    Hands on a crop around each wrist the body sees; with no body known, MediaPipe's palm detector
+    on the person box (module docstring). A hand not found: confidence 0, on its wrist (or the box's
+    centre)."""
+
+    name = "hands"
+    backend = "mediapipe:hands"
+
+    def __init__(self, prior_ms: float = 30.0, warmup: int = 1) -> None:
+        super().__init__(prior_ms=prior_ms, warmup=warmup)
+        from heedful.layouts import WHOLEBODY_HANDS42
+
+        self.layout = WHOLEBODY_HANDS42
+        self.reader = HandReader(max_hands=2)  # the hand nearest the crop's wrist is taken
+        self.palms = HandReader(max_hands=2)
+        self.model_files = self.reader.model_files
+
+    def _part(
+        self, image: np.ndarray, box: np.ndarray, body: tuple[np.ndarray, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, bool]]:
+        centre = (box[:2] + box[2:]) / 2
+        known = body is not None and bool(body[1].any())
+        if known:
+            assert body is not None
+            hands = {}
+            for side in ("left", "right"):
+                crop = hand_box(body[0], body[1], side)
+                hands[side] = None if crop is None else self.reader(image, crop, body[0][_HAND[side][0]])
+        else:
+            side_px = max(box[2] - box[0], box[3] - box[1])
+            hands = self.palms.both(image, np.concatenate([centre - side_px / 2, centre + side_px / 2]))
+        xy, conf = np.zeros((42, 2)), np.zeros(42)
+        for j, (side, wrist) in enumerate((("left", 15), ("right", 16))):
+            rows = slice(21 * j, 21 * (j + 1))
+            points = hands[side]
+            if points is not None:
+                xy[rows], conf[rows] = points, PART_CONFIDENCE
+            else:
+                xy[rows] = body[0][wrist] if known and body is not None else centre
+        return xy, conf, {"left_hand": hands["left"] is not None, "right_hand": hands["right"] is not None}
+
+    def close(self) -> None:
+        self.reader.close()
+        self.palms.close()
+
+
+class MediaPipeFace(_PartModule):
+    """A person's face (COCO-WholeBody's 68 face points): Face Mesh on a crop around the head the
+    body sees; with no body known, on the square at the top of the person box. Not found:
+    confidence 0, on the nose (or the box's top centre)."""
+
+    name = "face"
+    backend = "mediapipe:face_mesh"
+
+    def __init__(self, prior_ms: float = 25.0, warmup: int = 1) -> None:
+        super().__init__(prior_ms=prior_ms, warmup=warmup)
+        from heedful.layouts import WHOLEBODY_FACE68
+        from heedful.modules.mediapipe_holistic import face68_from_mesh
+
+        self.layout = WHOLEBODY_FACE68
+        self.reader = FaceReader()
+        self.model_files = self.reader.model_files
+        self._to68 = face68_from_mesh
+
+    def _part(
+        self, image: np.ndarray, box: np.ndarray, body: tuple[np.ndarray, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, bool]]:
+        known = body is not None and bool(body[1].any())
+        if known:
+            assert body is not None
+            crop = face_box(body[0], body[1])
+            anchor = body[0][0]
+        else:
+            w = box[2] - box[0]
+            crop = np.array([box[0], box[1], box[0] + w, box[1] + w])  # the top square
+            anchor = np.array([(box[0] + box[2]) / 2, box[1] + w / 2])
+        mesh = None if crop is None else self.reader(image, crop)
+        if mesh is None:
+            return np.tile(anchor, (68, 1)), np.zeros(68), {"face": False}
+        return self._to68(mesh), np.full(68, PART_CONFIDENCE), {"face": True}
+
+    def close(self) -> None:
+        self.reader.close()

@@ -66,7 +66,8 @@ class Stage:
     name = "stage"
     runs_on = "frame"
     depends_on: tuple[str, ...] = ()
-    builtin = False  # the detector and pose stages: the policies value them themselves
+    builtin = False  # the detector and keypoint stages: the policies value them themselves
+    role = "custom"  # "boxes" (the tracker's detector), "keypoints" (pose, or a part of it), "custom"
 
     def __init__(self, module: Any) -> None:
         self.module = module

@@ -28,6 +28,7 @@ class DetectorStage(Stage):
     name = "detector"
     runs_on = "frame"
     builtin = True
+    role = "boxes"
 
     def decide_with(self, policy: Policy, ctx: FrameContext) -> tuple[Decision, list[int]]:
         return policy.detector(ctx), []

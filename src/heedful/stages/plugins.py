@@ -19,7 +19,8 @@ from importlib.metadata import EntryPoint, entry_points
 from heedful.stages.base import RUNS_ON, Stage
 
 GROUP = "heedful.modules"
-BUILTIN = ("detector", "pose")  # the tracker's boxes, and the whole-body pose on people
+# the tracker's boxes, the whole-body pose on people, and the whole body as three parts (parts.py)
+BUILTIN = ("detector", "pose", "body", "hands", "face")
 DEFAULT_MODULES = "detector,pose"
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
 
@@ -49,6 +50,10 @@ def parse_modules(spec: str) -> list[str]:
         raise ValueError(f"--modules: {duplicated[0]!r} named twice")
     if "detector" not in names:
         raise ValueError("--modules: the detector is needed (its tracks are what the other modules run on)")
+    if "pose" in names and {"body", "hands", "face"} & set(names):
+        raise ValueError(
+            "--modules: pose is the whole body already; name it, or its parts (body,hands,face), not both"
+        )
     return names
 
 
@@ -91,5 +96,8 @@ def load(name: str) -> Stage:
 
 
 def load_all(names: list[str]) -> list[Stage]:
-    """The declared stages of ``names`` beyond the built-in ones, loaded."""
-    return [load(name) for name in names if name not in BUILTIN]
+    """The stages of ``names`` beyond the detector and the whole-body pose: the parts
+    (stages/parts.py) and those installed under the entry points, loaded."""
+    from heedful.stages.parts import build_part_stages
+
+    return [*build_part_stages(names), *(load(name) for name in names if name not in BUILTIN)]

@@ -5,12 +5,13 @@ the policies themselves (``policy.py``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from heedful.rewards import pose as pose_rewards
 from heedful.stages.base import Job, Stage
+from heedful.tracking.pose_memory import PoseMemory
 from heedful.types import Poses
 
 if TYPE_CHECKING:
@@ -40,13 +41,26 @@ class PoseJob(Job):
 
 
 class PoseStage(Stage):
+    """A keypoint stage: the whole-body ``pose`` (default) or a part of it under another name. It
+    keeps its own pose memory (``memory``: each person's last run, carried with their box) and the
+    people whose run is in flight (``pending``)."""
+
     name = "pose"
     runs_on = "people"
     depends_on = ("detector",)
     builtin = True
+    role = "keypoints"
+
+    def __init__(self, module: Any, name: str | None = None) -> None:
+        super().__init__(module)
+        if name is not None:
+            self.name = name
+        self.whole = name is None  # the whole-body pose: its poses are the record's (a part's merge)
+        self.memory = PoseMemory()
+        self.pending: set[int] = set()  # people whose run is in flight
 
     def decide_with(self, policy: Policy, ctx: FrameContext) -> tuple[Decision, list[int]]:
-        return policy.pose(ctx)
+        return policy.keypoints(self, ctx)
 
     def job(self, ctx: FrameContext, targets: list[int], late: bool = True) -> PoseJob:
         """Start the pose module on ``targets`` (track ids) of this frame."""
@@ -58,11 +72,11 @@ class PoseStage(Stage):
         sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
         pos = tr.blocks[rows, 0]  # position variances
         box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
-        hook = getattr(pipe.policy, "pose_submitted", None)
+        hook = getattr(pipe.policy, "keypoints_submitted", None)
         if hook is not None:  # before the run is recorded: the policy reads the ages it ends
-            hook(list(targets), ctx.t)
-        pipe.pose_pending.update(targets)
-        ctx.targets = list(targets)
+            hook(self, list(targets), ctx.t)
+        self.pending.update(targets)
+        ctx.targets += [tid for tid in targets if tid not in ctx.targets]
         return PoseJob(ctx.frame.index, ctx.t, list(targets), tr.xyxy[rows], sizes, box_var)
 
     def args(self, job: Job) -> tuple:
@@ -77,8 +91,8 @@ class PoseStage(Stage):
         return (box, np.array([-1]))
 
     def settle(self, job: Job) -> None:
-        assert self.pipe is not None and isinstance(job, PoseJob)
-        self.pipe.pose_pending.difference_update(job.targets)
+        assert isinstance(job, PoseJob)
+        self.pending.difference_update(job.targets)
 
     def subset(self, job: Job, keep: np.ndarray) -> Job:
         assert isinstance(job, PoseJob)
@@ -89,7 +103,7 @@ class PoseStage(Stage):
         pipe = self.pipe
         assert pipe is not None and isinstance(job, PoseJob)
         pp = pipe.config.pose
-        pipe.pose_pending.difference_update(job.targets)
+        self.pending.difference_update(job.targets)
         live = set(pipe.tracker.ids.tolist())
         base = pose_rewards.sigma_base(self.module.layout.sigma_array, job.sizes[:, 0], job.sizes[:, 1])
         s = np.minimum(np.maximum(output.confidence, pp.confidence_eps), 1 - pp.confidence_eps)
@@ -99,7 +113,7 @@ class PoseStage(Stage):
             sigmas = pose_rewards.keypoint_sigma(s, base)
         rows = [i for i, tid in enumerate(job.targets) if tid in live]
         ids = [job.targets[i] for i in rows]
-        pipe.memory.record_many(
+        self.memory.record_many(
             ids,
             output.xy[rows],
             output.confidence[rows],
@@ -110,18 +124,26 @@ class PoseStage(Stage):
         )
         # measured on the frame it arrives on, carried with the box from then on (estimated)
         for i, tid in zip(rows, ids):
-            ctx.fresh[tid] = (output.xy[i], output.confidence[i], job.t)
-        hook = getattr(pipe.policy, "pose_completed", None)
+            self._fresh(ctx)[tid] = (output.xy[i], output.confidence[i], job.t)
+        hook = getattr(pipe.policy, "keypoints_completed", None)
         if hook is not None:
-            hook(float(output.confidence.sum(axis=1).max(initial=0.0)))
+            hook(self, float(output.confidence.sum(axis=1).max(initial=0.0)))
+
+    def _fresh(self, ctx: FrameContext) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
+        """The results of this stage measured on this frame (the whole body's are the record's)."""
+        return ctx.fresh if self.whole else ctx.part_fresh.setdefault(self.name, {})
 
     def finish(self, ctx: FrameContext) -> None:
-        """Every person's pose on this frame (``ctx.poses``), then forget the people gone."""
+        """Every person's pose on this frame (``ctx.poses`` for the whole body, ``ctx.part_poses``
+        for a part), then forget the people gone."""
         pipe = self.pipe
         assert pipe is not None
-        ctx.poses = self._carried_poses(ctx)
-        pipe.memory.prune(pipe.tracker.ids)
-        pipe.pose_pending.intersection_update(pipe.tracker.ids.tolist())
+        carried = self._carried_poses(ctx)
+        ctx.part_poses[self.name] = carried
+        if self.whole:
+            ctx.poses = carried
+        self.memory.prune(pipe.tracker.ids)
+        self.pending.intersection_update(pipe.tracker.ids.tolist())
 
     def _carried_poses(self, ctx: FrameContext) -> Poses:
         """Every person's pose on this frame, with its age (since its source frame): measured where a
@@ -134,14 +156,15 @@ class PoseStage(Stage):
         tr, pp, layout = pipe.tracker, pipe.config.pose, self.module.layout
         rows = pipe.person_index()
         person_ids = tr.ids[rows].tolist()
-        fresh = ctx.fresh
-        slots = pipe.memory.slots(person_ids)
+        fresh = self._fresh(ctx)
+        slots = self.memory.slots(person_ids)
         is_fresh = (
             np.array([tid in fresh for tid in person_ids], dtype=bool) if fresh else np.zeros(len(rows), bool)
         )
         keep = is_fresh | (slots >= 0)
         if not keep.any():
-            pipe.last_poses = {}
+            if self.whole:
+                pipe.last_poses = {}
             return Poses.empty(layout)
         rows, slots, is_fresh = rows[keep], slots[keep], is_fresh[keep]
         ids = [tid for tid, kept in zip(person_ids, keep.tolist()) if kept]
@@ -152,15 +175,16 @@ class PoseStage(Stage):
         xy, conf = np.empty((len(ids), k, 2)), np.empty((len(ids), k))
         source_t = np.empty(len(ids))
         if len(carried):  # poses of the people not run on, carried with their boxes in one batch
-            xy[carried], conf[carried] = pipe.memory.carry(
+            xy[carried], conf[carried] = self.memory.carry(
                 slots[carried], boxes[carried], ctx.t, pp.confidence_eps, pipe.config.horizon_s
             )
-            table = pipe.memory.table
+            table = self.memory.table
             assert table is not None  # people with a memo have a table row
             source_t[carried] = table.t_last[slots[carried]]
         for row in np.flatnonzero(on_frame).tolist():
             xy[row], conf[row], source_t[row] = fresh[ids[row]]
         age_ms = np.maximum(ctx.t - source_t, 0.0) * 1000.0
         poses = Poses.of_checked(xy, conf, layout, boxes, np.array(ids, dtype=np.int64), ~is_fresh, age_ms)
-        pipe.last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
+        if self.whole:  # what relevance reads of the last frame's poses
+            pipe.last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
         return poses

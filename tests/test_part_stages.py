@@ -1,0 +1,96 @@
+"""The whole body as three stages (body, hands, face), each scheduled on its own and merged into
+COCO-WholeBody-133 for the record (stages/parts.py), on a real clip with hands in view."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heedful.bench.policies import IntervalPolicy
+from heedful.config import Config
+from heedful.io.sources import open_source
+from heedful.layouts import COCO_WHOLEBODY133
+from heedful.pipeline import FrameRecord, Pipeline
+from heedful.stages import plugins
+from heedful.stages.base import in_dependency_order
+from heedful.stages.parts import build_part_stages, merge_wholebody
+
+pytest.importorskip("mediapipe")
+PARTS = ["body", "hands", "face"]
+
+
+def _run(shared_data: Path, frames: int, **kwargs: object) -> tuple[Pipeline, list[FrameRecord]]:
+    from heedful.modules.registry import build_detector
+
+    detector = build_detector("auto", shared_data / "models")
+    pipe = Pipeline(detector, None, Config(), stages=build_part_stages(PARTS), **kwargs)  # type: ignore[arg-type]
+    records = []
+    with open_source(shared_data / "gt" / "tfjs_pose_squats" / "pose_squats.mp4") as source:
+        for i, frame in enumerate(source):
+            if i >= frames:
+                break
+            records.append(pipe.step(frame))
+    return pipe, records
+
+
+@pytest.mark.slow
+def test_each_part_is_scheduled_on_its_own_and_merged(shared_data: Path) -> None:
+    pipe, records = _run(shared_data, 40)
+    assert list(pipe.stages) == ["detector", "body", "hands", "face"]  # each after what it needs
+    assert all(set(r.decisions) == {"detector", *PARTS} for r in records)
+    runs = {name: [i for i, r in enumerate(records) if name in r.ran] for name in PARTS}
+    assert all(runs.values()), runs
+    assert runs["hands"] != runs["body"] or runs["face"] != runs["body"], (
+        "parts refreshed on their own frames"
+    )
+    assert runs["body"][0] <= min(runs["hands"][0], runs["face"][0])  # the crops come from the body
+    last = records[-1]
+    assert last.poses is not None and last.poses.layout is COCO_WHOLEBODY133 and len(last.poses) == 1
+    xy, conf = last.poses.xy[0], last.poses.confidence[0]
+    assert (conf[:17] > 0.3).sum() >= 12 and (conf[23:91] > 0).all()  # body and face
+    # each hand on its own side's wrist, on the frames where body and hands ran together (parts
+    # carried from different frames may lag each other) and the hands are apart (the squat clasps
+    # them in front of the body at times: which hand is whose is moot there)
+    checks = []
+    for record in records:
+        assert record.poses is None or record.poses.layout is COCO_WHOLEBODY133
+        if record.poses is None or not len(record.poses) or not {"body", "hands"} <= set(record.ran):
+            continue
+        xy, conf = record.poses.xy[0], record.poses.confidence[0]
+        if np.linalg.norm(xy[9] - xy[10]) < 150:
+            continue
+        for root, wrist, other in ((91, 9, 10), (112, 10, 9)):
+            if conf[root] > 0:
+                near, far = np.linalg.norm(xy[root] - xy[wrist]), np.linalg.norm(xy[root] - xy[other])
+                checks.append((record.index, root, near < 40 < far))
+    assert len(checks) >= 2 and all(ok for *_, ok in checks), checks
+    found = [
+        r for r in records if r.poses is not None and len(r.poses) and r.poses.confidence[0, 91:].max() > 0
+    ]
+    assert found, "a hand of the squatting person"
+    line = last.to_dict()
+    assert line["poses"][0]["layout"] == "coco_wholebody133" and set(line["decisions"]) == {
+        "detector",
+        *PARTS,
+    }
+
+
+@pytest.mark.slow
+def test_a_baseline_runs_every_part_on_its_frames(shared_data: Path) -> None:
+    _, records = _run(shared_data, 9, policy=IntervalPolicy(3))
+    for i, record in enumerate(records):  # the detector's frames, once there is a person to run on
+        assert set(record.ran) == ({"detector", *PARTS} if i % 3 == 0 and record.tracks else set()) or (
+            i == 0 and record.ran == ["detector"]
+        ), (i, record.ran)
+
+
+def test_the_parts_are_named_and_checked() -> None:
+    assert plugins.parse_modules("detector,body,hands,face") == ["detector", "body", "hands", "face"]
+    with pytest.raises(ValueError, match="pose is the whole body already"):
+        plugins.parse_modules("detector,pose,hands")
+    hands_only = [s for s in build_part_stages(["hands"])]
+    with pytest.raises(ValueError, match="depends on body, which is not scheduled"):
+        in_dependency_order(hands_only)
+    assert merge_wholebody({}) is None
