@@ -70,6 +70,12 @@ def test_each_part_is_scheduled_on_its_own_and_merged(shared_data: Path) -> None
         r for r in records if r.poses is not None and len(r.poses) and r.poses.confidence[0, 91:].max() > 0
     ]
     assert found, "a hand of the squatting person"
+    # each part learned its own carry scale from its runs (the whole body's drift constants
+    # do not hold for a face carried with its head, or hands moving on their own)
+    learned = {name: pipe.policy._parts[name].drift for name in PARTS}  # type: ignore[attr-defined]
+    assert (
+        all(d.runs > 0 for d in learned.values()) and len({round(d.scale, 6) for d in learned.values()}) == 3
+    )
     line = last.to_dict()
     assert line["poses"][0]["layout"] == "coco_wholebody133" and set(line["decisions"]) == {
         "detector",

@@ -97,7 +97,9 @@ def test_the_example_is_found_through_its_entry_point(example_installed: Path) -
 
 
 def test_unknown_or_ill_declared_modules_are_refused(example_installed: Path) -> None:
-    with pytest.raises(ValueError, match="unknown module 'bogus'.*installed: detector, pose, body, hands, face, aruco"):
+    with pytest.raises(
+        ValueError, match="unknown module 'bogus'.*installed: detector, pose, body, hands, face, aruco"
+    ):
         plugins.parse_modules("detector,bogus")
     with pytest.raises(ValueError, match="the detector is needed"):
         plugins.parse_modules("aruco")

@@ -228,3 +228,22 @@ def test_one_run_at_a_time_takes_newcomers_then_the_stalest_then_the_best_per_ms
     assert np.flatnonzero(cap_targets(chosen, priority, 1)).tolist() == [3]
     assert np.flatnonzero(cap_targets(chosen, priority, 3)).tolist() == [1, 2, 3]
     assert np.argsort(-priority, kind="stable").tolist() == [3, 1, 2, 0, 4]
+
+
+def test_pose_learn_drift_scales_the_carry_by_what_the_runs_show() -> None:
+    """``pose.learn_drift``: the truth pose carried with its box is exact (its keypoints sit at
+    fixed places of the box), so the residuals of re-posing are far below what the drift
+    constants expect and the whole-body pose's carry scale falls; off (the default), nothing is
+    learned."""
+    scene = _people_scene()
+    frames = list(scene.frames(3.0))
+    learned = Pipeline(
+        TruthDetector(scene), TruthPose(scene), Config(pose=PoseRewardParams(learn_drift=True))
+    )
+    default = Pipeline(TruthDetector(scene), TruthPose(scene), Config())
+    for frame in frames:
+        learned.step(frame)
+        default.step(frame)
+    drift = learned.policy._parts["pose"].drift  # type: ignore[attr-defined]
+    assert drift.runs > 0 and drift.scale < 0.5
+    assert default.policy._parts["pose"].drift.runs == 0  # type: ignore[attr-defined]

@@ -134,6 +134,9 @@ class PoseRewardParams:
     max_run_frames: float | None = 1.0
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
+    # heedful: scale the drift by what the whole-body pose's own runs show (rewards/learned.py,
+    # KeypointDriftScale); the body, hands and face stages always learn theirs
+    learn_drift: bool = False
     # heedful: mean square of a keypoint's carry error per px^2 of box-size change since the run
     # (a box that grew by extent, not by scale: a person entering or turning); 1/3 = E[u^2], u ~ U(0, 1)
     reshape_var: float = 1.0 / 3.0

@@ -24,7 +24,7 @@ from heedful.rewards import accuracy as acc_rewards
 from heedful.rewards import detection as det_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.rewards.common import reward
-from heedful.rewards.learned import ArrivalScale, DriftScale, RunGap
+from heedful.rewards.learned import ArrivalScale, DriftScale, KeypointDriftScale, RunGap
 from heedful.scheduler import BudgetController, Decision, cap_targets, decide, decide_targets
 from heedful.tracking import kalman
 
@@ -82,6 +82,7 @@ class _Part:
     kp_ref: float | None
     lam_pending: bool
     gap: RunGap = field(default_factory=RunGap)
+    drift: KeypointDriftScale = field(default_factory=KeypointDriftScale)  # learned from its runs
     persons_at_last: set[int] = field(default_factory=set)
 
 
@@ -523,6 +524,8 @@ class HeedfulPolicy(Policy):
                 drift * drift * (wh_rows[:, 0] * wh_rows[:, 1]) * np.maximum(t - table.t_last[s], 0.0),
                 pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
             )
+            if cfg.variant == "heedful" and (stage.learns_drift or pp.learn_drift):
+                grow = grow * self._parts[stage.name].drift.scale  # as its own runs show it
             own = table.sigma_last[s] ** 2
             held = own + grow[:, None]
             conf = memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
@@ -571,6 +574,14 @@ class HeedfulPolicy(Policy):
         if known.any():
             for gap in self._frames(t - table.t_last[slots[known]]).tolist():
                 self._parts[stage.name].gap.observe(int(round(gap)))
+
+    def keypoints_residuals(
+        self, stage: PoseStage, squared: np.ndarray, drift_var: np.ndarray, other_var: np.ndarray
+    ) -> None:
+        """A run of keypoint ``stage`` on people run on before: its carried keypoints' residuals,
+        what the stage's carry scale learns from (used when ``stage.learns_drift`` or
+        ``pose.learn_drift``)."""
+        self._parts[stage.name].drift.observe(squared, drift_var, other_var)
 
     def keypoints_completed(self, stage: PoseStage, produced: float) -> None:
         """A run of keypoint ``stage`` came back; ``produced`` is the summed keypoint confidence of

@@ -75,3 +75,23 @@ def test_the_arrival_scale_falls_when_runs_find_nothing_and_recovers_when_they_d
     assert arrivals.scale == pytest.approx(2.0, rel=0.1)
     with pytest.raises(ValueError, match="decay"):
         ArrivalScale(decay=0.0)
+
+
+def test_a_keypoint_stage_learns_how_much_its_carry_errs() -> None:
+    """KeypointDriftScale: residuals as large as the carry's expected variance keep the scale;
+    residuals far smaller (a face carried well with its box) drive it down, far larger (hands
+    moving on their own) up, toward the scale that makes them consistent."""
+    from heedful.rewards.learned import KeypointDriftScale
+
+    rng = np.random.default_rng(0)
+    carry, own = np.full(200, 100.0), np.full(200, 4.0)
+    for true_scale, lo, hi in ((1.0, 0.7, 1.4), (0.05, 0.02, 0.12), (6.0, 4.0, 9.0)):
+        drift = KeypointDriftScale()
+        for _ in range(60):
+            squared = rng.normal(0.0, np.sqrt(true_scale * carry + own)) ** 2
+            drift.observe(squared, carry, own)
+        assert lo < drift.scale < hi, (true_scale, drift.scale)
+        assert drift.runs == 60
+    drift = KeypointDriftScale()
+    drift.observe(np.zeros(0), np.zeros(0), np.zeros(0))  # nothing seen twice: nothing learned
+    assert drift.scale == 1.0 and drift.runs == 0

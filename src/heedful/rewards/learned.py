@@ -124,3 +124,44 @@ class RunGap:
     def observe(self, frames: int) -> None:
         gap = float(max(frames, 1))
         self.frames = gap if self.frames is None else self.frames + self.weight * (gap - self.frames)
+
+
+@dataclass
+class KeypointDriftScale:
+    """A keypoint stage's scale on the variance its carried keypoints gain (the box's positional
+    variance grown since the run, the articulation drift of the ``pose.drift_*`` constants measured
+    on body points, the reshape error), learned from its own runs: when a person is run on again,
+    the residual between the keypoints carried to that frame and the fresh ones, per coordinate,
+    over the variance the value model expected there (the carry's, scaled by ``scale``, plus the
+    model's own noise both times), should average 1; each run takes one step of ``log scale``
+    toward that, as :class:`DriftScale` does for boxes. A part carried well with its box (a face
+    on a seated person) learns a small scale, one that moves on its own (hands) a large one."""
+
+    prior: float = 1.0
+    rate: float = 0.25
+    max_step: float = 1.0
+    bounds: tuple[float, float] = (1.0 / 256.0, 16.0)
+    scale: float = field(init=False)
+    runs: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        lo, hi = self.bounds
+        if not (0 < lo <= self.prior <= hi and np.isfinite(hi)):
+            raise ValueError(
+                f"KeypointDriftScale needs 0 < bounds[0] <= prior <= bounds[1], got {self.bounds}"
+            )
+        self.scale = float(self.prior)
+
+    def observe(self, squared: np.ndarray, carry_var: np.ndarray, own_var: np.ndarray) -> None:
+        """One run's residuals: ``squared`` (m,) squared coordinate errors of the carried keypoints,
+        ``carry_var`` (m,) the variance the carry was expected to add to each, ``own_var`` (m,)
+        the model's own noise (both runs')."""
+        squared = np.asarray(squared, float)
+        if not squared.size:
+            return
+        var = self.scale * np.asarray(carry_var, float) + np.asarray(own_var, float)
+        nis = float(np.mean(squared / np.maximum(var, 1e-12)))
+        step = float(np.clip(self.rate * (nis - 1.0), -self.max_step, self.max_step))
+        lo, hi = self.bounds
+        self.scale = float(np.clip(self.scale * np.exp(step), lo, hi))
+        self.runs += 1

@@ -42,6 +42,7 @@ class PartStage(PoseStage):
     landmarks of each person (people the body has never been run on: the part's own fallback)."""
 
     depends_on = ("body",)
+    learns_drift = True  # hands and face move unlike the body the drift constants were measured on
 
     def job(self, ctx: FrameContext, targets: list[int], late: bool = True) -> PoseJob:
         job = super().job(ctx, targets, late)
@@ -94,7 +95,9 @@ def build_part_stages(names: list[str]) -> list[PoseStage]:
 
     out: list[PoseStage] = []
     if "body" in names:
-        out.append(PoseStage(MediaPipePose(layout="mediapipe33"), name="body"))
+        body = PoseStage(MediaPipePose(layout="mediapipe33"), name="body")
+        body.learns_drift = True
+        out.append(body)
     if "hands" in names:
         out.append(PartStage(MediaPipeHands(), name="hands"))
     if "face" in names:

@@ -50,6 +50,7 @@ class PoseStage(Stage):
     depends_on = ("detector",)
     builtin = True
     role = "keypoints"
+    learns_drift = False  # the whole-body pose learns its drift with pose.learn_drift only
 
     def __init__(self, module: Any, name: str | None = None) -> None:
         super().__init__(module)
@@ -113,6 +114,10 @@ class PoseStage(Stage):
             sigmas = pose_rewards.keypoint_sigma(s, base)
         rows = [i for i, tid in enumerate(job.targets) if tid in live]
         ids = [job.targets[i] for i in rows]
+        hook = getattr(pipe.policy, "keypoints_residuals", None)
+        if hook is not None and (self.learns_drift or pp.learn_drift):  # the drift's labels, before
+            # the memory forgets what it carried
+            self._residuals(ctx, job, output, rows, ids, sigmas, hook)
         self.memory.record_many(
             ids,
             output.xy[rows],
@@ -128,6 +133,48 @@ class PoseStage(Stage):
         hook = getattr(pipe.policy, "keypoints_completed", None)
         if hook is not None:
             hook(self, float(output.confidence.sum(axis=1).max(initial=0.0)))
+
+    def _residuals(
+        self,
+        ctx: FrameContext,
+        job: PoseJob,
+        output: Poses,
+        rows: list[int],
+        ids: list[int],
+        sigmas: np.ndarray,
+        hook: Any,
+    ) -> None:
+        """The carried keypoints' errors against this run's, per coordinate, for the people run
+        on before (keypoints both runs saw, confidence > 0.3), with the variance the value model
+        expected the carry to add (the box's change of position and size, the drift constants'
+        over the time carried) and the model's own noise both times."""
+        pipe = self.pipe
+        assert pipe is not None
+        table, pp = self.memory.table, pipe.config.pose
+        if table is None or not rows:
+            return
+        slots = self.memory.slots(ids)
+        known = np.flatnonzero(slots >= 0)
+        if not len(known):
+            return
+        r = np.asarray(rows)[known]
+        s = slots[known]
+        carried, _ = self.memory.carry(s, job.boxes[r], job.t, pp.confidence_eps)
+        seen = (table.conf_last[s] > 0.3) & (output.confidence[r] > 0.3)
+        if not seen.any():
+            return
+        wh = job.sizes[r]
+        moving = np.array([ctx.moving.get(tid, True) for tid in np.asarray(ids)[known].tolist()])
+        drift = np.where(moving, pp.drift_moving, pp.drift_still)
+        dt = np.maximum(job.t - table.t_last[s], 0.0)
+        carry = pose_rewards.carry_variance(  # (m,) per coordinate, as the value model has it
+            job.box_var[r] - table.box_var_at_run[s],
+            drift * drift * wh[:, 0] * wh[:, 1] * dt,
+            pose_rewards.reshape_variance(wh, table.box_wh[s], pp.reshape_var),
+        )
+        own = table.sigma_last[s] ** 2 + sigmas[r] ** 2
+        err2 = np.sum((carried - output.xy[r]) ** 2, axis=2) / 2.0  # per coordinate
+        hook(self, err2[seen], np.broadcast_to(carry[:, None], seen.shape)[seen], own[seen])
 
     def _fresh(self, ctx: FrameContext) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
         """The results of this stage measured on this frame (the whole body's are the record's)."""
