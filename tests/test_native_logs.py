@@ -38,6 +38,14 @@ def test_the_filter_drops_info_and_warning_lines_and_keeps_the_rest(capfd: pytes
     for line in KEPT:
         assert line.strip() in err
     assert b"from python" in err
+    # a native line printed while a progress bar redraws its line (carriage returns, no newline):
+    # the bar's text is kept, the native line dropped
+    with NativeLogFilter() as logs:
+        os.write(2, b"bikes:  5%|5         | 65/1394\r" + NOISE[2])
+        os.write(2, b"bikes:  6%|6         | 72/1394\rbikes:  7%|7         | 80/1394\n")
+    err = capfd.readouterr().err.encode()
+    assert logs.dropped == 1 and b"inference_feedback_manager" not in err
+    assert b"65/1394" in err and b"72/1394" in err and b"80/1394" in err
     os.write(2, NOISE[0])  # closed: descriptor 2 is the original again
     assert NOISE[0].strip() in capfd.readouterr().err.encode()
 

@@ -62,9 +62,18 @@ class NativeLogFilter:
             os.close(read)
 
     def _emit(self, line: bytes, out: int) -> None:
-        if NOISE.match(line):
-            self.dropped += 1
-            return
+        # a progress bar redraws its line with carriage returns and no newline: a native line
+        # printed meanwhile follows the bar's last "\r" on the same line; each such segment is
+        # judged on its own and the bar's kept
+        parts = line.split(b"\r")
+        kept = [part for part in parts if not NOISE.match(part)]
+        if len(kept) < len(parts):
+            self.dropped += len(parts) - len(kept)
+            line = b"\r".join(kept)
+            if not line.strip(b"\r\n"):
+                return
+            if not line.endswith(b"\n") and parts[-1].endswith(b"\n"):
+                line += b"\n"
         try:
             os.write(out, line)
         except OSError:  # the original stderr is gone (closed after a writer outlived the filter)
