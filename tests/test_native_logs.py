@@ -41,10 +41,13 @@ def test_the_filter_drops_info_and_warning_lines_and_keeps_the_rest(capfd: pytes
     # a native line printed while a progress bar redraws its line (carriage returns, no newline):
     # the bar's text is kept, the native line dropped
     with NativeLogFilter() as logs:
-        os.write(2, b"bikes:  5%|5         | 65/1394\r" + NOISE[2])
-        os.write(2, b"bikes:  6%|6         | 72/1394\rbikes:  7%|7         | 80/1394\n")
+        os.write(2, b"\rbikes:  5%|5         | 65/1394 [00:01<00:21, 60.68frame/s]" + NOISE[2])
+        os.write(2, b"\rbikes:  6%|6         | 72/1394\r" + NOISE[3])
+        os.write(2, b"\rbikes:  7%|7         | 80/1394\n")
+        os.write(2, b"a user's line naming W0000 00:00:1.0 1 f.cc:1] stays\n")
     err = capfd.readouterr().err.encode()
-    assert logs.dropped == 1 and b"inference_feedback_manager" not in err
+    assert logs.dropped == 2 and b"inference_feedback_manager" not in err and b"gl_context" not in err
+    assert b"naming W0000 00:00:1.0 1 f.cc:1] stays" in err
     assert b"65/1394" in err and b"72/1394" in err and b"80/1394" in err
     os.write(2, NOISE[0])  # closed: descriptor 2 is the original again
     assert NOISE[0].strip() in capfd.readouterr().err.encode()

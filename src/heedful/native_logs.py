@@ -23,6 +23,8 @@ NOISE = re.compile(
     rb"^(?:[IW]\d{4} [\d:.]+\s+\d+ [\w./-]+:\d+\] |INFO: Created TensorFlow Lite |"
     rb"WARNING: All log messages before absl::InitializeLog\(\) is called)"
 )
+# the same, glued after a progress bar's text on its line (the bar redraws with "\r", no newline)
+NOISE_GLUED = re.compile(rb"(?<=[\]|\r])" + NOISE.pattern.removeprefix(b"^"))
 
 
 class NativeLogFilter:
@@ -62,18 +64,20 @@ class NativeLogFilter:
             os.close(read)
 
     def _emit(self, line: bytes, out: int) -> None:
-        # a progress bar redraws its line with carriage returns and no newline: a native line
-        # printed meanwhile follows the bar's last "\r" on the same line; each such segment is
-        # judged on its own and the bar's kept
-        parts = line.split(b"\r")
-        kept = [part for part in parts if not NOISE.match(part)]
-        if len(kept) < len(parts):
-            self.dropped += len(parts) - len(kept)
-            line = b"\r".join(kept)
-            if not line.strip(b"\r\n"):
-                return
-            if not line.endswith(b"\n") and parts[-1].endswith(b"\n"):
-                line += b"\n"
+        if NOISE.match(line):
+            self.dropped += 1
+            return
+        # a progress bar redraws its line ("\r" first, no newline): a native line printed
+        # meanwhile is glued to the bar's text; it is cut off there and the bar's text kept
+        glued = NOISE_GLUED.search(line)
+        if glued is not None:
+            self.dropped += 1
+            line = line[: glued.start()]
+        self._write(line, out)
+
+    def _write(self, line: bytes, out: int) -> None:
+        if not line:
+            return
         try:
             os.write(out, line)
         except OSError:  # the original stderr is gone (closed after a writer outlived the filter)
