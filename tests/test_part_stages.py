@@ -100,3 +100,30 @@ def test_the_parts_are_named_and_checked() -> None:
     with pytest.raises(ValueError, match="depends on body, which is not scheduled"):
         in_dependency_order(hands_only)
     assert merge_wholebody({}) is None
+
+
+@pytest.mark.slow
+def test_heedful_run_writes_the_parts_as_the_whole_body(shared_data: Path, tmp_path: Path) -> None:
+    import json
+
+    import jsonschema
+
+    from heedful.cli import main
+    from heedful.io.records import schema
+
+    clip = shared_data / "clips" / "carphone-seated.mp4"
+    argv = ["run", "--source", str(clip), "--out", str(tmp_path / "o"), "--quiet", "--max-frames", "20"]
+    assert main([*argv, "--modules", "detector,body,hands,face"]) == 0
+    lines = [json.loads(x) for x in (tmp_path / "o" / "frames.jsonl").read_text().splitlines()]
+    validator = jsonschema.Draft202012Validator(schema())
+    for line in lines:
+        validator.validate(line)
+    stream = lines[0]["stream"]
+    assert (
+        stream["pose_layout"]["name"] == "coco_wholebody133"
+        and len(stream["pose_layout"]["keypoint_names"]) == 133
+    )
+    assert set(stream["modules"]) == {"detector", *PARTS}
+    assert any(p["layout"] == "coco_wholebody133" for x in lines for p in x["poses"])
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert set(summary["modules"]) == {"detector", *PARTS}

@@ -26,6 +26,7 @@ import numpy as np
 
 from heedful.config import Config
 from heedful.context import FrameContext, Launch
+from heedful.layouts import COCO_WHOLEBODY133, KeypointLayout
 from heedful.modules.base import DetectorModule, PoseModule
 from heedful.modules.guard import Attempt, GuardedModule
 from heedful.policy import HeedfulPolicy, Policy
@@ -34,7 +35,7 @@ from heedful.scene.relevance import DEFAULT_THRESHOLD, RelevanceModel, SceneStat
 from heedful.scheduler import Decision
 from heedful.stages.base import Job, Stage, in_dependency_order
 from heedful.stages.detector import DetectorStage
-from heedful.stages.parts import merge_wholebody
+from heedful.stages.parts import PARTS, merge_wholebody
 from heedful.stages.pose import PoseStage
 from heedful.timebase import TimeBase
 from heedful.tracking import kalman
@@ -164,6 +165,14 @@ class Pipeline:
         """The people whose whole-body pose run is in flight."""
         stage = self.stages.get("pose")
         return stage.pending if isinstance(stage, PoseStage) else self._no_pending
+
+    @property
+    def pose_layout(self) -> KeypointLayout | None:
+        """The layout of the records' poses: the whole-body module's, the parts' merge
+        (COCO-WholeBody-133), or None without poses."""
+        if self.pose is not None:
+            return self.pose.layout
+        return COCO_WHOLEBODY133 if any(name in PARTS for name in self.stages) else None
 
     @property
     def lams(self) -> dict[str, float]:

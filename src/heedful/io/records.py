@@ -23,12 +23,12 @@ def stream_info(
     """The first record's ``stream`` object: ``schema_version``, the ``source`` and its nominal
     ``fps`` (None when the container gives none: times are the source's own, in seconds), the image
     ``width`` and ``height`` in pixels, the ``policy``, the ``log`` level, each module's backend and
-    the pose layout (its name, keypoint names in order and skeleton)."""
-    modules = {"detector": pipeline.detector.backend}
+    the layout of the records' poses (its name, keypoint names in order and skeleton; the parts'
+    merge is COCO-WholeBody-133)."""
+    modules = {name: stage.module.backend for name, stage in pipeline.stages.items()}
     layout = None
-    if pipeline.pose is not None:
-        modules["pose"] = pipeline.pose.backend
-        lay = pipeline.pose.layout
+    lay = pipeline.pose_layout
+    if lay is not None:
         layout = {
             "name": lay.name,
             "keypoint_names": list(lay.names),
