@@ -113,7 +113,8 @@ def test_heedful_run_writes_the_parts_as_the_whole_body(shared_data: Path, tmp_p
 
     clip = shared_data / "clips" / "carphone-seated.mp4"
     argv = ["run", "--source", str(clip), "--out", str(tmp_path / "o"), "--quiet", "--max-frames", "20"]
-    assert main([*argv, "--modules", "detector,body,hands,face"]) == 0
+    costs = "detector=20,body=40,hands=30,face=25"  # fixed: a repeatable schedule, the parts too
+    assert main([*argv, "--modules", "detector,body,hands,face", "--costs", costs]) == 0
     lines = [json.loads(x) for x in (tmp_path / "o" / "frames.jsonl").read_text().splitlines()]
     validator = jsonschema.Draft202012Validator(schema())
     for line in lines:
@@ -127,3 +128,12 @@ def test_heedful_run_writes_the_parts_as_the_whole_body(shared_data: Path, tmp_p
     assert any(p["layout"] == "coco_wholebody133" for x in lines for p in x["poses"])
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert set(summary["modules"]) == {"detector", *PARTS}
+    assert {k: v["cost_estimate_ms"] for k, v in summary["modules"].items()} == {
+        "detector": 20.0, "body": 40.0, "hands": 30.0, "face": 25.0
+    }  # fmt: skip
+    from heedful.api import parse_costs
+
+    with pytest.raises(
+        ValueError, match="unknown module 'elbow'; modules: detector, pose, body, hands, face"
+    ):
+        parse_costs("detector=20,elbow=3")

@@ -33,13 +33,18 @@ def live_policy(name: str) -> Any:
     return make_policy(name)
 
 
-COST_MODULES = ("detector", "pose")
+def _cost_modules() -> list[str]:
+    """The modules a cost may be given for: the built-in ones and those installed."""
+    from heedful.stages.plugins import BUILTIN, installed
+
+    return [*BUILTIN, *sorted(installed())]
 
 
 def parse_costs(costs: str | dict[str, float] | None) -> dict[str, float]:
     """Fixed module costs in ms (a GPU's profile, or a repeatable schedule), checked:
     ``{"detector": 17, "pose": 70}``, ``"detector=17,pose=70"`` or a JSON file of them (``heedful
-    profile``'s output holds them under ``costs_ms``); pose costs are per crop."""
+    profile``'s output holds them under ``costs_ms``); any scheduled module may be named (the parts,
+    those installed under the entry points); the cost of a module on people is per person."""
     if not costs:
         return {}
     if isinstance(costs, dict):
@@ -68,9 +73,10 @@ def parse_costs(costs: str | dict[str, float] | None) -> dict[str, float]:
         except ValueError:
             raise ValueError(f"costs: {costs!r} must be MODULE=MS pairs, e.g. detector=17,pose=70") from None
     out = {}
+    known = _cost_modules() if set(pairs) - {"detector", "pose"} else ["detector", "pose"]
     for name, value in pairs.items():
-        if name not in COST_MODULES:
-            raise ValueError(f"costs: unknown module {name!r}; modules: {', '.join(COST_MODULES)}")
+        if name not in known:
+            raise ValueError(f"costs: unknown module {name!r}; modules: {', '.join(_cost_modules())}")
         try:
             ms = float(value)
         except (TypeError, ValueError):
@@ -184,9 +190,10 @@ def track(
     try:
         det = build_detector(detector, models_dir, device=device, conf=conf, classes=classes)
         pose_module = build_pose(pose, device=device)
-        fix_costs(costs, {"detector": det, "pose": pose_module})
+        stages = load_all(names)
+        fix_costs(costs, {"detector": det, "pose": pose_module, **{s.name: s.module for s in stages}})
         pipeline, _, reader = make_pipeline(
-            det, pose_module, cfg, policy, objective, relevance_in, objectives_dir, load_all(names)
+            det, pose_module, cfg, policy, objective, relevance_in, objectives_dir, stages
         )
     except BaseException:
         stream.close()

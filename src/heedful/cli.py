@@ -111,9 +111,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             args.detector, args.models_dir, device=args.device, conf=args.conf, classes=classes
         )
         pose = build_pose(pose_spec, device=args.device)
-        fix_costs(args.costs, {"detector": detector, "pose": pose})
-        detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
         stages = load_all(names)
+        fix_costs(args.costs, {"detector": detector, "pose": pose, **{s.name: s.module for s in stages}})
+        detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
         # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
         # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
         pipeline, relevance, relevance_in = make_pipeline(
