@@ -104,6 +104,18 @@ def _crop(image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, tuple[int, in
     return out, (x0, y0), (side, side)
 
 
+def _on_crop(
+    model: Any, image: np.ndarray, box: np.ndarray
+) -> tuple[Any, tuple[int, int], tuple[int, int]] | None:
+    """``model.process`` on the square crop ``box`` of ``image`` (:func:`_crop`): its result, the
+    crop's origin and size; None when the crop is too small."""
+    crop = _crop(image, box)
+    if crop is None:
+        return None
+    pixels, origin, size = crop
+    return model.process(pixels), origin, size
+
+
 class HandReader:
     """MediaPipe Hands on one crop: (21, 2) image pixels of the hand found (None: none), or with
     ``max_hands=2`` (:meth:`both`) the subject's left and right hands of a crop holding both."""
@@ -127,11 +139,10 @@ class HandReader:
     ) -> np.ndarray | None:
         """The hand in ``box``; with ``near`` (the wrist the crop was placed from) and several
         hands in the crop (hands held together), the one whose wrist is nearest to it."""
-        crop = _crop(image, box)
-        if crop is None:
+        run = _on_crop(self._model, image, box)
+        if run is None:
             return None
-        pixels, origin, size = crop
-        result = self._model.process(pixels)
+        result, origin, size = run
         if not result.multi_hand_landmarks:
             return None
         hands = [landmarks_to_pixels(lms, origin, size) for lms in result.multi_hand_landmarks]
@@ -144,11 +155,10 @@ class HandReader:
         side. MediaPipe labels handedness as if the image were a mirrored selfie; a camera's image
         is not mirrored, so its "Left" is the subject's right hand."""
         out: dict[str, np.ndarray | None] = {"left": None, "right": None}
-        crop = _crop(image, box)
-        if crop is None:
+        run = _on_crop(self._model, image, box)
+        if run is None:
             return out
-        pixels, origin, size = crop
-        result = self._model.process(pixels)
+        result, origin, size = run
         for landmarks, handed in zip(result.multi_hand_landmarks or [], result.multi_handedness or []):
             side = "right" if handed.classification[0].label == "Left" else "left"
             if out[side] is None:
@@ -177,17 +187,34 @@ class FaceReader:
         )
 
     def __call__(self, image: np.ndarray, box: np.ndarray) -> np.ndarray | None:
-        crop = _crop(image, box)
-        if crop is None:
+        run = _on_crop(self._model, image, box)
+        if run is None:
             return None
-        pixels, origin, size = crop
-        result = self._model.process(pixels)
+        result, origin, size = run
         if not result.multi_face_landmarks:
             return None
         return landmarks_to_pixels(result.multi_face_landmarks[0], origin, size)
 
     def close(self) -> None:
         self._model.close()
+
+
+def find_hands(
+    reader: HandReader, image: np.ndarray, box: np.ndarray, body: tuple[np.ndarray, np.ndarray] | None
+) -> dict[str, np.ndarray | None]:
+    """A person's hands by the subject's side, (21, 2) image pixels each (None: not found): on a
+    crop around each wrist the body's 33 landmarks ``body`` (xy, visibility) see, the hand nearest
+    that wrist; with no body (None, or nothing visible: an arm reaching in, a close-up), MediaPipe's
+    palm detector on the person ``box`` squared. ``reader`` takes two hands at most."""
+    if body is not None and bool(body[1].any()):
+        hands: dict[str, np.ndarray | None] = {}
+        for side in ("left", "right"):
+            crop = hand_box(body[0], body[1], side)
+            hands[side] = None if crop is None else reader(image, crop, body[0][_HAND[side][0]])
+        return hands
+    side_px = max(box[2] - box[0], box[3] - box[1])
+    centre = (box[:2] + box[2:]) / 2
+    return reader.both(image, np.concatenate([centre - side_px / 2, centre + side_px / 2]))
 
 
 class MediaPipeParts(TrackAwarePoseModule):
@@ -201,8 +228,7 @@ class MediaPipeParts(TrackAwarePoseModule):
         super().__init__(prior_ms=prior_ms, warmup=warmup)
         self.layout = COCO_WHOLEBODY133
         self.body = MediaPipePose(layout="mediapipe33")
-        self.hands = HandReader(max_hands=2)  # the hand nearest the crop's wrist is taken
-        self.palms = HandReader(max_hands=2)  # no body found: the palm detector on the person box
+        self.hands = HandReader(max_hands=2)  # static: one reader for the wrist crops and the box
         self.face = FaceReader()
         self.model_files = (*self.body.model_files, *self.hands.model_files, *self.face.model_files)
         self.last_parts: dict[str, bool] = {}
@@ -214,17 +240,8 @@ class MediaPipeParts(TrackAwarePoseModule):
         body_xy, body_vis = self.body.estimate_33(image, b, self._next_track_id())
         t1 = time.perf_counter()
         found = bool(body_vis.any())
-        hands: dict[str, np.ndarray | None] = {"left": None, "right": None}
         face = None
-        if found:
-            for side in hands:
-                crop = hand_box(body_xy, body_vis, side)
-                wrist = body_xy[_HAND[side][0]]
-                hands[side] = None if crop is None else self.hands(image, crop, wrist)
-        else:  # no body (an arm reaching in, a close-up): MediaPipe's palm detector on the box
-            side_px = max(b[2] - b[0], b[3] - b[1])
-            centre = (b[:2] + b[2:]) / 2
-            hands = self.palms.both(image, np.concatenate([centre - side_px / 2, centre + side_px / 2]))
+        hands = find_hands(self.hands, image, b, (body_xy, body_vis))
         t2 = time.perf_counter()
         if found:
             crop = face_box(body_xy, body_vis)
@@ -255,13 +272,7 @@ class MediaPipeParts(TrackAwarePoseModule):
     def close(self) -> None:
         self.body.close()
         self.hands.close()
-        self.palms.close()
         self.face.close()
-
-
-def split_outputs(module: Any) -> dict[str, Any]:
-    """What a :class:`MediaPipeParts` run found and took per part (for the accuracy benchmark)."""
-    return {"parts": dict(module.last_parts), "part_ms": dict(module.last_part_ms)}
 
 
 # -- the parts as modules of their own (the ``hands`` and ``face`` stages) ---------------------------
@@ -269,7 +280,7 @@ class _PartModule(PoseModule):
     """A part of the whole body, run per person on the crop(s) its body points place: called as
     ``module(frame, person_boxes, track_ids, body_xy, body_vis)`` with each person's 33 carried body
     landmarks (``body_xy`` (n, 33, 2), ``body_vis`` (n, 33); rows of zero visibility, or None: no
-    body known for that person). ``last_found`` holds, per person of the last call, what was found."""
+    body known for that person)."""
 
     def __call__(  # type: ignore[override]
         self,
@@ -282,25 +293,23 @@ class _PartModule(PoseModule):
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         n, k = len(boxes), self.layout.num_keypoints
         xy, conf = np.zeros((n, k, 2)), np.zeros((n, k))
-        self.last_crop_ms, self.last_found = [], []
+        self.last_crop_ms = []
         for i, box in enumerate(boxes):
             start = time.perf_counter()
             points = None if body_xy is None or body_vis is None else (body_xy[i], body_vis[i])
-            xy[i], conf[i], found = self._part(frame.image, box, points)
+            xy[i], conf[i] = self._part(frame.image, box, points)
             ms = (time.perf_counter() - start) * 1000.0
             self.last_crop_ms.append(ms)
-            self.last_found.append(found)
             self.cost.observe(ms)
         ids = np.full(n, -1) if track_ids is None else np.asarray(track_ids)
         return Poses(xy, np.clip(conf, 0.0, 1.0), self.layout, box=boxes, track_id=ids)
 
     def _estimate_one(self, image: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        xy, conf, _ = self._part(image, box, None)
-        return xy, conf
+        return self._part(image, box, None)
 
     def _part(
         self, image: np.ndarray, box: np.ndarray, body: tuple[np.ndarray, np.ndarray] | None
-    ) -> tuple[np.ndarray, np.ndarray, dict[str, bool]]:
+    ) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
 
@@ -318,24 +327,15 @@ class MediaPipeHands(_PartModule):
         from heedful.layouts import WHOLEBODY_HANDS42
 
         self.layout = WHOLEBODY_HANDS42
-        self.reader = HandReader(max_hands=2)  # the hand nearest the crop's wrist is taken
-        self.palms = HandReader(max_hands=2)
+        self.reader = HandReader(max_hands=2)  # static: one reader for the wrist crops and the box
         self.model_files = self.reader.model_files
 
     def _part(
         self, image: np.ndarray, box: np.ndarray, body: tuple[np.ndarray, np.ndarray] | None
-    ) -> tuple[np.ndarray, np.ndarray, dict[str, bool]]:
+    ) -> tuple[np.ndarray, np.ndarray]:
         centre = (box[:2] + box[2:]) / 2
         known = body is not None and bool(body[1].any())
-        if known:
-            assert body is not None
-            hands = {}
-            for side in ("left", "right"):
-                crop = hand_box(body[0], body[1], side)
-                hands[side] = None if crop is None else self.reader(image, crop, body[0][_HAND[side][0]])
-        else:
-            side_px = max(box[2] - box[0], box[3] - box[1])
-            hands = self.palms.both(image, np.concatenate([centre - side_px / 2, centre + side_px / 2]))
+        hands = find_hands(self.reader, image, box, body)
         xy, conf = np.zeros((42, 2)), np.zeros(42)
         for j, (side, wrist) in enumerate((("left", 15), ("right", 16))):
             rows = slice(21 * j, 21 * (j + 1))
@@ -344,11 +344,10 @@ class MediaPipeHands(_PartModule):
                 xy[rows], conf[rows] = points, PART_CONFIDENCE
             else:
                 xy[rows] = body[0][wrist] if known and body is not None else centre
-        return xy, conf, {"left_hand": hands["left"] is not None, "right_hand": hands["right"] is not None}
+        return xy, conf
 
     def close(self) -> None:
         self.reader.close()
-        self.palms.close()
 
 
 class MediaPipeFace(_PartModule):
@@ -371,7 +370,7 @@ class MediaPipeFace(_PartModule):
 
     def _part(
         self, image: np.ndarray, box: np.ndarray, body: tuple[np.ndarray, np.ndarray] | None
-    ) -> tuple[np.ndarray, np.ndarray, dict[str, bool]]:
+    ) -> tuple[np.ndarray, np.ndarray]:
         known = body is not None and bool(body[1].any())
         if known:
             assert body is not None
@@ -383,8 +382,8 @@ class MediaPipeFace(_PartModule):
             anchor = np.array([(box[0] + box[2]) / 2, box[1] + w / 2])
         mesh = None if crop is None else self.reader(image, crop)
         if mesh is None:
-            return np.tile(anchor, (68, 1)), np.zeros(68), {"face": False}
-        return self._to68(mesh), np.full(68, PART_CONFIDENCE), {"face": True}
+            return np.tile(anchor, (68, 1)), np.zeros(68)
+        return self._to68(mesh), np.full(68, PART_CONFIDENCE)
 
     def close(self) -> None:
         self.reader.close()
