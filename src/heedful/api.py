@@ -33,13 +33,6 @@ def live_policy(name: str) -> Any:
     return make_policy(name)
 
 
-def _cost_modules() -> list[str]:
-    """The modules a cost may be given for: the built-in ones and those installed."""
-    from heedful.stages.plugins import BUILTIN, installed
-
-    return [*BUILTIN, *sorted(installed())]
-
-
 def parse_costs(costs: str | dict[str, float] | None) -> dict[str, float]:
     """Fixed module costs in ms (a GPU's profile, or a repeatable schedule), checked:
     ``{"detector": 17, "pose": 70}``, ``"detector=17,pose=70"`` or a JSON file of them (``heedful
@@ -72,11 +65,13 @@ def parse_costs(costs: str | dict[str, float] | None) -> dict[str, float]:
             pairs = dict(item.split("=", 1) for item in costs.split(",") if item)
         except ValueError:
             raise ValueError(f"costs: {costs!r} must be MODULE=MS pairs, e.g. detector=17,pose=70") from None
+    from heedful.stages.plugins import known_modules
+
     out = {}
-    known = _cost_modules() if set(pairs) - {"detector", "pose"} else ["detector", "pose"]
+    known = known_modules()
     for name, value in pairs.items():
         if name not in known:
-            raise ValueError(f"costs: unknown module {name!r}; modules: {', '.join(_cost_modules())}")
+            raise ValueError(f"costs: unknown module {name!r}; modules: {', '.join(known)}")
         try:
             ms = float(value)
         except (TypeError, ValueError):

@@ -241,9 +241,9 @@ class Config:
         for table in ("lambdas", "worth"):
             unknown = sorted(set(getattr(self, table)) - set(MODULES))
             if unknown:  # the parts and the modules installed under the entry points are known too
-                from heedful.stages.plugins import BUILTIN, installed
+                from heedful.stages.plugins import known_modules
 
-                known = [*BUILTIN, *sorted(installed())]
+                known = known_modules()
                 unknown = [name for name in unknown if name not in known]
             if unknown:
                 raise ConfigError(

@@ -31,18 +31,23 @@ def installed() -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=GROUP) if ep.name not in BUILTIN}
 
 
+def known_modules() -> list[str]:
+    """Every module name a run, a config or a cost may name: the built-in ones, then those
+    installed under the entry points (sorted)."""
+    return [*BUILTIN, *sorted(installed())]
+
+
 def parse_modules(spec: str) -> list[str]:
     """``"detector,pose,aruco"`` -> the names, checked: known (built in or installed), each once,
     the detector among them (its tracks are what the other stages run on and are scored by)."""
     names = [part.strip() for part in spec.split(",") if part.strip()]
     if not names:
         raise ValueError(f"--modules: no module named in {spec!r}; e.g. {DEFAULT_MODULES}")
-    plugins = installed()
+    known = known_modules()
     for name in names:
-        if name not in BUILTIN and name not in plugins:
-            known = ", ".join([*BUILTIN, *sorted(plugins)])
+        if name not in known:
             raise ValueError(
-                f"--modules: unknown module {name!r}; installed: {known} (a module of your own is "
+                f"--modules: unknown module {name!r}; installed: {', '.join(known)} (a module of your own is "
                 f"registered under the {GROUP!r} entry-point group: docs/extending.md)"
             )
     duplicated = sorted({n for n in names if names.count(n) > 1})
