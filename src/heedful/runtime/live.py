@@ -58,11 +58,6 @@ def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
         pipeline.guards[name].warm_up(frame, *stage.warm_up_args(width, height))
 
 
-def _items(job: Job) -> int:
-    """Crops of a job on people, 1 for a run on the frame."""
-    return job.items
-
-
 def is_synchronous(policy: Any) -> bool:
     """The ``always`` policy runs as the naive synchronous loop (``parallel`` is its async twin)."""
     from heedful.bench.policies import AlwaysPolicy, ParallelPolicy
@@ -182,7 +177,7 @@ class LiveRunner:
             hung = name in self._abandoned or (self._device_lock is not None and bool(self._abandoned))
             worker.close(0.0 if hung else 10.0)
             while (res := worker.poll()) is not None:
-                self.stats.ran(res.module, res.inference_ms, res.end - res.start, _items(res.job))
+                self.stats.ran(res.module, res.inference_ms, res.end - res.start, res.job.items)
         for remote in self._remote:
             remote.close()
         self._remote = []
@@ -269,10 +264,10 @@ class LiveRunner:
             if name in self._abandoned or since is None or job is None:
                 continue
             guard = self.pipe.guards[name]
-            deadline = guard.deadline_s(_items(job))
+            deadline = guard.deadline_s(job.items)
             if deadline is not None and now - since > deadline:
                 self._abandoned.add(name)
-                ctx.faults.append(guard.abandon(ctx.t, job.index, now - since, _items(job)))
+                ctx.faults.append(guard.abandon(ctx.t, job.index, now - since, job.items))
                 self.pipe.stages[name].settle(job)
 
     def _collect(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
@@ -289,7 +284,7 @@ class LiveRunner:
         self._jobs.pop(result.module, None)
         arrival, run_ms = result.tag
         run_ms[result.module] = result.inference_ms
-        self.stats.ran(result.module, result.inference_ms, result.end - result.start, _items(result.job))
+        self.stats.ran(result.module, result.inference_ms, result.end - result.start, result.job.items)
         guard = self.pipe.guards[result.module]
         if result.module in self._abandoned:
             self._abandoned.discard(result.module)
@@ -298,7 +293,7 @@ class LiveRunner:
         frame = ctx.frame
         attempt = guard.finish(
             ctx.t, result.job.index, frame.width, frame.height, result.output, result.error,
-            result.end - result.start, _items(result.job),
+            result.end - result.start, result.job.items,
         )  # fmt: skip
         self.pipe.apply_attempt(ctx, result.job, attempt, result.module)
         if attempt.output is None:
