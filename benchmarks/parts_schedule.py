@@ -104,7 +104,7 @@ def _ap(reference: list[PoseFrame], predicted: list[PoseFrame], part: str | None
     return keypoint_ap(reference, predicted, sig, idx)["ap"]
 
 
-def _charged_ms(records: list[FrameRecord], pipe: Pipeline, names: list[str]) -> float:
+def _charged_ms(records: list[FrameRecord], names: list[str]) -> float:
     """Pose compute charged: each run's fixed cost per person it ran on."""
     total = 0.0
     for r in records:
@@ -160,12 +160,12 @@ def main() -> None:
             (True, "parts", ["body", "hands", "face"]),
         ):
             ref_records, _ = runs[(split, "always")]
-            records, pipe = runs[(split, "heedful")]
+            records, _ = runs[(split, "heedful")]
             ref, pred = _poses(ref_records, True), _poses(records, False)
             entry = {
                 "ap": _ap(ref, pred),
                 "ap_by_part": {part: _ap(ref, pred, part) for part in PART_RANGES},
-                "pose_ms_per_s": _charged_ms(records, pipe, names) / seconds,
+                "pose_ms_per_s": _charged_ms(records, names) / seconds,
                 "runs_per_s": {n: sum(n in r.ran for r in records) / seconds for n in names},
             }
             if split:
