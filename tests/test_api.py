@@ -80,6 +80,8 @@ def test_results_are_the_records_as_arrays(shared_data: Path) -> None:
             assert (d.tracker_id[i], d.class_name[i], d.class_id[i]) == (t["id"], t["class"], t["class_id"])
             assert d.measured[i] == t["measured"] and d.age_ms[i] == t["age_ms"]
             assert d.relevance[i] == t["relevance"] and d.confidence[i] == t["score"]
+            np.testing.assert_allclose(d.velocity[i], t["velocity"])
+            assert d.track_age_s[i] == t["track_age_s"] and d.hits[i] == t["hits"] >= 1
             if t["measured"]:
                 np.testing.assert_allclose(d.measured_xyxy[i], t["measured_xyxy"])
             else:

@@ -13,6 +13,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from heedful.bench.policies import AlwaysPolicy
 from heedful.config import BudgetSpec, Config, DetectionRewardParams, PoseRewardParams
 from heedful.pipeline import FrameRecord, Pipeline
 from heedful.rewards.accuracy import metric_shares, track_loss
@@ -596,3 +597,21 @@ def test_a_pose_with_no_confident_keypoint_is_not_written() -> None:
     poses = Poses(np.zeros((3, 17, 2)), conf, COCO17, track_id=np.array([4, 5, 6]))
     record = FrameRecord(index=0, t=0.0, ran=[], decisions={}, tracks=[], poses=poses, scheduler_ms=0.0)
     assert [p["track_id"] for p in record.to_dict()["poses"]] == [4, 6]
+
+
+def test_track_records_carry_velocity_age_and_hits() -> None:
+    """A walker at a known velocity: the record's velocity converges to it, ``track_age_s`` counts
+    from its first detection and ``hits`` counts the detector runs that matched it."""
+    walker = Actor("person", (40, 100), (60, 150), velocity=(60.0, -15.0), t_in=0.5)
+    scene = SyntheticScene(actors=[walker])
+    pipeline = Pipeline(TruthDetector(scene, prior_ms=DET_MS), None, policy=AlwaysPolicy())
+    records = [pipeline.step(frame) for frame in scene.frames(3.0)]
+    born = next(r for r in records if r.tracks)
+    assert born.t == pytest.approx(0.5, abs=1 / FPS) and born.tracks[0]["hits"] == 1
+    assert born.tracks[0]["track_age_s"] == 0.0
+    last = records[-1].tracks[0]
+    assert last["id"] == born.tracks[0]["id"]
+    assert last["track_age_s"] == pytest.approx(records[-1].t - born.t, abs=1e-3)
+    matched = sum(1 for r in records if r.tracks and r.tracks[0]["measured"])
+    assert last["hits"] == matched
+    np.testing.assert_allclose(last["velocity"], [60.0, -15.0], atol=3.0)

@@ -294,6 +294,14 @@ class Config:
         return float(worth / max(nominal_cost_ms, 1e-6))
 
     @property
+    def scene_params(self) -> SceneParams:
+        """The scene analysis's parameters: ``scene``, with camera-motion compensation off in the
+        paper's variant (its Eq. 1-3 difference consecutive frames as they are)."""
+        if self.variant == "paper" and self.scene.camera_motion:
+            return dataclasses.replace(self.scene, camera_motion=False)
+        return self.scene
+
+    @property
     def detector_value(self) -> str:
         """The unit of the detector's gain: "accuracy" (heedful's default) or "information"
         (the paper's variant always, heedful's with ``detection.value = "information"``)."""

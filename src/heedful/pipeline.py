@@ -1,7 +1,7 @@
 """The scheduling loop: one :meth:`Pipeline.step` per frame.
 
-Per frame (paper Fig. 1): scene analysis on the previous frame's tracks -> tracker predict
-(process noise scaled by motion) -> relevance -> detector decision -> detector run and track
+Per frame (paper Fig. 1): scene analysis on the previous frame's tracks (and the camera's own
+motion, which moves the tracks with the view) -> tracker predict (process noise scaled by motion) -> relevance -> detector decision -> detector run and track
 update -> pose decision (after the detector, so a person found on this frame is posed on it) ->
 pose run on the selected people -> carried poses for the rest -> budget update -> a
 :class:`FrameRecord` saying what ran and why.
@@ -30,6 +30,7 @@ from heedful.layouts import COCO_WHOLEBODY133, KeypointLayout
 from heedful.modules.base import DetectorModule, PoseModule
 from heedful.modules.guard import Attempt, GuardedModule
 from heedful.policy import HeedfulPolicy, Policy
+from heedful.scene.camera import compose
 from heedful.scene.regions import SceneAnalyzer
 from heedful.scene.relevance import DEFAULT_THRESHOLD, RelevanceModel, SceneState, UniformRelevance
 from heedful.scheduler import Decision
@@ -42,6 +43,8 @@ from heedful.tracking import kalman
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
 from heedful.types import KEYPOINT_MIN_CONF, Frame, Poses
+
+CAMERA_LOG_FRAMES = 300  # frames of camera motion kept for late detector results
 
 LOG_LEVELS = ("compact", "full")  # what a frame's record holds (FrameRecord.to_dict)
 
@@ -128,14 +131,18 @@ class Pipeline:
         clock: Callable[[], float] = time.perf_counter,
         policy: Policy | None = None,
         stages: list[Stage] | tuple[Stage, ...] = (),
+        tracker: Tracker | None = None,
     ) -> None:
         self.config = config or Config()
         self.detector = detector
         self.pose = pose
         self.relevance_model: RelevanceModel = relevance or UniformRelevance()
         self.clock = clock
-        self.tracker = Tracker(self.config.tracker)
-        self.scene = SceneAnalyzer(self.config.scene)
+        self.tracker = tracker if tracker is not None else Tracker(self.config.tracker)
+        # frame index -> the camera's motion from the frame before (frame pixels), while it moves:
+        # a late detector result is carried through the frames since its own (camera_since)
+        self.camera_log: dict[int, np.ndarray] = {}
+        self.scene = SceneAnalyzer(self.config.scene_params)
         self._no_memory = PoseMemory()  # the memory and pending set of a pipeline without pose
         self.timebase = TimeBase()
         self.relevance: dict[int, float] = {}
@@ -239,6 +246,17 @@ class Pipeline:
                     out.targets_started[name] = list(targets)
         return out
 
+    def camera_since(self, index: int, until: int) -> np.ndarray | None:
+        """The camera's motion from frame ``index`` to frame ``until`` (composed, frame pixels), or
+        None when it did not move (or moved before the log's memory: nothing is compensated)."""
+        moves = [self.camera_log[i] for i in range(index + 1, until + 1) if i in self.camera_log]
+        if not moves:
+            return None
+        total = moves[0]
+        for later in moves[1:]:
+            total = compose(later, total)
+        return total
+
     # -- phases ----------------------------------------------------------------------------------
     def begin(self, frame: Frame) -> FrameContext:
         """Time, scene analysis, relevance and the tracker's prediction for ``frame``."""
@@ -246,6 +264,12 @@ class Pipeline:
         t, dt = self.timebase.advance(frame.t, frame.index)
         prev_ids = self.tracker.ids.copy()
         analysis = self.scene.analyze(frame.image, self.tracker.xyxy)
+        if analysis.camera is not None:  # the camera moved: the tracks move with the view
+            self.tracker.compensate(analysis.camera)
+            self.camera_log[frame.index] = analysis.camera
+            if len(self.camera_log) > CAMERA_LOG_FRAMES:
+                for old in [i for i in self.camera_log if i < frame.index - CAMERA_LOG_FRAMES]:
+                    del self.camera_log[old]
         moving = dict(zip(prev_ids.tolist(), analysis.moving.tolist()))
         state = self._scene_state(t, analysis.moving)
         if dt is not None and len(self.tracker):
@@ -344,6 +368,8 @@ class Pipeline:
         ent = kalman.entropy_blocks(tr.blocks).round(3).tolist()
         boxes = tr.xyxy.round(2).tolist()
         age_ms = (np.maximum(t - tr.last_update_t, 0.0) * 1000.0).round(1).tolist()
+        velocity = tr.mean[:, 4:6].round(1).tolist()
+        track_age = np.maximum(t - tr.born_t, 0.0).round(3).tolist()
         threshold = float(getattr(self.relevance_model, "threshold", DEFAULT_THRESHOLD))
         rel = np.array([self.relevance.get(tid, 1.0) for tid in ids], dtype=float)
         # rounded as arrays, then listed: one numpy call per field, not one round() per track
@@ -358,9 +384,12 @@ class Pipeline:
                 "relevant": relevant,
                 "measured": measured,
                 "age_ms": age,
+                "velocity": v,
+                "track_age_s": life,
+                "hits": hits,
                 "entropy": e,
             }
-            for tid, box, name, cid, score, r, relevant, measured, age, e in zip(
+            for tid, box, name, cid, score, r, relevant, measured, age, v, life, hits, e in zip(
                 ids,
                 boxes,
                 tr.class_name,
@@ -370,6 +399,9 @@ class Pipeline:
                 (rel > threshold).tolist(),
                 tr.observed.tolist(),
                 age_ms,
+                velocity,
+                track_age,
+                tr.hits.tolist(),
                 ent,
             )  # fmt: skip
         ]

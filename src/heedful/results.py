@@ -24,7 +24,10 @@ class Boxes:
     ``xyxy`` (n, 4) the filter's box at the frame's time, ``confidence`` the last detection's
     score, ``class_id`` / ``class_name``, ``tracker_id``, ``measured`` (a detection fused on this
     frame), ``measured_xyxy`` (n, 4: that detection's box unchanged, NaN on estimated rows),
-    ``age_ms`` and ``relevance`` (to the human's task, in [0, 1])."""
+    ``age_ms`` (since the last detection), ``relevance`` (to the human's task, in [0, 1]),
+    ``velocity`` (n, 2: the box centre's, px/s), ``track_age_s`` (since the track was born) and
+    ``hits`` (detections it was updated with). Records older than schema 1.2 carry none of the
+    last three: NaN and 0 there."""
 
     xyxy: np.ndarray
     confidence: np.ndarray
@@ -35,6 +38,9 @@ class Boxes:
     measured_xyxy: np.ndarray
     age_ms: np.ndarray
     relevance: np.ndarray
+    velocity: np.ndarray
+    track_age_s: np.ndarray
+    hits: np.ndarray
 
     @classmethod
     def from_records(cls, tracks: Sequence[dict[str, Any]]) -> Boxes:
@@ -53,6 +59,9 @@ class Boxes:
             measured_xyxy,
             np.array([t["age_ms"] for t in tracks], dtype=np.float64),
             np.array([t["relevance"] for t in tracks], dtype=np.float64),
+            np.array([t.get("velocity", (np.nan, np.nan)) for t in tracks], dtype=np.float64).reshape(n, 2),
+            np.array([t.get("track_age_s", np.nan) for t in tracks], dtype=np.float64),
+            np.array([t.get("hits", 0) for t in tracks], dtype=np.int64),
         )
 
     def __len__(self) -> int:
@@ -143,7 +152,8 @@ class Result:
 
     def to_supervision(self) -> tuple[Any, Any]:
         """``(supervision.Detections, supervision.KeyPoints)`` of this frame (``tracker_id``,
-        ``class_name``, ``measured``, ``age_ms`` and ``relevance`` in their ``data``). Needs the
+        ``class_name``, ``measured``, ``age_ms``, ``relevance``, ``velocity``, ``track_age_s`` and
+        ``hits`` in their ``data``). Needs the
         ``supervision`` extra (``bash scripts/install-extras.sh supervision``)."""
         try:
             import supervision as sv
@@ -163,6 +173,9 @@ class Result:
                 "measured": d.measured,
                 "age_ms": d.age_ms,
                 "relevance": d.relevance,
+                "velocity": d.velocity,
+                "track_age_s": d.track_age_s,
+                "hits": d.hits,
             },
         )
         k = p.layout.num_keypoints if p.layout is not None else 0

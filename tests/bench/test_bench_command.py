@@ -118,6 +118,32 @@ def test_bench_with_labels_scores_and_writes_everything(
     assert (streams / "keypoints.json").exists() and (streams / "categories.json").exists()
 
 
+def test_bytetrack_yardstick_runs_on_the_offline_detections(
+    setup: tuple[Path, Path, SyntheticScene], tmp_path: Path
+) -> None:
+    """``always-bytetrack``: supervision's ByteTrack on the offline detections, scored with the same
+    box and tracking metrics; no pose module ran, so its pose figures are null."""
+    pytest.importorskip("supervision")
+    clip, labels, _ = setup
+    out = tmp_path / "bench"
+    args = ["bench", "--source", str(clip), "--out", str(out), "--quiet", "--seeds", "1", "--no-sweeps"]
+    args += [
+        "--policies",
+        "always,always-bytetrack",
+        "--cache",
+        str(tmp_path / "cache"),
+        "--gt",
+        f"walk={labels}",
+    ]
+    assert main(args) == 0
+    policies = json.loads((out / "results.json").read_text())["clips"]["walk"]["policies"]
+    bt, always = policies["always-bytetrack"], policies["always"]
+    assert bt["idf1"] == pytest.approx(1.0, abs=0.02) and bt["mota"] > 0.9  # the truth, tracked
+    assert bt["stream_ap_gt"] > 0.9 and always["stream_pose_ap"] is not None
+    assert bt["stream_pose_ap"] is None and bt["stream_pose_oks"] is None
+    assert bt["tracking"]["idsw_per_100"] == 0.0
+
+
 def test_two_runs_write_identical_clips(setup: tuple[Path, Path, SyntheticScene], tmp_path: Path) -> None:
     clip, labels, _ = setup
     a, b = tmp_path / "a", tmp_path / "b"

@@ -51,7 +51,7 @@ def test_births_with_fields_set() -> None:
 
 @pytest.mark.parametrize(("score", "born"), [(0.29, False), (0.3, True), (0.9, True)])
 def test_birth_needs_new_track_score(score: float, born: bool) -> None:
-    tr = Tracker(TrackerParams(new_track_score=0.3))
+    tr = Tracker(TrackerParams(new_track_score=0.3, high_score=0.3))
     res = tr.update(dets([[0, 0, 10, 10]], scores=[score]), 0.0)
     assert bool(res.born) is born
 
@@ -72,7 +72,7 @@ def test_matching_updates_the_right_track() -> None:
 
 
 def test_low_iou_is_not_a_match() -> None:
-    tr = Tracker(TrackerParams(match_iou=0.3))
+    tr = Tracker(TrackerParams(match_iou=0.3, confirm_score=0.0))  # births reported at once
     tr.update(dets([[0, 0, 10, 10]]), 0.0)
     tr.predict(DT)
     res = tr.update(dets([[8, 8, 18, 18]]), DT)  # IoU 4/196
@@ -80,16 +80,19 @@ def test_low_iou_is_not_a_match() -> None:
     np.testing.assert_array_equal(tr.misses, [1, 0])
 
 
-def test_other_class_never_continues_a_track() -> None:
-    tr = Tracker(TrackerParams(max_misses=3))
-    tr.update(dets([[0, 0, 50, 50]], [0]), 0.0)
-    for k in range(1, 4):
-        tr.predict(DT)
-        res = tr.update(dets([[0, 0, 50, 50]], [1]), k * DT)  # identical box, other class
-        assert all(tid != 1 for tid, _ in res.matched)
-    # the person track died after 3 misses, the other-class track lives on (born once, then matched)
-    assert 1 not in tr.ids
-    assert list(tr.class_id) == [1]
+def test_another_class_continues_a_track_only_where_it_overlaps_and_the_class_is_voted() -> None:
+    """The detector renames one object (identical box, another class): the track goes on, and its
+    class follows the vote of the detections' scores, not the last one."""
+    tr = Tracker(TrackerParams(cross_class_iou=0.7))
+    tr.update(dets([[0, 0, 50, 50]], [0], [0.9]), 0.0)
+    res = tr.update(dets([[0, 0, 50, 50]], [1], [0.5]), DT)  # renamed once: outvoted
+    assert res.matched == [(1, 0)] and list(tr.class_id) == [0] and list(tr.class_name) == ["person"]
+    res = tr.update(dets([[0, 0, 50, 50]], [1], [0.5]), 2 * DT)  # 1.0 against 0.9: renamed
+    assert res.matched == [(1, 0)] and list(tr.class_id) == [1] and list(tr.class_name) == ["c1"]
+    tr.update(dets([[0, 0, 50, 50]], [0], [0.9]), 3 * DT)  # and back: 1.8 against 1.0
+    assert list(tr.class_id) == [0]
+    res = tr.update(dets([[10, 10, 60, 60]], [1], [0.9]), 4 * DT)  # IoU 0.47: another object
+    assert res.matched == [] and res.born == [2]
 
 
 def test_class_consistent_assignment_prefers_same_class() -> None:
@@ -175,7 +178,7 @@ def test_update_with_image_size_buries_tracks_outside() -> None:
 
 
 def test_ids_unique_never_reused_and_per_instance() -> None:
-    tr = Tracker(TrackerParams(max_misses=1))
+    tr = Tracker(TrackerParams(max_misses=1, confirm_score=0.0))  # births reported at once
     seen: list[int] = []
     for k in range(5):
         res = tr.update(dets([[k * 100, 0, k * 100 + 10, 10]]), k * DT)  # far apart: always new

@@ -12,7 +12,7 @@ from heedful.bench.frontier import frontier_table
 from heedful.bench.mot import MotSequence, load_mot_sequence, parse_gt_option
 from heedful.bench.pool import check_workers, default_workers
 from heedful.bench.report import markdown, plot_curves, plot_timeline
-from heedful.bench.run import POLICIES, SWEEPS, bench_trace, machine
+from heedful.bench.run import POLICIES, SWEEPS, bench_trace, default_policies, machine
 from heedful.bench.trace_io import cached_trace
 from heedful.io.outdir import claim
 from heedful.io.sinks import write_bytes_atomic, write_json_atomic
@@ -46,9 +46,11 @@ def load_labels(specs: list[str] | None, stems: list[str]) -> dict[str, MotSeque
 def _known_policy(name: str) -> bool:
     """Whether the benchmark can run the policy called ``name`` (checked before any tracing)."""
     from heedful.bench.policies import make_policy
-    from heedful.bench.run import config_for
+    from heedful.bench.run import TRACKER_YARDSTICKS, config_for
     from heedful.config import Config
 
+    if name in TRACKER_YARDSTICKS:
+        return True
     try:
         make_policy(name.partition("@")[0], (set(), set()))
         config_for(name, Config())
@@ -109,7 +111,7 @@ def run_bench(
             raise ValueError(f"--policies: unknown {', '.join(unknown)}; valid: {', '.join(POLICIES)}")
     out_dir = claim(out, "bench", exist_ok)  # refused before any work; only heedful's files replaced
     cache_dir = Path(cache) if cache else default_cache()
-    chosen = tuple(policies) if policies else POLICIES
+    chosen = tuple(policies) if policies else default_policies()
     sweep_points = SWEEPS if sweeps else {}
     results: dict[str, Any] = {
         "objective": {"spec": str(objective), **task.to_dict()},

@@ -48,6 +48,7 @@ from heedful.runtime.replay import SimFrame, StreamSimulator
 from heedful.scene.objectives import Objective, resolve_objective
 from heedful.scene.relevance import RelevanceModel, TaskRelevance, UniformRelevance
 from heedful.scene.trace_relevance import relevance_over_trace
+from heedful.tracking.tracker import Tracker
 from heedful.types import Frame
 
 POLICIES = (
@@ -91,6 +92,27 @@ def frames_of(trace: Trace) -> Iterator[Frame]:
             if frame.index >= len(trace):
                 break
             yield Frame(frame.index, float(trace.t[frame.index]), frame.image, frame.source_id)
+
+
+def _bytetrack(fps: float) -> Tracker:
+    from heedful.tracking.bytetrack import ByteTrackTracker
+
+    return ByteTrackTracker(frame_rate=fps)
+
+
+# maintained trackers run on the offline `always` detections (no pose): named policies whose
+# boxes and tracking metrics stand beside heedful's tracker's (docs/tracking.md)
+TRACKER_YARDSTICKS: dict[str, Callable[[float], Tracker]] = {"always-bytetrack": _bytetrack}
+OFFLINE = ("always", *TRACKER_YARDSTICKS)  # references fused on their own frame, not schedules
+
+
+def default_policies() -> tuple[str, ...]:
+    """:data:`POLICIES`, and the tracker yardsticks whose package is installed (``always-bytetrack``
+    needs the ``supervision`` extra)."""
+    import importlib.util
+
+    extra = ("always-bytetrack",) if importlib.util.find_spec("supervision") is not None else ()
+    return POLICIES + extra
 
 
 def config_for(policy: str, base: Config) -> Config:
@@ -184,18 +206,22 @@ def replay(
     that schedule instead of deciding (heedful.bench.oracle), with ``policy``'s configuration."""
     profile = _profile(costs)
     det = TraceDetector(trace, cost_ms=profile.detector)
-    pose: PoseModule | None = pose_module
-    if pose is None and trace.layout is not None:
+    name = policy.partition("@")[0]
+    yardstick = name in TRACKER_YARDSTICKS  # another tracker on the offline detections, no pose
+    pose: PoseModule | None = None if yardstick else pose_module
+    if pose is None and trace.layout is not None and not yardstick:
         pose = TracePose(trace, cost_ms=profile.pose)
     cfg = config_for(policy, base or Config())
-    name = policy.partition("@")[0]
     pipe = Pipeline(
         det,
         pose,
         cfg,
         relevance=relevance_for(policy, objective),
-        policy=make_policy(name, needs.oracle_sets()) if schedule is None else SchedulePolicy(schedule),
+        policy=make_policy("always" if yardstick else name, needs.oracle_sets())
+        if schedule is None
+        else SchedulePolicy(schedule),
         clock=time.thread_time,  # measured, for the `measured` section only: the clock charges the profile
+        tracker=TRACKER_YARDSTICKS[name](_fps(trace)) if yardstick else None,
     )
 
     def det_ms(index: int) -> float:
@@ -211,7 +237,7 @@ def replay(
         pose_ms if pose is not None else None,
         device=device,
         charge_scheduler=charge_scheduler,
-        offline=(name == "always"),
+        offline=name in OFFLINE,
         loop_ms=profile.loop,
     )
     return sim.run(frames_of(trace) if frames is None else frames)
@@ -326,6 +352,8 @@ class ClipReplays:
             m.update(
                 stream_scores(frames, self.trace, self.params.score_hi, self.params.conf_min, self.labels)
             )
+            if name in TRACKER_YARDSTICKS:  # no pose module ran: its pose figures mean nothing
+                m = {k: None if "pose" in k else v for k, v in m.items()}
             runs.append(m)
             schedules.append(Schedule.of(frames, name if plan is None else plan[s].config_of))
             loop_ms += [f.sched_ms for f in frames]
@@ -429,7 +457,7 @@ def bench_trace(
         jobs = [(name, None, name in policies) for name in names]
         for name, done in zip(names, runner.map(jobs, tick)):
             metrics = count(done)["metrics"]
-            if name != "always":  # the offline reference is not a streaming schedule
+            if name not in OFFLINE:  # the offline references are not streaming schedules
                 schedules[name] = done["schedules"]
                 scored[name] = metrics
             measured[name] = done["measured"]

@@ -13,8 +13,9 @@ the state the system holds then (the latest finished results, fused and predicte
   person tracks against the MOTChallenge boxes to be matched (conf 1). The labels marked to
   ignore (conf 0) are left out and nothing is removed from the tracks, as TrackEval's MOT15
   preprocessing does (heedful.bench.mot): a track on an ignored person is a false positive.
-- **Tracking against human labels** (``mota``, ``idf1``, ``hota`` and their parts): TrackEval's
-  CLEAR, Identity and HOTA on the person tracks' boxes and ids (:func:`heedful.bench.mot.tracking_metrics`).
+- **Tracking against human labels** (``mota``, ``idf1``, ``hota`` and their parts, ID switches
+  per 100 frames among them): TrackEval's CLEAR, Identity and HOTA on the person tracks' boxes and
+  ids (:func:`heedful.bench.mot.tracking_metrics`).
 - **Poses against the ``always`` trace** (``stream_pose_ap``, ``stream_pose_ap50`` and per part
   ``stream_pose_ap_parts``): COCO keypoint AP (:func:`heedful.bench.coco.keypoint_ap`) with the
   layout's sigmas of the poses in use (scored by their mean keypoint confidence) against the
@@ -154,4 +155,5 @@ def stream_scores(
         tm = mot.tracking_metrics(gt, tracks, ignored)
         out.update({k: tm[k] for k in ("mota", "idf1", "hota")})
         out["tracking"] = {k: v for k, v in tm.items() if k not in ("mota", "idf1", "hota")}
+        out["tracking"]["idsw_per_100"] = 100.0 * float(tm["idsw"]) / max(len(frames), 1)
     return out

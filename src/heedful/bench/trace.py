@@ -301,7 +301,7 @@ def record_trace(
             except Exception as exc:
                 stopped = _raised("the detector", frame, exc)
                 break
-            tracker.update(d, frame.t, (frame.height, frame.width))
+            tracker.update(d, frame.t, (frame.height, frame.width), frame.image)
             xyxy = tracker.xyxy
             people = np.flatnonzero(tracker.class_name == PERSON) if pose is not None else np.zeros(0, int)
             out: Poses | None = None

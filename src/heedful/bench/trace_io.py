@@ -29,6 +29,7 @@ import numpy as np
 from heedful import __version__
 from heedful.bench.trace import DTYPES, TRACE_FORMAT, TRACE_VERSION, Trace, file_sha256, record_trace
 from heedful.layouts import get_layout
+from heedful.tracking.tracker import TrackerParams
 
 logger = logging.getLogger(__name__)
 
@@ -252,6 +253,7 @@ def trace_cache_key(
         "format": TRACE_FORMAT,
         "version": TRACE_VERSION,
         "heedful_version": __version__,
+        "tracker": repr(TrackerParams()),  # the always tracker's rules decide the trace's tracks and crops
         "extra": extra or {},
     }
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode("utf-8")).hexdigest()

@@ -14,7 +14,7 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-SCHEMA_VERSION = "1.1"  # 1.1: outputs of declared modules
+SCHEMA_VERSION = "1.2"  # 1.1: outputs of declared modules; 1.2: tracks' velocity, age, hits
 
 
 def stream_info(

@@ -7,6 +7,13 @@ colour-histogram distance feed the detector's hard trigger (IV-A).
 
 The analysis runs on a copy downscaled to ``analysis_width`` pixels wide (default 320; boxes
 are scaled alike), which keeps it near a millisecond per frame; see docs/scene-analysis.md.
+
+Camera motion (``camera_motion``, scene/camera.py) is compensated before differencing: the
+previous copy is warped by the estimated motion onto the current one, and the pixels that came
+into view are neither changed nor counted. The colour histograms stay those of the unwarped
+frames: a histogram does not move with the camera (why the paper ANDs it with the change ratio),
+and the warp's interpolation would blur one of the two. The estimate is the analysis's ``camera`` (frame
+pixels), which the pipeline feeds to the tracker (docs/tracking.md).
 """
 
 from __future__ import annotations
@@ -16,7 +23,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from heedful.scene.camera import CameraMotion
 from heedful.scene.change import (
+    LUMA,
     box_corners,
     chi_square,
     corner_change_ratios,
@@ -43,6 +52,9 @@ class SceneParams:
     hist_stride: int = 2
     # skip the histograms when the background change ratio alone rules the trigger out (bg_hist None)
     lazy_hist: bool = True
+    # compensate global camera motion (scene/camera.py): the previous frame is warped onto this one
+    # before differencing, so that a pan or a tilt alone changes nothing
+    camera_motion: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.zeta <= 255:
@@ -70,6 +82,8 @@ class SceneAnalysis:
     bg_hist: float | None  # chi-square histogram distance over the background (None: not needed)
     bg_changed: bool  # both above their thresholds: G1 for the detector
     scale: float  # analysis pixels per frame pixel
+    # (2, 3) camera motion from the previous frame to this one, frame pixels (None: still or unknown)
+    camera: np.ndarray | None = None
 
 
 class SceneAnalyzer:
@@ -79,6 +93,7 @@ class SceneAnalyzer:
         self.params = params or SceneParams()
         self._prev: np.ndarray | None = None
         self._prev_counts: np.ndarray | None = None  # ``_prev``'s unmasked counts (stride grid)
+        self._camera = CameraMotion() if self.params.camera_motion else None
 
     def _small(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         width = self.params.analysis_width
@@ -104,10 +119,20 @@ class SceneAnalyzer:
         prev, self._prev = self._prev, small
         prev_counts, self._prev_counts = self._prev_counts, None
         n = len(boxes)
+        motion, camera = self._camera.step(small, scale, boxes) if self._camera is not None else (None, None)
         if prev is None or prev.shape != small.shape:
             return SceneAnalysis(True, np.zeros(n), np.zeros(n, bool), 1.0, 1.0, True, scale)
-        delta = luminance_diff(prev, small)
+        valid: np.ndarray | None = None  # pixels the warped previous frame covers
+        seen = prev  # the previous frame where the camera looks now (module docstring)
+        if motion is not None:
+            size = (small.shape[1], small.shape[0])
+            seen = cv2.warpAffine(prev, motion, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            ones = np.ones(small.shape[:2], np.uint8)
+            valid = cv2.warpAffine(ones, motion, size, flags=cv2.INTER_NEAREST).astype(bool)  # 0 outside
+        delta = luminance_diff(seen, small) if motion is None else _registered_diff(seen, small)
         above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
+        if valid is not None:
+            above &= valid  # what came into view is not a change
         h, w = above.shape
         # each box's change ratio by counting its slice (Eq. 2); the foreground (the union of the
         # boxes) is painted only inside its bounding rectangle, so that the background's change
@@ -129,15 +154,18 @@ class SceneAnalyzer:
         fg_count = np.count_nonzero(fg)
         whole = not inside or fg_count == h * w  # no box, or boxes cover the frame
         changed_px = np.count_nonzero(above)
+        unseen = 0 if valid is None else h * w - np.count_nonzero(valid)  # came into view: not counted
         if whole:
-            bg_cr = changed_px / (h * w)
+            bg_cr = changed_px / max(h * w - unseen, 1)
         else:
             fg_changed = np.count_nonzero(above[top:bottom, left:right] & fg)
-            bg_cr = (changed_px - fg_changed) / (h * w - fg_count)
+            if unseen:
+                unseen -= np.count_nonzero(~valid[top:bottom, left:right] & fg)  # type: ignore[index]
+            bg_cr = (changed_px - fg_changed) / max(h * w - fg_count - unseen, 1)
         bg_cr = float(bg_cr)
         if p.lazy_hist and bg_cr <= p.bg_change_ratio:
             # the trigger is an AND: with this change ratio no histogram distance can fire it
-            return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, None, False, scale)
+            return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, None, False, scale, camera)
         bins, stride = p.hist_bins, p.hist_stride
         sub, prev_sub = _subsample(small, stride), _subsample(prev, stride)
         if whole:  # the whole frame is background
@@ -167,7 +195,20 @@ class SceneAnalyzer:
             cur_bg = histogram_counts(sub, bins, mask)
         bg_hist = chi_square(normalize_counts(prev_bg), normalize_counts(cur_bg))
         changed = bg_cr > p.bg_change_ratio and bg_hist > p.bg_hist_distance
-        return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale)
+        return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale, camera)
+
+
+_NEIGHBOURS = np.ones((3, 3), np.uint8)
+
+
+def _registered_diff(seen: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    """Delta L (Eq. 1) of ``cur`` against the warped previous frame ``seen``, forgiving a pixel of
+    misregistration: each channel's difference is how far ``cur`` lies outside the range of
+    ``seen``'s 3x3 neighbourhood (0 inside it). A warp by a fraction of a pixel blurs sharp edges;
+    without this, a city's edges alone changed 3 % of the pixels of a compensated pan."""
+    lo, hi = cv2.erode(seen, _NEIGHBOURS), cv2.dilate(seen, _NEIGHBOURS)
+    outside = cv2.add(cv2.subtract(cur, hi), cv2.subtract(lo, cur))  # one of the two is 0
+    return cv2.transform(outside.astype(np.float32), LUMA.reshape(1, 3)).reshape(outside.shape[:2])
 
 
 def _subsample(image: np.ndarray, stride: int) -> np.ndarray:

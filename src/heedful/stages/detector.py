@@ -4,7 +4,7 @@ carries them (predicted) while it is skipped. Valued by the policies themselves 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -19,9 +19,11 @@ if TYPE_CHECKING:
 
 @dataclass
 class DetectorJob(Job):
-    """A detector run started on frame ``index`` (time ``t``), with the tracks as they were."""
+    """A detector run started on frame ``index`` (time ``t``), with the tracks as they were and
+    the frame's image (the tracker's appearance cue reads the detections' boxes in it)."""
 
-    snapshot: dict[str, np.ndarray] | None  # None: fused on the frame it was started on (no late result)
+    snapshot: dict[str, Any] | None  # None: fused on the frame it was started on (no late result)
+    image: np.ndarray | None = None
 
 
 class DetectorStage(Stage):
@@ -42,7 +44,8 @@ class DetectorStage(Stage):
         hook = getattr(pipe.policy, "detector_submitted", None)
         if hook is not None:
             hook(ctx.t)
-        return DetectorJob(ctx.frame.index, ctx.t, pipe.tracker.snapshot() if late else None)
+        snapshot = pipe.tracker.snapshot() if late else None
+        return DetectorJob(ctx.frame.index, ctx.t, snapshot, ctx.frame.image)
 
     def apply(self, ctx: FrameContext, job: Job, output: Detections) -> None:
         """Fuse a detector result computed on ``job``'s frame: at that frame's time, then
@@ -59,11 +62,14 @@ class DetectorStage(Stage):
                 )
             tr.restore(job.snapshot)
             tr.observed[:] = False  # observed: by this run (not by one fused on the snapshot's frame)
-        result = tr.update(output, job.t, size)
+        result = tr.update(output, job.t, size, job.image)
         fused = getattr(pipe.policy, "detections_fused", None)
         if fused is not None:  # the run's residuals and births: what the value model learns from
             fused(result)
         if late > 0:
+            camera = pipe.camera_since(job.index, ctx.frame.index)
+            if camera is not None:  # the view moved since the run's frame: so do its tracks
+                tr.compensate(camera)
             moving = np.array([ctx.moving.get(int(i), True) for i in tr.ids], dtype=bool)
             if len(tr):
                 observed = tr.observed.copy()

@@ -1,40 +1,82 @@
-"""Multi-object tracker: Kalman prediction every frame, IoU association when the detector runs.
+"""Multi-object tracker: Kalman prediction every frame, ByteTrack's association when the detector runs.
 
 Lifecycle rules (docs/tracking.md):
 - a frame on which the detector did not run is *predicted only*: it is not a missed detection
   and never shortens a track's life (norfair#304);
-- a track dies after ``max_misses`` consecutive detector runs without a match, or when its
-  predicted box has left the image;
-- association is class-consistent: a detection can only continue a track of its own class;
-- unmatched detections with ``score >= new_track_score`` start tracks; track ids count per
-  tracker instance, never on the class.
+- association in ByteTrack's stages (Zhang et al., ECCV 2022): the confident detections
+  (``score >= high_score``) first, against the reported tracks and the lost ones, then the less
+  confident ones against the reported tracks left, then the confident ones left against the
+  tentative tracks; a match needs IoU >= ``match_iou`` (``low_match_iou`` in the second stage)
+  and the same class; a detection left unmatched by all three may continue a track of another
+  class left unmatched at IoU >= ``cross_class_iou`` (the detector renaming one object); with the
+  frame's image, colour signatures veto unlike pairs and find lost tracks again (appearance.py);
+- a track's class is voted over its life by its detections' scores (:func:`_vote`);
+- a track is *reported* (in the arrays ``ids``, ``xyxy``, ... that every consumer reads) while it
+  is confirmed and missed by fewer than ``max_misses`` consecutive detector runs; a track missed
+  more often is *lost*: kept aside (:attr:`Tracker.lost_ids`), predicted, and given back its id
+  when a confident detection matches it again, until ``lost_s`` seconds after it was last seen;
+- unmatched confident detections with ``score >= new_track_score`` start tracks: reported at once
+  on the first detector run (nothing to confirm against) or when ``score >= confirm_score``,
+  *tentative* otherwise (kept aside until a second run matches them; a tentative track that a run
+  misses is dropped). Track ids count per tracker instance, never on the class;
+- :meth:`Tracker.compensate` moves every track with the camera (scene/camera.py).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from heedful.tracking import kalman
+from heedful.tracking import appearance, kalman
 from heedful.types import Detections, box_iou, xywh_center_to_xyxy, xyxy_to_xywh_center
+
+_REPORTED, _LOST, _TENTATIVE = 0, 1, 2  # where a track is (module docstring)
 
 
 @dataclass(frozen=True)
 class TrackerParams:
+    """Defaults chosen on the development split's labelled clip (PETS09-S2L1, detector on every
+    frame; docs/tracking.md): ByteTrack's thresholds (high 0.5, birth 0.6, second stage at IoU 0.5),
+    a track born below score 0.8 after the first run confirmed by a second run (0.8 to 1 scored
+    the same there; 0.8 lets a clear newcomer be reported without waiting a detector period under
+    a schedule), a track set aside after 3 missed runs and kept for 1 s to be found again."""
+
     match_iou: float = 0.3
+    low_match_iou: float = 0.3
+    high_score: float = 0.45
     new_track_score: float = 0.45
+    confirm_score: float = 0.0
     max_misses: int = 3
+    lost_s: float = 1.0
+    appearance: bool = True  # colour signatures (tracking/appearance.py) when update gets the image
+    appearance_veto: float = 0.6  # a pair this far apart in appearance never matches
+    reid_distance: float = 0.2  # a lost track is found again below it, at any IoU, ...
+    reid_gate: float = 1.5  # ... within this many box heights of where it is predicted
+    appearance_momentum: float = 0.9
+    cross_class_iou: float = 0.7  # a detection of another class continues a track this overlapped
     kalman: kalman.KalmanParams = field(default_factory=kalman.KalmanParams)
 
     def __post_init__(self) -> None:
-        for name in ("match_iou", "new_track_score"):
+        for name in (
+            "match_iou", "low_match_iou", "high_score", "new_track_score", "confirm_score", "appearance_veto",
+            "reid_distance", "appearance_momentum", "cross_class_iou",
+        ):  # fmt: skip
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise ValueError(f"TrackerParams.{name} must be in [0, 1], got {value}")
         if self.max_misses < 1:
             raise ValueError(f"TrackerParams.max_misses must be >= 1, got {self.max_misses}")
+        if not (np.isfinite(self.reid_gate) and self.reid_gate >= 0):
+            raise ValueError(
+                f"TrackerParams.reid_gate must be a finite number of box heights >= 0, got {self.reid_gate}"
+            )
+        if not (np.isfinite(self.lost_s) and self.lost_s >= 0):
+            raise ValueError(
+                f"TrackerParams.lost_s must be a finite number of seconds >= 0, got {self.lost_s}"
+            )
 
 
 @dataclass
@@ -67,7 +109,10 @@ class UpdateResult:
 class Tracker:
     """Tracks as parallel arrays; prior and posterior covariances kept side by side, in the
     filter's (n, 3, 4) block form (``prior_blocks``, ``blocks``; kalman.py), with the full
-    (n, 8, 8) matrices as ``prior_cov`` and ``cov`` (built on each access)."""
+    (n, 8, 8) matrices as ``prior_cov`` and ``cov`` (built on each access).
+
+    The arrays hold the *reported* tracks only; lost and tentative tracks (module docstring) are
+    kept aside in the same fields, predicted with them, and seen by nothing but the association."""
 
     def __init__(self, params: TrackerParams | None = None) -> None:
         self.params = params or TrackerParams()
@@ -78,6 +123,11 @@ class Tracker:
         self.prior_blocks = np.zeros((0, 3, 4))
         self.class_id = np.zeros(0, dtype=np.int64)
         self.class_name = np.zeros(0, dtype=object)
+        # the class vote (module docstring): the reigning class's summed scores, and a challenger's
+        self.class_votes = np.zeros(0)
+        self.rival_id = np.zeros(0, dtype=np.int64)
+        self.rival_name = np.zeros(0, dtype=object)
+        self.rival_votes = np.zeros(0)
         self.score = np.zeros(0)
         self.misses = np.zeros(0, dtype=np.int64)
         self.hits = np.zeros(0, dtype=np.int64)
@@ -85,6 +135,11 @@ class Tracker:
         self.last_update_t = np.zeros(0)
         self.observed = np.zeros(0, dtype=bool)  # updated by a detection on the current frame
         self.det_xyxy = np.zeros((0, 4))  # the box of the detection that last updated each track
+        self.signature = np.zeros((0, appearance.DIM), np.float32)  # colour signature (appearance.py)
+        self.signed = np.zeros(0, dtype=bool)  # has a signature
+        self._aside: dict[str, np.ndarray] = {name: getattr(self, name)[:0].copy() for name in self._FIELDS}
+        self._aside["state"] = np.zeros(0, dtype=np.int64)
+        self._updated = False  # has a detector run been fused yet
         self._xyxy_key: bytes | None = None
         self._xyxy = np.zeros((0, 4))
 
@@ -113,6 +168,16 @@ class Tracker:
             self._xyxy_key, self._xyxy = key, boxes
         return self._xyxy
 
+    @property
+    def lost_ids(self) -> np.ndarray:
+        """Ids of the lost tracks (not reported; given back when a detection matches them)."""
+        return self._aside["ids"][self._aside["state"] == _LOST].copy()
+
+    @property
+    def tentative_ids(self) -> np.ndarray:
+        """Ids of the tentative tracks (born on one run, reported once a second run confirms them)."""
+        return self._aside["ids"][self._aside["state"] == _TENTATIVE].copy()
+
     def index_of(self, track_id: int) -> int:
         hit = np.flatnonzero(self.ids == track_id)
         if not len(hit):
@@ -122,8 +187,17 @@ class Tracker:
     def predict(
         self, dt: float, noise_scale: np.ndarray | None = None, velocity_damping: np.ndarray | None = None
     ) -> None:
-        """Advance every track by ``dt`` seconds (a frame without a detector run ends here)."""
+        """Advance every track by ``dt`` seconds (a frame without a detector run ends here);
+        ``noise_scale`` and ``velocity_damping`` are per reported track (the tracks aside get
+        neither: nothing observes their motion)."""
         self.observed[:] = False
+        aside = self._aside
+        if len(aside["ids"]):
+            aside["mean"], aside["blocks"] = kalman.predict_blocks(
+                aside["mean"], aside["blocks"], dt, self.params.kalman
+            )
+            aside["prior_blocks"] = aside["blocks"].copy()
+            aside["observed"][:] = False
         if not len(self):
             return
         self.mean, self.blocks = kalman.predict_blocks(
@@ -131,113 +205,280 @@ class Tracker:
         )
         self.prior_blocks = self.blocks.copy()
 
+    def compensate(self, matrix: np.ndarray) -> None:
+        """Move every track (reported and aside) by the camera's motion ``matrix``, a (2, 3)
+        similarity in frame pixels from the previous frame to this one (scene/camera.py), as
+        BoT-SORT's GMC does: box centres and their velocities through the matrix, sizes and size
+        rates by its scale, covariances by the scale squared (a rotation's mixing of x and y is
+        left out: the blocks keep coordinates apart, and a camera's roll between two frames is
+        small)."""
+        matrix = np.asarray(matrix, np.float64).reshape(2, 3)
+        var_scale = abs(float(np.linalg.det(matrix[:, :2])))  # the scale squared
+        self.mean = _moved(self.mean, matrix)
+        self.blocks, self.prior_blocks = self.blocks * var_scale, self.prior_blocks * var_scale
+        aside = self._aside
+        aside["mean"] = _moved(aside["mean"], matrix)
+        aside["blocks"], aside["prior_blocks"] = (
+            aside["blocks"] * var_scale,
+            aside["prior_blocks"] * var_scale,
+        )
+
     def update(
-        self, detections: Detections, t: float, image_size: tuple[int, int] | None = None
+        self,
+        detections: Detections,
+        t: float,
+        image_size: tuple[int, int] | None = None,
+        image: np.ndarray | None = None,
     ) -> UpdateResult:
-        """Associate a detector run with the tracks, update, give birth and bury."""
+        """Associate a detector run with the tracks (module docstring), update, give birth, set
+        aside and bury. ``born`` lists the tracks reported from now on (new, confirmed or found
+        again), ``died`` those no longer reported (lost, or gone). ``image``: the RGB frame the
+        detections were computed on, for the appearance cue (none without it)."""
         p = self.params
-        n, m = len(self), len(detections)
-        iou = box_iou(self.xyxy, detections.xyxy) if n and m else np.zeros((n, m))
-        if n and m:
-            iou *= self.class_id[:, None] == detections.class_id[None, :]  # 0 across classes
-        matched: list[tuple[int, int]] = []
-        residuals = Residuals.empty()  # unless tracks are matched below
-        if n and m:
-            rows, cols = _assign(iou)
-            keep = iou[rows, cols] >= p.match_iou
-            rows, cols = rows[keep], cols[keep]
-            if len(rows):
-                z = xyxy_to_xywh_center(detections.xyxy[cols])
-                residuals = Residuals(
-                    self.ids[rows].copy(),
-                    (z - self.mean[rows, :4]) ** 2,
-                    self.blocks[rows, 0].copy(),
-                    kalman.measurement_variances(self.mean[rows], p.kalman),
+        first, self._updated = not self._updated, True
+        rows = self._merged()  # reported tracks first, then the ones aside
+        state = rows["state"]
+        boxes = xywh_center_to_xyxy(rows["mean"][:, :4]) if len(state) else np.zeros((0, 4))
+        m = len(detections)
+        det_xyxy = np.asarray(detections.xyxy, np.float64).reshape(-1, 4)
+        det_score = np.asarray(detections.score, np.float64).reshape(-1)
+        det_class = np.asarray(detections.class_id).reshape(-1)
+        high = det_score >= p.high_score
+        signed = p.appearance and image is not None
+        det_sig = np.zeros((m, appearance.DIM), np.float32)
+        if image is not None and signed and m:
+            det_sig = appearance.signatures(image, det_xyxy)
+        free_track = np.ones(len(state), dtype=bool)
+        free_det = np.ones(m, dtype=bool)
+        pairs: list[tuple[np.ndarray, np.ndarray]] = []
+        stages = (  # (tracks, detections, least IoU, across classes)
+            (state != _TENTATIVE, high, p.match_iou, False),
+            (state == _REPORTED, ~high, p.low_match_iou, False),
+            (state == _TENTATIVE, high, p.match_iou, False),
+            # what is left of both: a detection no track of its class took, where a track of
+            # another class lies (the detector renaming it); never one its own class claimed
+            (state == _REPORTED, np.ones(m, dtype=bool), p.cross_class_iou, True),
+        )
+        for track_ok, det_ok, min_iou, across in stages:
+            ti, di = np.flatnonzero(track_ok & free_track), np.flatnonzero(det_ok & free_det)
+            if not (len(ti) and len(di)):
+                continue
+            iou = box_iou(boxes[ti], det_xyxy[di])
+            if signed:
+                iou = self._with_appearance(iou, rows, ti, boxes[ti], det_xyxy[di], det_sig[di], min_iou)
+            same = rows["class_id"][ti, None] == det_class[None, di]
+            iou *= ~same if across else same  # its class only; or, last, another class only
+            r, c = _assign(iou)
+            keep = iou[r, c] >= min_iou
+            r, c = ti[r[keep]], di[c[keep]]
+            free_track[r], free_det[c] = False, False
+            pairs.append((r, c))
+        r = np.concatenate([pr for pr, _ in pairs]) if pairs else np.zeros(0, dtype=np.int64)
+        c = np.concatenate([pc for _, pc in pairs]) if pairs else np.zeros(0, dtype=np.int64)
+        order = np.argsort(r, kind="stable")
+        r, c = r[order], c[order]
+        residuals = Residuals.empty()
+        if len(r):
+            z = xyxy_to_xywh_center(det_xyxy[c])
+            known = state[r] == _REPORTED
+            residuals = Residuals(
+                rows["ids"][r[known]].copy(),
+                (z[known] - rows["mean"][r[known], :4]) ** 2,
+                rows["blocks"][r[known], 0].copy(),
+                kalman.measurement_variances(rows["mean"][r[known]], p.kalman),
+            )
+            rows["mean"][r], rows["blocks"][r] = kalman.update_blocks(
+                rows["mean"][r], rows["blocks"][r], z, p.kalman
+            )
+            rows["score"][r] = det_score[c]
+            rows["misses"][r] = 0
+            rows["hits"][r] += 1
+            rows["last_update_t"][r] = t
+            rows["observed"][r] = True
+            rows["det_xyxy"][r] = det_xyxy[c]
+            _vote(rows, r, det_class[c], np.asarray(detections.class_name, dtype=object)[c], det_score[c])
+            if signed:
+                rows["signature"][r] = appearance.blend(
+                    rows["signature"][r], det_sig[c], p.appearance_momentum, ~rows["signed"][r]
                 )
-                if len(rows) == n:  # every track matched: rows is 0..n-1 (sorted), no gather
-                    self.mean, self.blocks = kalman.update_blocks(self.mean, self.blocks, z, p.kalman)
-                else:
-                    self.mean[rows], self.blocks[rows] = kalman.update_blocks(
-                        self.mean[rows], self.blocks[rows], z, p.kalman
-                    )
-                self.score[rows] = detections.score[cols]
-                self.misses[rows] = 0
-                self.hits[rows] += 1
-                self.last_update_t[rows] = t
-                self.observed[rows] = True
-                self.det_xyxy[rows] = detections.xyxy[cols]
-            matched = list(zip(self.ids[rows].tolist(), cols.tolist()))
-        else:
-            rows = cols = np.zeros(0, dtype=np.int64)
-        unmatched_tracks = np.ones(n, dtype=bool)
-        unmatched_tracks[rows] = False
-        self.misses[unmatched_tracks] += 1
-        dead = self.misses >= p.max_misses
-        if image_size is not None and n:
-            dead |= self._outside(image_size)
-        died = [int(i) for i in self.ids[dead]]
-        if died:
-            self._keep(~dead)
-        unmatched_dets = np.ones(m, dtype=bool)
-        unmatched_dets[cols] = False
-        fresh = np.flatnonzero(unmatched_dets & (detections.score >= p.new_track_score))
-        born = self._birth(detections[fresh], t) if len(fresh) else []
-        return UpdateResult(matched, born, died, residuals)
+                rows["signed"][r] = True
+        matched = list(zip(rows["ids"][r].tolist(), c.tolist()))
+        was_reported = state == _REPORTED
+        rows["misses"][free_track] += 1
+        keep = ~(free_track & (state == _TENTATIVE))  # a tentative track missed is dropped
+        keep &= ~((state == _LOST) & (t - rows["last_update_t"] > p.lost_s))
+        if image_size is not None and len(state):
+            keep &= ~_outside(xywh_center_to_xyxy(rows["mean"][:, :4]), image_size)
+        new_state = state.copy()
+        new_state[~free_track] = _REPORTED  # matched: found again, confirmed or continued
+        new_state[was_reported & (rows["misses"] >= p.max_misses)] = _LOST
+        died = rows["ids"][was_reported & ((new_state != _REPORTED) | ~keep)].tolist()
+        born = rows["ids"][~was_reported & (new_state == _REPORTED) & keep].tolist()
+        rows["state"] = new_state
+        fresh = np.flatnonzero(free_det & (det_score >= p.new_track_score))
+        new_rows = self._new_rows(detections[fresh], t, first) if len(fresh) else None
+        if new_rows is not None and signed:
+            new_rows["signature"], new_rows["signed"] = det_sig[fresh], np.ones(len(fresh), dtype=bool)
+        self._split(rows, keep, new_rows)
+        if new_rows is not None:
+            born += new_rows["ids"][new_rows["state"] == _REPORTED].tolist()
+        return UpdateResult(matched, [int(i) for i in born], [int(i) for i in died], residuals)
+
+    def _with_appearance(
+        self,
+        iou: np.ndarray,
+        rows: dict[str, np.ndarray],
+        ti: np.ndarray,
+        track_xyxy: np.ndarray,
+        det_xyxy: np.ndarray,
+        det_sig: np.ndarray,
+        min_iou: float,
+    ) -> np.ndarray:
+        """The association's similarities with the appearance cue: a pair of tracks and detections
+        whose signatures are ``appearance_veto`` apart never matches; a lost track and a detection
+        within ``reid_distance`` of each other, whose centres are within ``reid_gate`` of the
+        track's box heights, match at ``min_iou`` at least (found again after an occlusion its
+        predicted box no longer overlaps)."""
+        p = self.params
+        known = rows["signed"][ti]
+        if not known.any():
+            return iou
+        dist = appearance.distance(rows["signature"][ti], det_sig)
+        dist[~known] = 0.0  # no signature: the cue says nothing
+        out = np.where(dist > p.appearance_veto, 0.0, iou)
+        lost = (rows["state"][ti] == _LOST) & known
+        if lost.any():
+            tc = 0.5 * (track_xyxy[:, :2] + track_xyxy[:, 2:])
+            dc = 0.5 * (det_xyxy[:, :2] + det_xyxy[:, 2:])
+            height = np.maximum(track_xyxy[:, 3] - track_xyxy[:, 1], 1.0)
+            near = np.linalg.norm(tc[:, None] - dc[None], axis=2) <= p.reid_gate * height[:, None]
+            again = lost[:, None] & near & (dist < p.reid_distance)
+            out = np.where(again, np.maximum(out, min_iou), out)
+        return out
 
     def drop_outside(self, image_size: tuple[int, int]) -> list[int]:
-        """Remove tracks whose predicted box has left the image; returns their ids."""
+        """Remove tracks whose predicted box has left the image; returns the reported ones' ids."""
+        aside = self._aside
+        if len(aside["ids"]):
+            out = _outside(xywh_center_to_xyxy(aside["mean"][:, :4]), image_size)
+            if out.any():
+                self._aside = {name: value[~out] for name, value in aside.items()}
         if not len(self):
             return []
-        out = self._outside(image_size)
+        out = _outside(self.xyxy, image_size)
         died = [int(i) for i in self.ids[out]]
         self._keep(~out)
         return died
 
-    def _outside(self, image_size: tuple[int, int]) -> np.ndarray:
-        """Tracks whose box lies wholly outside the (h, w) image."""
-        h, w = image_size
-        b = self.xyxy
-        return ((b[:, 2:] <= 0) | (b[:, :2] >= (w, h))).any(axis=1)
-
-    def _birth(self, det: Detections, t: float) -> list[int]:
-        mean, blocks = kalman.initiate_blocks(xyxy_to_xywh_center(det.xyxy), self.params.kalman)
-        ids = np.arange(self._next_id, self._next_id + len(det))
-        self._next_id += len(det)
+    def _new_rows(self, det: Detections, t: float, first: bool) -> dict[str, np.ndarray]:
+        """Tracks for the detections ``det``: reported at once on the first run or when confident
+        enough (``confirm_score``), tentative otherwise."""
         k = len(det)
-        self.ids = np.concatenate([self.ids, ids])
-        self.mean = np.concatenate([self.mean, mean])
-        self.blocks = np.concatenate([self.blocks, blocks])
-        self.prior_blocks = np.concatenate([self.prior_blocks, blocks])
-        self.class_id = np.concatenate([self.class_id, det.class_id])
-        self.class_name = np.concatenate([self.class_name, det.class_name])
-        self.score = np.concatenate([self.score, det.score])
-        self.misses = np.concatenate([self.misses, np.zeros(k, dtype=np.int64)])
-        self.hits = np.concatenate([self.hits, np.ones(k, dtype=np.int64)])
-        self.born_t = np.concatenate([self.born_t, np.full(k, t)])
-        self.last_update_t = np.concatenate([self.last_update_t, np.full(k, t)])
-        self.observed = np.concatenate([self.observed, np.ones(k, dtype=bool)])
-        self.det_xyxy = np.concatenate([self.det_xyxy, np.asarray(det.xyxy, np.float64).reshape(-1, 4)])
-        return [int(i) for i in ids]
+        ids = np.arange(self._next_id, self._next_id + k)
+        self._next_id += k
+        rows = self.rows_for(det, ids, t)
+        reported = first | (rows["score"] >= self.params.confirm_score)
+        rows["state"] = np.where(reported, _REPORTED, _TENTATIVE)
+        return rows
+
+    def rows_for(self, det: Detections, ids: np.ndarray, t: float) -> dict[str, np.ndarray]:
+        """Every field of new tracks ``ids`` started from the detections ``det`` at ``t``."""
+        mean, blocks = kalman.initiate_blocks(xyxy_to_xywh_center(det.xyxy), self.params.kalman)
+        k = len(det)
+        score = np.asarray(det.score, np.float64)
+        return {
+            "ids": np.asarray(ids, np.int64), "mean": mean, "blocks": blocks, "prior_blocks": blocks.copy(),
+            "class_id": np.asarray(det.class_id, np.int64), "class_name": np.asarray(det.class_name, dtype=object),
+            "class_votes": score.copy(), "rival_id": np.full(k, -1, np.int64),
+            "rival_name": np.full(k, "", dtype=object), "rival_votes": np.zeros(k),
+            "score": score, "misses": np.zeros(k, dtype=np.int64), "hits": np.ones(k, dtype=np.int64),
+            "born_t": np.full(k, t), "last_update_t": np.full(k, t), "observed": np.ones(k, dtype=bool),
+            "det_xyxy": np.asarray(det.xyxy, np.float64).reshape(-1, 4),
+            "signature": np.zeros((k, appearance.DIM), np.float32), "signed": np.zeros(k, dtype=bool),
+        }  # fmt: skip
+
+    def _merged(self) -> dict[str, np.ndarray]:
+        """Every track's fields, the reported ones first, with their ``state``."""
+        rows = {name: np.concatenate([getattr(self, name), self._aside[name]]) for name in self._FIELDS}
+        rows["state"] = np.concatenate([np.zeros(len(self), dtype=np.int64), self._aside["state"]])
+        return rows
+
+    def _split(
+        self, rows: dict[str, np.ndarray], keep: np.ndarray, new: dict[str, np.ndarray] | None
+    ) -> None:
+        """Store ``rows`` (those kept) and ``new`` back: the reported ones in the arrays, in the
+        order they had (tracks found again and new ones after them), the rest aside."""
+        if new is not None:
+            rows = {name: np.concatenate([rows[name], new[name]]) for name in rows}
+            keep = np.concatenate([keep, np.ones(len(new["ids"]), dtype=bool)])
+        reported = keep & (rows["state"] == _REPORTED)
+        aside = keep & (rows["state"] != _REPORTED)
+        for name in self._FIELDS:
+            setattr(self, name, rows[name][reported])
+        self._aside = {name: rows[name][aside] for name in rows}
 
     _FIELDS = (
-        "ids", "mean", "blocks", "prior_blocks", "class_id", "class_name", "score", "misses", "hits",
-        "born_t", "last_update_t", "observed", "det_xyxy",
+        "ids", "mean", "blocks", "prior_blocks", "class_id", "class_name", "class_votes", "rival_id",
+        "rival_name", "rival_votes", "score", "misses", "hits",
+        "born_t", "last_update_t", "observed", "det_xyxy", "signature", "signed",
     )  # fmt: skip
 
-    def snapshot(self) -> dict[str, np.ndarray]:
+    def snapshot(self) -> dict[str, Any]:
         """A copy of every track's state (for fusing a detector result that arrives late)."""
-        return {name: getattr(self, name).copy() for name in self._FIELDS}
+        snap: dict[str, Any] = {name: getattr(self, name).copy() for name in self._FIELDS}
+        snap["aside"] = {name: value.copy() for name, value in self._aside.items()}
+        snap["updated"] = self._updated
+        return snap
 
-    def restore(self, snap: dict[str, np.ndarray]) -> None:
+    def restore(self, snap: dict[str, Any]) -> None:
         """Go back to a :meth:`snapshot`; the id counter keeps counting (ids are never reused)."""
         for name in self._FIELDS:
             setattr(self, name, snap[name].copy())
+        self._aside = {name: value.copy() for name, value in snap["aside"].items()}
+        self._updated = snap["updated"]
 
     def _keep(self, mask: np.ndarray) -> None:
         if mask.all():
             return
         for name in self._FIELDS:
             setattr(self, name, getattr(self, name)[mask])
+
+
+def _vote(
+    rows: dict[str, np.ndarray], r: np.ndarray, cls: np.ndarray, names: np.ndarray, score: np.ndarray
+) -> None:
+    """A run's matched detections vote for their class with their scores: the track's class is the
+    one with the most votes so far, between it and one challenger (a weighted Boyer-Moore
+    majority: a detector that calls shoes a skateboard on a frame or two does not rename them; one
+    that has called them shoes less often than skateboard does)."""
+    same = cls == rows["class_id"][r]
+    rows["class_votes"][r[same]] += score[same]
+    rival = ~same & (cls == rows["rival_id"][r])
+    rows["rival_votes"][r[rival]] += score[rival]
+    fresh = ~same & ~rival  # a new challenger replaces the old one
+    rows["rival_id"][r[fresh]], rows["rival_name"][r[fresh]] = cls[fresh], names[fresh]
+    rows["rival_votes"][r[fresh]] = score[fresh]
+    flip = r[rows["rival_votes"][r] > rows["class_votes"][r]]
+    for a, b in (("class_id", "rival_id"), ("class_name", "rival_name"), ("class_votes", "rival_votes")):
+        rows[a][flip], rows[b][flip] = rows[b][flip].copy(), rows[a][flip].copy()
+
+
+def _moved(mean: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """(n, 8) states after the camera motion ``matrix`` (:meth:`Tracker.compensate`)."""
+    linear, shift = matrix[:, :2], matrix[:, 2]
+    scale = float(np.sqrt(abs(np.linalg.det(linear))))
+    out = mean.copy()
+    out[:, 0:2] = mean[:, 0:2] @ linear.T + shift
+    out[:, 4:6] = mean[:, 4:6] @ linear.T
+    out[:, 2:4] *= scale
+    out[:, 6:8] *= scale
+    return out
+
+
+def _outside(boxes: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """Boxes lying wholly outside the (h, w) image."""
+    h, w = image_size
+    return ((boxes[:, 2:] <= 0) | (boxes[:, :2] >= (w, h))).any(axis=1)
 
 
 def _assign(iou: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
