@@ -10,6 +10,7 @@ from heedful.bench.policies import IntervalPolicy
 from heedful.config import Config
 from heedful.modules.base import DetectorModule
 from heedful.pipeline import Pipeline
+from heedful.runtime.replay import StreamSimulator
 from heedful.scene.camera import CameraMotionParams, compose, estimate_camera_motion, to_frame_pixels
 from heedful.scene.regions import SceneAnalyzer, SceneParams
 from heedful.tracking.tracker import Tracker
@@ -152,3 +153,21 @@ def test_a_carried_box_stays_on_a_still_person_while_the_camera_pans(compensated
         assert error < 3.0
     else:
         assert error > 30.0
+
+
+@pytest.mark.parametrize("compensated", [True, False])
+def test_a_late_detector_result_is_moved_through_the_camera_motion_since_its_frame(compensated: bool) -> None:
+    """On the simulated clock the first detector run takes 100 ms (it lands three frames late):
+    its boxes, computed where the person was then, are moved with the view since before they are
+    predicted on (Pipeline.camera_since); the person is still in the world the camera pans over."""
+    step, frames = 4.0, 12
+    views = pan(frames, step)
+    det = PanTruth([300.0, 150.0, 360.0, 330.0], step)
+    config = Config().replace(scene=SceneParams(camera_motion=compensated))
+    pipe = Pipeline(det, None, config, policy=IntervalPolicy(1000))
+    sim = StreamSimulator(pipe, lambda index: 100.0, charge_scheduler=False)
+    out = sim.run(Frame(k, k / 30.0, view) for k, view in enumerate(views))
+    landed = next(f for f in out if f.record.tracks)
+    assert landed.index == 3  # 100 ms at 30 FPS
+    error = np.abs(np.array(out[-1].record.tracks[0]["xyxy"]) - det.truth(frames - 1)).max()
+    assert (error < 3.0) if compensated else (error > 30.0)

@@ -56,6 +56,7 @@ class TrackerParams:
     reid_distance: float = 0.2  # a lost track is found again below it, at any IoU, ...
     reid_gate: float = 1.5  # ... within this many box heights of where it is predicted
     appearance_momentum: float = 0.9
+    appearance_weight: float = 1.25  # a pair in the IoU gate scores at least 1 - weight * distance
     cross_class_iou: float = 0.7  # a detection of another class continues a track this overlapped
     kalman: kalman.KalmanParams = field(default_factory=kalman.KalmanParams)
 
@@ -69,6 +70,10 @@ class TrackerParams:
                 raise ValueError(f"TrackerParams.{name} must be in [0, 1], got {value}")
         if self.max_misses < 1:
             raise ValueError(f"TrackerParams.max_misses must be >= 1, got {self.max_misses}")
+        if not (np.isfinite(self.appearance_weight) and self.appearance_weight >= 0):
+            raise ValueError(
+                f"TrackerParams.appearance_weight must be a finite number >= 0, got {self.appearance_weight}"
+            )
         if not (np.isfinite(self.reid_gate) and self.reid_gate >= 0):
             raise ValueError(
                 f"TrackerParams.reid_gate must be a finite number of box heights >= 0, got {self.reid_gate}"
@@ -335,7 +340,8 @@ class Tracker:
         min_iou: float,
     ) -> np.ndarray:
         """The association's similarities with the appearance cue: a pair of tracks and detections
-        whose signatures are ``appearance_veto`` apart never matches; a lost track and a detection
+        whose signatures are ``appearance_veto`` apart never matches; a pair inside the IoU gate
+        (``min_iou``) scores at least ``1 - appearance_weight * distance``; a lost track and a detection
         within ``reid_distance`` of each other, whose centres are within ``reid_gate`` of the
         track's box heights, match at ``min_iou`` at least (found again after an occlusion its
         predicted box no longer overlaps)."""
@@ -346,6 +352,9 @@ class Tracker:
         dist = appearance.distance(rows["signature"][ti], det_sig)
         dist[~known] = 0.0  # no signature: the cue says nothing
         out = np.where(dist > p.appearance_veto, 0.0, iou)
+        # inside the IoU gate, as BoT-SORT fuses its embeddings: alike colours make a pair likelier
+        # than its overlap alone says (the assignment then prefers the same person to a neighbour)
+        out = np.where(out >= min_iou, np.maximum(out, 1.0 - p.appearance_weight * dist), out)
         lost = (rows["state"][ti] == _LOST) & known
         if lost.any():
             tc = 0.5 * (track_xyxy[:, :2] + track_xyxy[:, 2:])
