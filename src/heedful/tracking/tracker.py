@@ -126,6 +126,9 @@ class Tracker:
         self.mean = np.zeros((0, 8))
         self.blocks = np.zeros((0, 3, 4))
         self.prior_blocks = np.zeros((0, 3, 4))
+        # the filter's own covariance (BoT-SORT's noise: what the Kalman gain is computed from);
+        # ``blocks`` / ``prior_blocks`` carry the motion-scaled noise the value model prices
+        self.filter_blocks = np.zeros((0, 3, 4))
         self.class_id = np.zeros(0, dtype=np.int64)
         self.class_name = np.zeros(0, dtype=object)
         # the class vote (module docstring): the reigning class's summed scores, and a challenger's
@@ -198,6 +201,9 @@ class Tracker:
         self.observed[:] = False
         aside = self._aside
         if len(aside["ids"]):
+            _, aside["filter_blocks"] = kalman.predict_blocks(
+                aside["mean"], aside["filter_blocks"], dt, self.params.kalman
+            )
             aside["mean"], aside["blocks"] = kalman.predict_blocks(
                 aside["mean"], aside["blocks"], dt, self.params.kalman
             )
@@ -205,6 +211,9 @@ class Tracker:
             aside["observed"][:] = False
         if not len(self):
             return
+        _, self.filter_blocks = kalman.predict_blocks(
+            self.mean, self.filter_blocks, dt, self.params.kalman, None, velocity_damping
+        )
         self.mean, self.blocks = kalman.predict_blocks(
             self.mean, self.blocks, dt, self.params.kalman, noise_scale, velocity_damping
         )
@@ -221,11 +230,13 @@ class Tracker:
         var_scale = abs(float(np.linalg.det(matrix[:, :2])))  # the scale squared
         self.mean = _moved(self.mean, matrix)
         self.blocks, self.prior_blocks = self.blocks * var_scale, self.prior_blocks * var_scale
+        self.filter_blocks = self.filter_blocks * var_scale
         aside = self._aside
         aside["mean"] = _moved(aside["mean"], matrix)
-        aside["blocks"], aside["prior_blocks"] = (
+        aside["blocks"], aside["prior_blocks"], aside["filter_blocks"] = (
             aside["blocks"] * var_scale,
             aside["prior_blocks"] * var_scale,
+            aside["filter_blocks"] * var_scale,
         )
 
     def update(
@@ -292,8 +303,13 @@ class Tracker:
                 rows["blocks"][r[known], 0].copy(),
                 kalman.measurement_variances(rows["mean"][r[known]], p.kalman),
             )
-            rows["mean"][r], rows["blocks"][r] = kalman.update_blocks(
-                rows["mean"][r], rows["blocks"][r], z, p.kalman
+            # the value model's covariance is updated as a filter with its noise would be (what the
+            # rewards price); the estimate itself with the gain of the filter's own covariance
+            # (BoT-SORT's noise: a track the scene analysis calls still is not made deaf to its
+            # detections, docs/tracking.md)
+            _, rows["blocks"][r] = kalman.update_blocks(rows["mean"][r], rows["blocks"][r], z, p.kalman)
+            rows["mean"][r], rows["filter_blocks"][r] = kalman.update_blocks(
+                rows["mean"][r], rows["filter_blocks"][r], z, p.kalman
             )
             rows["score"][r] = det_score[c]
             rows["misses"][r] = 0
@@ -397,6 +413,7 @@ class Tracker:
         score = np.asarray(det.score, np.float64)
         return {
             "ids": np.asarray(ids, np.int64), "mean": mean, "blocks": blocks, "prior_blocks": blocks.copy(),
+            "filter_blocks": blocks.copy(),
             "class_id": np.asarray(det.class_id, np.int64), "class_name": np.asarray(det.class_name, dtype=object),
             "class_votes": score.copy(), "rival_id": np.full(k, -1, np.int64),
             "rival_name": np.full(k, "", dtype=object), "rival_votes": np.zeros(k),
@@ -427,7 +444,7 @@ class Tracker:
         self._aside = {name: rows[name][aside] for name in rows}
 
     _FIELDS = (
-        "ids", "mean", "blocks", "prior_blocks", "class_id", "class_name", "class_votes", "rival_id",
+        "ids", "mean", "blocks", "prior_blocks", "filter_blocks", "class_id", "class_name", "class_votes", "rival_id",
         "rival_name", "rival_votes", "score", "misses", "hits",
         "born_t", "last_update_t", "observed", "det_xyxy", "signature", "signed",
     )  # fmt: skip

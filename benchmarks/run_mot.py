@@ -1,0 +1,87 @@
+"""`heedful run` on the human-labelled clips, scored as MOTChallenge scores a tracker (docs/tracking.md).
+
+    python benchmarks/run_mot.py [--policies always,heedful] [--out docs]
+
+What a user gets from ``heedful run FILE`` (here :func:`heedful.track`, the same loop): each policy
+runs the default modules (YOLOX-Nano and MediaPipe Holistic) over every frame of
+``pets09-walking.avi`` (PETS09-S2L1) and ``tud-campus.mp4`` (TUD-Campus) with a fixed cost profile
+(21 ms a detector run, 76 ms a pose crop: the decisions do not depend on this machine's speed),
+and the person tracks of each frame's result are scored with TrackEval (heedful.bench.mot)
+against the labels: MOTA, IDF1, HOTA, ID switches, and the share of frames the detector ran on.
+``pets09-walking`` is the development split, ``tud-campus`` held out. Writes
+``<out>/run_mot.json`` and ``<out>/run_mot.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import heedful
+from heedful.bench import mot
+from heedful.paths import data_root
+
+CLIPS = {"pets09-walking.avi": ("PETS09-S2L1", "dev"), "tud-campus.mp4": ("TUD-Campus", "held-out")}
+COSTS = {"detector": 21.0, "pose": 76.0}
+KEYS = ("mota", "idf1", "hota", "idsw", "fp", "fn")
+
+
+def run_clip(clip: Path, seq: mot.MotSequence, policy: str) -> dict[str, Any]:
+    frames, ran = [], 0
+    for result in heedful.track(clip, policy=policy, costs=COSTS, keep_images=False):
+        people = result.detections[result.detections.class_name == "person"]
+        frames.append(mot.MotFrame(people.tracker_id.astype(np.int64), people.xyxy.astype(np.float64)))
+        ran += bool(result.decisions["detector"].run)
+    mot.check_length(seq, len(frames))
+    m = mot.tracking_metrics(seq.frames, frames, seq.ignored)
+    out: dict[str, Any] = {k: float(m[k]) for k in KEYS}
+    out["detector_frames"] = ran
+    out["frames"] = len(frames)
+    return out
+
+
+def render(results: dict[str, Any]) -> str:
+    rows = [
+        "# `heedful run` on the labelled clips, scored against the human labels",
+        "",
+        "Written by `python benchmarks/run_mot.py` (its docstring says what is run); figures in `run_mot.json`.",
+        "",
+        "| clip (split) | policy | detector frames | MOTA | IDF1 | HOTA | ID switches |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for clip, c in results["clips"].items():
+        for policy, m in c["policies"].items():
+            rows.append(
+                f"| {clip} ({c['split']}) | {policy} | {m['detector_frames']} / {m['frames']} | {m['mota']:.3f} | "
+                f"{m['idf1']:.3f} | {m['hota']:.3f} | {m['idsw']:.0f} |"
+            )
+    return "\n".join(rows) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policies", default="always,heedful")
+    ap.add_argument("--out", type=Path, default=Path("docs"))
+    args = ap.parse_args()
+    root = data_root()
+    if root is None:
+        raise SystemExit("run_mot: ../shared/data not found (HEEDFUL_DATA or the shared folder beside the repo)")
+    results: dict[str, Any] = {"costs_ms": COSTS, "clips": {}}
+    for clip, (seq_name, split) in CLIPS.items():
+        seq = mot.load_mot_sequence(root / "gt" / "mot15" / seq_name)
+        c: dict[str, Any] = {"split": split, "labels": seq_name, "policies": {}}
+        for policy in args.policies.split(","):
+            c["policies"][policy] = run_clip(root / "clips" / clip, seq, policy)
+            print(clip, policy, c["policies"][policy], flush=True)
+        results["clips"][Path(clip).stem] = c
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "run_mot.json").write_text(json.dumps(results, indent=1) + "\n")
+    (args.out / "run_mot.md").write_text(render(results))
+
+
+if __name__ == "__main__":
+    main()
