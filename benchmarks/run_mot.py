@@ -69,7 +69,9 @@ def main() -> None:
     args = ap.parse_args()
     root = data_root()
     if root is None:
-        raise SystemExit("run_mot: ../shared/data not found (HEEDFUL_DATA or the shared folder beside the repo)")
+        raise SystemExit(
+            "run_mot: ../shared/data not found (HEEDFUL_DATA or the shared folder beside the repo)"
+        )
     results: dict[str, Any] = {"costs_ms": COSTS, "clips": {}}
     for clip, (seq_name, split) in CLIPS.items():
         seq = mot.load_mot_sequence(root / "gt" / "mot15" / seq_name)
