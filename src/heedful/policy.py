@@ -285,10 +285,13 @@ class HeedfulPolicy(Policy):
         """The detector's hard trigger after the first frame. Paper: a background change (Eq. G1).
         heedful: a background change is priced by the discovery term instead, and the trigger is
         the detector's maximum age, ``detection.max_age_s`` since its last start while a track
-        exists (so that no track is carried forever, whatever the prices)."""
+        exists (so that no track is carried forever, whatever the prices), and a scene cut (every
+        carried track is wrong after one: the held value's continuity does not hold)."""
         cfg = self.pipe.config
         if cfg.variant == "paper":
             return bool(ctx.analysis.bg_changed), "background change"
+        if ctx.analysis.cut:
+            return True, "scene cut"
         limit = cfg.detection.max_age_s
         started = self._detector_started
         if limit is not None and started is not None and len(self.pipe.tracker) and ctx.t - started > limit:

@@ -171,3 +171,16 @@ def test_a_late_detector_result_is_moved_through_the_camera_motion_since_its_fra
     assert landed.index == 3  # 100 ms at 30 FPS
     error = np.abs(np.array(out[-1].record.tracks[0]["xyxy"]) - det.truth(frames - 1)).max()
     assert (error < 3.0) if compensated else (error > 30.0)
+
+
+def test_a_scene_cut_is_flagged_and_a_pan_or_a_walker_is_not() -> None:
+    """The cut flag (a hard trigger of heedful's policy): another scene fills the view."""
+    scene = SceneAnalyzer(SceneParams())
+    first = cv2.cvtColor(texture(seed=1), cv2.COLOR_GRAY2RGB)
+    other = cv2.cvtColor(texture(seed=9), cv2.COLOR_GRAY2RGB) // 2
+    other[..., 0] += 120  # another place: other colours
+    assert scene.analyze(first, np.zeros((0, 4))).first
+    assert scene.analyze(first, np.zeros((0, 4))).cut is False
+    assert scene.analyze(other, np.zeros((0, 4))).cut is True
+    panning = SceneAnalyzer(SceneParams())
+    assert not any(panning.analyze(view, np.zeros((0, 4))).cut for view in pan(6, 4.0))

@@ -55,11 +55,22 @@ class SceneParams:
     # compensate global camera motion (scene/camera.py): the previous frame is warped onto this one
     # before differencing, so that a pan or a tilt alone changes nothing
     camera_motion: bool = True
+    # a scene cut: the background changed almost wholly (docs/scene-analysis.md: on street-cuts
+    # the cuts reach change ratio 0.58-0.87 and histogram distance 0.10-0.55, other frames at most
+    # 0.31 / 0.02); every carried track is wrong after one, so it is a hard trigger in heedful's policy
+    cut_change_ratio: float = 0.5
+    cut_hist_distance: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0 <= self.zeta <= 255:
             raise ValueError(f"SceneParams.zeta must be in [0, 255], got {self.zeta}")
-        for name in ("epsilon", "bg_change_ratio", "bg_hist_distance"):
+        for name in (
+            "epsilon",
+            "bg_change_ratio",
+            "bg_hist_distance",
+            "cut_change_ratio",
+            "cut_hist_distance",
+        ):
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise ValueError(f"SceneParams.{name} must be in [0, 1], got {value}")
@@ -84,6 +95,7 @@ class SceneAnalysis:
     scale: float  # analysis pixels per frame pixel
     # (2, 3) camera motion from the previous frame to this one, frame pixels (None: still or unknown)
     camera: np.ndarray | None = None
+    cut: bool = False  # a scene cut (SceneParams.cut_change_ratio and cut_hist_distance)
 
 
 class SceneAnalyzer:
@@ -195,7 +207,8 @@ class SceneAnalyzer:
             cur_bg = histogram_counts(sub, bins, mask)
         bg_hist = chi_square(normalize_counts(prev_bg), normalize_counts(cur_bg))
         changed = bg_cr > p.bg_change_ratio and bg_hist > p.bg_hist_distance
-        return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale, camera)
+        cut = bg_cr > p.cut_change_ratio and bg_hist > p.cut_hist_distance
+        return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale, camera, cut)
 
 
 _NEIGHBOURS = np.ones((3, 3), np.uint8)
