@@ -26,7 +26,23 @@ def luminance_diff(prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
     on a shared clip (docs/scene-analysis.md)."""
     if prev.shape != cur.shape:
         raise ValueError(f"frames to difference differ in shape: {prev.shape} vs {cur.shape}")
-    diff = cv2.absdiff(np.ascontiguousarray(cur), np.ascontiguousarray(prev))
+    return _luma(cv2.absdiff(np.ascontiguousarray(cur), np.ascontiguousarray(prev)))
+
+
+_NEIGHBOURS = np.ones((3, 3), np.uint8)
+
+
+def registered_diff(seen: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    """Delta L (Eq. 1) of ``cur`` against the warped previous frame ``seen``, forgiving a pixel of
+    misregistration: each channel's difference is how far ``cur`` lies outside the range of
+    ``seen``'s 3x3 neighbourhood (0 inside it). A warp by a fraction of a pixel blurs sharp edges;
+    without this, a city's edges alone changed 3 % of the pixels of a compensated pan."""
+    lo, hi = cv2.erode(seen, _NEIGHBOURS), cv2.dilate(seen, _NEIGHBOURS)
+    return _luma(cv2.add(cv2.subtract(cur, hi), cv2.subtract(lo, cur)))  # one of the two is 0
+
+
+def _luma(diff: np.ndarray) -> np.ndarray:
+    """(H, W) float32 Y . |dRGB| of an (H, W, 3) uint8 absolute difference."""
     return cv2.transform(diff.astype(np.float32), _LUMA_ROW).reshape(diff.shape[:2])
 
 

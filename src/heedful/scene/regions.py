@@ -25,13 +25,13 @@ import numpy as np
 
 from heedful.scene.camera import CameraMotion
 from heedful.scene.change import (
-    LUMA,
     box_corners,
     chi_square,
     corner_change_ratios,
     histogram_counts,
     luminance_diff,
     normalize_counts,
+    registered_diff,
 )
 
 # Above this share of the frame, the foreground's bounding rectangle is not worth subtracting:
@@ -141,7 +141,7 @@ class SceneAnalyzer:
             seen = cv2.warpAffine(prev, motion, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             ones = np.ones(small.shape[:2], np.uint8)
             valid = cv2.warpAffine(ones, motion, size, flags=cv2.INTER_NEAREST).astype(bool)  # 0 outside
-        delta = luminance_diff(seen, small) if motion is None else _registered_diff(seen, small)
+        delta = luminance_diff(seen, small) if motion is None else registered_diff(seen, small)
         above = delta > p.zeta  # changed pixels, thresholded once for the patches and the background
         if valid is not None:
             above &= valid  # what came into view is not a change
@@ -209,19 +209,6 @@ class SceneAnalyzer:
         changed = bg_cr > p.bg_change_ratio and bg_hist > p.bg_hist_distance
         cut = bg_cr > p.cut_change_ratio and bg_hist > p.cut_hist_distance
         return SceneAnalysis(False, cr, cr > p.epsilon, bg_cr, bg_hist, changed, scale, camera, cut)
-
-
-_NEIGHBOURS = np.ones((3, 3), np.uint8)
-
-
-def _registered_diff(seen: np.ndarray, cur: np.ndarray) -> np.ndarray:
-    """Delta L (Eq. 1) of ``cur`` against the warped previous frame ``seen``, forgiving a pixel of
-    misregistration: each channel's difference is how far ``cur`` lies outside the range of
-    ``seen``'s 3x3 neighbourhood (0 inside it). A warp by a fraction of a pixel blurs sharp edges;
-    without this, a city's edges alone changed 3 % of the pixels of a compensated pan."""
-    lo, hi = cv2.erode(seen, _NEIGHBOURS), cv2.dilate(seen, _NEIGHBOURS)
-    outside = cv2.add(cv2.subtract(cur, hi), cv2.subtract(lo, cur))  # one of the two is 0
-    return cv2.transform(outside.astype(np.float32), LUMA.reshape(1, 3)).reshape(outside.shape[:2])
 
 
 def _subsample(image: np.ndarray, stride: int) -> np.ndarray:

@@ -264,6 +264,8 @@ class Tracker:
         det_sig = np.zeros((m, appearance.DIM), np.float32)
         if image is not None and signed and m:
             det_sig = appearance.signatures(image, det_xyxy)
+        # appearance distances of every track and detection, once for all the stages (1: unknown)
+        dist = appearance.distance(rows["signature"], det_sig) if signed and rows["signed"].any() else None
         free_track = np.ones(len(state), dtype=bool)
         free_det = np.ones(m, dtype=bool)
         pairs: list[tuple[np.ndarray, np.ndarray]] = []
@@ -280,8 +282,10 @@ class Tracker:
             if not (len(ti) and len(di)):
                 continue
             iou = box_iou(boxes[ti], det_xyxy[di])
-            if signed:
-                iou = self._with_appearance(iou, rows, ti, boxes[ti], det_xyxy[di], det_sig[di], min_iou)
+            if dist is not None:
+                iou = self._with_appearance(
+                    iou, rows, ti, boxes[ti], det_xyxy[di], dist[np.ix_(ti, di)], min_iou
+                )
             same = rows["class_id"][ti, None] == det_class[None, di]
             iou *= ~same if across else same  # its class only; or, last, another class only
             r, c = _assign(iou)
@@ -352,7 +356,7 @@ class Tracker:
         ti: np.ndarray,
         track_xyxy: np.ndarray,
         det_xyxy: np.ndarray,
-        det_sig: np.ndarray,
+        dist: np.ndarray,
         min_iou: float,
     ) -> np.ndarray:
         """The association's similarities with the appearance cue: a pair of tracks and detections
@@ -360,13 +364,12 @@ class Tracker:
         (``min_iou``) scores at least ``1 - appearance_weight * distance``; a lost track and a detection
         within ``reid_distance`` of each other, whose centres are within ``reid_gate`` of the
         track's box heights, match at ``min_iou`` at least (found again after an occlusion its
-        predicted box no longer overlaps)."""
+        predicted box no longer overlaps). ``dist``: the pairs' appearance distances."""
         p = self.params
         known = rows["signed"][ti]
         if not known.any():
             return iou
-        dist = appearance.distance(rows["signature"][ti], det_sig)
-        dist[~known] = 0.0  # no signature: the cue says nothing
+        dist = np.where(known[:, None], dist, 0.0)  # no signature: the cue says nothing
         out = np.where(dist > p.appearance_veto, 0.0, iou)
         # inside the IoU gate, as BoT-SORT fuses its embeddings: alike colours make a pair likelier
         # than its overlap alone says (the assignment then prefers the same person to a neighbour)
