@@ -19,6 +19,7 @@ import numpy as np
 
 from heedful.modules.guard import GuardParams
 from heedful.scene.regions import SceneParams
+from heedful.tracking.flow import FlowParams
 from heedful.tracking.kalman import KalmanParams
 from heedful.tracking.tracker import TrackerParams
 
@@ -220,6 +221,9 @@ class Config:
     budget: dict[str, BudgetSpec] = field(default_factory=dict)
     scene: SceneParams = field(default_factory=SceneParams)
     tracker: TrackerParams = field(default_factory=TrackerParams)
+    # boxes carried by optical flow between detector runs (tracking/flow.py; off in the paper's
+    # variant, whose tracker only predicts)
+    flow: FlowParams = field(default_factory=FlowParams)
     motion: MotionNoise = field(default_factory=MotionNoise)
     detection: DetectionRewardParams = field(default_factory=DetectionRewardParams)
     pose: PoseRewardParams = field(default_factory=PoseRewardParams)
@@ -300,6 +304,12 @@ class Config:
         if self.variant == "paper" and self.scene.camera_motion:
             return dataclasses.replace(self.scene, camera_motion=False)
         return self.scene
+
+    @property
+    def carried_by_flow(self) -> bool:
+        """Whether tracks are carried by optical flow between detector runs: ``flow.enabled`` in
+        heedful's variant; never in the paper's (its skipped frames are predicted only)."""
+        return self.variant != "paper" and self.flow.enabled
 
     @property
     def detector_value(self) -> str:
@@ -481,6 +491,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "DetectionRewardParams",
+    "FlowParams",
     "GuardParams",
     "KalmanParams",
     "MotionNoise",

@@ -44,6 +44,7 @@ class FrameContext:
     # the time of its source frame
     fresh: dict[int, tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
     faults: list[dict] = field(default_factory=list)  # module faults met on this frame
+    flow_boxes: int = 0  # boxes the optical flow worked on this frame (tracking/flow.py)
     poses: Poses | None = None  # every person's pose on this frame (the pose stage's finish)
     part_poses: dict[str, Poses] = field(default_factory=dict)  # per keypoint stage, carried
     part_fresh: dict[str, dict[int, tuple[np.ndarray, np.ndarray, float]]] = field(default_factory=dict)
@@ -92,3 +93,5 @@ class Loop(Protocol):
     def person_index(self) -> np.ndarray: ...
 
     def camera_since(self, index: int, until: int) -> np.ndarray | None: ...
+
+    def carry_late(self, index: int, t: float, until: int, moving: dict[int, bool]) -> bool: ...

@@ -40,11 +40,21 @@ from heedful.stages.parts import PARTS, merge_wholebody
 from heedful.stages.pose import PoseStage
 from heedful.timebase import TimeBase
 from heedful.tracking import kalman
+from heedful.tracking.bytetrack import ByteTrackTracker
+from heedful.tracking.flow import box_flow
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
 from heedful.types import KEYPOINT_MIN_CONF, Frame, Poses
 
-CAMERA_LOG_FRAMES = 300  # frames of camera motion kept for late detector results
+CAMERA_LOG_FRAMES = 300  # frames of camera motion (and flow) kept for late detector results
+
+
+def _trim(log: dict, index: int) -> None:
+    """Forget a per-frame log's entries older than :data:`CAMERA_LOG_FRAMES` before ``index``."""
+    if len(log) > CAMERA_LOG_FRAMES:
+        for old in [i for i in log if i < index - CAMERA_LOG_FRAMES]:
+            del log[old]
+
 
 LOG_LEVELS = ("compact", "full")  # what a frame's record holds (FrameRecord.to_dict)
 
@@ -68,6 +78,7 @@ class FrameRecord:
     # the unchanged output (xy, confidence) of the pose runs that arrived late on this frame
     pose_measurements: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     outputs: dict[str, object] = field(default_factory=dict)  # per declared stage beyond detector and pose
+    flow_boxes: int = 0  # boxes the optical flow worked on (tracking/flow.py): its cost
 
     def to_dict(self, log: str = "full") -> dict:
         """``log``: "full" (every decision's gain, terms and price, the scene's figures, each
@@ -142,6 +153,10 @@ class Pipeline:
         # frame index -> the camera's motion from the frame before (frame pixels), while it moves:
         # a late detector result is carried through the frames since its own (camera_since)
         self.camera_log: dict[int, np.ndarray] = {}
+        self._prev_image: np.ndarray | None = None  # the previous frame (the flow's, tracking/flow.py)
+        # per frame with flow on: its time and the flow measured into it (track ids, centre shifts,
+        # variances), kept as the camera's are, to carry a late detector result forward
+        self.flow_log: dict[int, tuple[float, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.scene = SceneAnalyzer(self.config.scene_params)
         self._no_memory = PoseMemory()  # the memory and pending set of a pipeline without pose
         self.timebase = TimeBase()
@@ -263,13 +278,12 @@ class Pipeline:
         start = self.clock()
         t, dt = self.timebase.advance(frame.t, frame.index)
         prev_ids = self.tracker.ids.copy()
+        prev_boxes = self.tracker.xyxy.copy()
         analysis = self.scene.analyze(frame.image, self.tracker.xyxy)
         if analysis.camera is not None:  # the camera moved: the tracks move with the view
             self.tracker.compensate(analysis.camera)
             self.camera_log[frame.index] = analysis.camera
-            if len(self.camera_log) > CAMERA_LOG_FRAMES:
-                for old in [i for i in self.camera_log if i < frame.index - CAMERA_LOG_FRAMES]:
-                    del self.camera_log[old]
+            _trim(self.camera_log, frame.index)
         moving = dict(zip(prev_ids.tolist(), analysis.moving.tolist()))
         state = self._scene_state(t, analysis.moving)
         if dt is not None and len(self.tracker):
@@ -279,10 +293,12 @@ class Pipeline:
             self.tracker.predict(dt, *motion)
         else:
             self.tracker.observed[:] = False
+        flowed = self._follow_flow(frame, t, dt, prev_ids, prev_boxes)
         rel = np.asarray(self.relevance_model.relevance(state), float).reshape(-1)
         rel = np.minimum(np.maximum(rel, 0.0), 1.0)  # np.clip's numbers, without its Python overhead
         self.relevance = dict(zip(prev_ids.tolist(), rel.tolist())) if len(rel) == len(prev_ids) else {}
         ctx = FrameContext(frame, t, dt, analysis, moving, start)
+        ctx.flow_boxes = flowed
         ctx.died = self.tracker.drop_outside((frame.height, frame.width))
         for stage in self.stages.values():
             stage.begin(ctx)
@@ -330,9 +346,66 @@ class Pipeline:
             degraded=[name for name, guard in self.guards.items() if guard.degraded],
             pose_measurements={tid: (xy, conf) for tid, (xy, conf, t) in ctx.fresh.items() if t != ctx.t},
             outputs=outputs,
+            flow_boxes=ctx.flow_boxes,
         )
 
     # -- helpers ---------------------------------------------------------------------------------
+    def _follow_flow(
+        self, frame: Frame, t: float, dt: float | None, prev_ids: np.ndarray, prev_boxes: np.ndarray
+    ) -> int:
+        """Carry the tracks by optical flow from the previous frame to ``frame`` (tracking/flow.py):
+        each box's measured displacement, from where it was on the previous frame, is fused as a
+        measurement of its centre, and logged (:meth:`carry_late`). Returns the boxes worked on
+        (what the flow cost)."""
+        prev, self._prev_image = self._prev_image, frame.image
+        if not self.config.carried_by_flow or isinstance(self.tracker, ByteTrackTracker):
+            return 0  # (the yardstick is ByteTrack as published)
+        tr = self.tracker
+        empty = (t, np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0))
+        self.flow_log[frame.index] = empty
+        _trim(self.flow_log, frame.index)
+        if prev is None or dt is None or prev.shape != frame.image.shape or not len(prev_ids):
+            return 0
+        if not np.array_equal(tr.ids, prev_ids):  # (nothing between the two frames changes them)
+            return 0
+        flow = box_flow(prev, frame.image, prev_boxes, self.config.flow, dt)
+        rows = np.flatnonzero(flow.ok)
+        if len(rows):
+            centres = 0.5 * (prev_boxes[rows, :2] + prev_boxes[rows, 2:]) + flow.shift[rows]
+            tr.follow(centres, flow.var[rows], rows)
+            self.flow_log[frame.index] = (t, prev_ids[rows].copy(), flow.shift[rows], flow.var[rows])
+        return flow.tried
+
+    def carry_late(self, index: int, t: float, until: int, moving: dict[int, bool]) -> bool:
+        """Bring the tracks, fused with a detector result of frame ``index`` (time ``t``), forward
+        to frame ``until`` as the frames between moved them: per frame, the camera's motion, the
+        prediction and the flow measured into it (each shift applied to where the box is now).
+        False, with nothing done, when no flow was logged for ``until`` (flow off: the caller
+        predicts in one step)."""
+        if until not in self.flow_log:
+            return False
+        tr = self.tracker
+        observed = tr.observed.copy() if len(tr) else None
+        for f in sorted(i for i in self.flow_log if index < i <= until):
+            t_f, ids, shift, var = self.flow_log[f]
+            before = tr.xyxy.copy()
+            if f in self.camera_log:
+                tr.compensate(self.camera_log[f])
+            if len(tr) and t_f > t:
+                still = np.array([moving.get(int(i), True) for i in tr.ids], dtype=bool)
+                tr.predict(t_f - t, *self.config.motion.scales(still, t_f - t))
+            t = max(t, t_f)
+            if len(ids) and len(tr):
+                at = {int(i): k for k, i in enumerate(tr.ids.tolist())}
+                pairs = [(at[int(i)], k) for k, i in enumerate(ids.tolist()) if int(i) in at]
+                if pairs:
+                    rows, cols = np.array(pairs).T
+                    centres = 0.5 * (before[rows, :2] + before[rows, 2:]) + shift[cols]
+                    tr.follow(centres, var[cols], rows)
+        if observed is not None and len(observed) == len(tr):
+            tr.observed[:] = observed  # observed, on the frame it was computed on
+        return True
+
     def _charged_ms(self, ctx: FrameContext) -> dict[str, float]:
         """Compute charged to the budgets on this frame: a module whose cost is fixed (simulated
         or profiled, ``cost.fixed``) is charged that cost per run (per crop for pose), as its

@@ -25,7 +25,8 @@ from heedful.types import Detections, Frame, box_iou
 @dataclass
 class Actor:
     """A rectangle of ``size`` (w, h) px whose top-left is at ``start`` (px) at ``t_in`` and moves
-    at ``velocity`` (px/s); present from ``t_in`` to ``t_out`` seconds."""
+    at ``velocity`` (px/s), plus ``path(s)`` px (``s`` seconds since ``t_in``: a motion that is not
+    at constant velocity, as people's is); present from ``t_in`` to ``t_out`` seconds."""
 
     class_name: str
     start: tuple[float, float]
@@ -35,12 +36,16 @@ class Actor:
     t_out: float = float("inf")
     color: tuple[int, int, int] = (200, 60, 60)
     class_id: int = 0
+    path: Callable[[float], tuple[float, float]] | None = None
 
     def box(self, t: float) -> np.ndarray | None:
         if not self.t_in <= t < self.t_out:
             return None
         x = self.start[0] + self.velocity[0] * (t - self.t_in)
         y = self.start[1] + self.velocity[1] * (t - self.t_in)
+        if self.path is not None:
+            dx, dy = self.path(t - self.t_in)
+            x, y = x + dx, y + dy
         return np.array([x, y, x + self.size[0], y + self.size[1]])
 
 

@@ -19,7 +19,10 @@ def test_default_profile_values() -> None:
     assert (d.detector, d.pose, d.loop, d.jitter) == (21.0, 76.0, 1.0, 0.15)
     assert d.module_costs == {"detector": 21.0, "pose": 76.0}
     assert d.about  # says where the numbers come from
-    assert d.to_dict() == {"detector": 21.0, "pose": 76.0, "loop": 1.0, "jitter": 0.15, "about": d.about}
+    assert d.flow == 1.0  # ms per box carried by flow (tracking/flow.py)
+    assert d.to_dict() == {
+        "detector": 21.0, "pose": 76.0, "loop": 1.0, "jitter": 0.15, "about": d.about, "flow": 1.0
+    }  # fmt: skip
     assert CostProfile() == CostProfile(21.0, 76.0, 1.0, 0.15)  # the dataclass defaults agree
 
 

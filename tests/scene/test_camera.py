@@ -13,6 +13,7 @@ from heedful.pipeline import Pipeline
 from heedful.runtime.replay import StreamSimulator
 from heedful.scene.camera import CameraMotionParams, compose, estimate_camera_motion, to_frame_pixels
 from heedful.scene.regions import SceneAnalyzer, SceneParams
+from heedful.tracking.flow import FlowParams
 from heedful.tracking.tracker import Tracker
 from heedful.types import Detections, Frame
 
@@ -134,15 +135,16 @@ class PanTruth(DetectorModule):
         return Detections(self.truth(self._k)[None], [0.9], [0], ["person"])
 
 
-@pytest.mark.parametrize("compensated", [True, False])
-def test_a_carried_box_stays_on_a_still_person_while_the_camera_pans(compensated: bool) -> None:
+@pytest.mark.parametrize(("compensated", "flow"), [(True, False), (False, False), (False, True)])
+def test_a_carried_box_stays_on_a_still_person_while_the_camera_pans(compensated: bool, flow: bool) -> None:
     """The detector runs on the first frame only; the camera pans 4 px a frame. With camera
-    motion compensated the carried box follows the person; without, it stays where it was."""
+    motion compensated the carried box follows the person; without, it stays where it was,
+    unless the boxes are carried by flow (tracking/flow.py), which sees the person move on screen."""
     step, frames = 4.0, 12
     views = pan(frames, step)
     box = [300.0, 150.0, 360.0, 330.0]
     det = PanTruth(box, step)
-    config = Config().replace(scene=SceneParams(camera_motion=compensated))
+    config = Config().replace(scene=SceneParams(camera_motion=compensated), flow=FlowParams(enabled=flow))
     pipe = Pipeline(det, None, config, policy=IntervalPolicy(1000))
     last = None
     for k, view in enumerate(views):
@@ -151,6 +153,8 @@ def test_a_carried_box_stays_on_a_still_person_while_the_camera_pans(compensated
     error = np.abs(np.array(last.tracks[0]["xyxy"]) - det.truth(frames - 1)).max()
     if compensated:
         assert error < 3.0
+    elif flow:  # 44 px of pan followed from the image alone, from a standing start
+        assert error < 6.0
     else:
         assert error > 30.0
 
@@ -159,11 +163,12 @@ def test_a_carried_box_stays_on_a_still_person_while_the_camera_pans(compensated
 def test_a_late_detector_result_is_moved_through_the_camera_motion_since_its_frame(compensated: bool) -> None:
     """On the simulated clock the first detector run takes 100 ms (it lands three frames late):
     its boxes, computed where the person was then, are moved with the view since before they are
-    predicted on (Pipeline.camera_since); the person is still in the world the camera pans over."""
+    predicted on (Pipeline.camera_since); the person is still in the world the camera pans over.
+    (The flow, which would carry the box with the person on screen, is off: this is the camera's.)"""
     step, frames = 4.0, 12
     views = pan(frames, step)
     det = PanTruth([300.0, 150.0, 360.0, 330.0], step)
-    config = Config().replace(scene=SceneParams(camera_motion=compensated))
+    config = Config().replace(scene=SceneParams(camera_motion=compensated), flow=FlowParams(enabled=False))
     pipe = Pipeline(det, None, config, policy=IntervalPolicy(1000))
     sim = StreamSimulator(pipe, lambda index: 100.0, charge_scheduler=False)
     out = sim.run(Frame(k, k / 30.0, view) for k, view in enumerate(views))

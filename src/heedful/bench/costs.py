@@ -7,13 +7,16 @@ with the same inputs write the same figures whatever the host's load (docs/bench
 - ``detector``: ms per detector run, ``pose``: ms per person crop;
 - ``loop``: ms per frame of the scheduling loop's own work (scene analysis, tracking, rewards,
   selection); it delays every run started on the frame and counts in ``total_ms_per_s``;
+- ``flow``: ms per box the optical flow carries on a frame (tracking/flow.py), loop work too;
 - ``jitter``: the coefficient of variation of a run's cost. With ``jitter > 0`` each run's cost is
   the profile's times a log-normal factor of mean 1 drawn from ``(seed, module, frame)``, so a
   seed fixes every draw and the bench's seeds give the spread a real device's timing adds.
 
 :data:`DEFAULT_PROFILE` is the profile used without ``--costs``: this 2-core machine's quiet medians
 (docs/modules.md: YOLOX-Nano 21 ms a frame, MediaPipe Holistic 76 ms a crop), the loop's median
-per-frame CPU time over the shared clips' replays (docs/benchmark.md), and a jitter of 0.15, the
+per-frame CPU time over the shared clips' replays (docs/benchmark.md), the flow's 1 ms a box (its
+median on the labelled clips' boxes was 0.8 ms at 768x576 and 1.2 ms at 640x480, this machine;
+docs/tracking.md), and a jitter of 0.15, the
 spread of the traced run times (their interquartile range over the median is 0.1-0.3 on the shared
 clips). ``--costs trace`` charges each run the time the trace measured for it instead (not
 repeatable across traces recorded on differently loaded machines).
@@ -42,6 +45,7 @@ class CostProfile:
     loop: float = 1.0
     jitter: float = 0.15
     about: str = ""
+    flow: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("detector", "pose"):
@@ -49,8 +53,12 @@ class CostProfile:
             number = isinstance(value, int | float) and not isinstance(value, bool)
             if value is not None and not (number and math.isfinite(value) and value > 0):
                 raise ValueError(f"cost profile: {name} must be a positive number of ms, got {value!r}")
-        if not (isinstance(self.loop, int | float) and math.isfinite(self.loop) and self.loop >= 0):
-            raise ValueError(f"cost profile: loop must be a number of ms >= 0, got {self.loop!r}")
+        for name in ("loop", "flow"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value >= 0
+            ):
+                raise ValueError(f"cost profile: {name} must be a number of ms >= 0, got {value!r}")
         if not (isinstance(self.jitter, int | float) and 0 <= self.jitter < 2):
             raise ValueError(
                 f"cost profile: jitter (coefficient of variation) must be in [0, 2), got {self.jitter!r}"
@@ -82,22 +90,28 @@ DEFAULT_PROFILE = CostProfile(
     jitter=0.15,
     about=(
         "heedful's default benchmark profile: YOLOX-Nano 21 ms a frame and MediaPipe Holistic 76 ms a "
-        "crop (quiet medians on a 2-core x86 VM, docs/modules.md), 1 ms of loop work a frame, cost "
-        "jitter 0.15"
+        "crop (quiet medians on a 2-core x86 VM, docs/modules.md), 1 ms of loop work a frame and 1 ms "
+        "a box carried by flow, cost jitter 0.15"
     ),
+    flow=1.0,
 )
 
 
 def load_profile(spec: str | None) -> CostProfile:
     """The profile of ``--costs``: None -> :data:`DEFAULT_PROFILE`; ``"trace"`` -> the trace's own
     measured run times (loop and jitter as the default); else a JSON file
-    ``{"detector": ms, "pose": ms per crop, "loop": ms per frame, "jitter": cv}`` (or those keys
+    ``{"detector": ms, "pose": ms per crop, "loop": ms per frame, "flow": ms per box, "jitter": cv}`` (or those keys
     under ``"costs_ms"``; missing keys take the default's values)."""
     if spec is None:
         return DEFAULT_PROFILE
     if spec == "trace":
         return CostProfile(
-            None, None, DEFAULT_PROFILE.loop, DEFAULT_PROFILE.jitter, "the trace's measured times"
+            None,
+            None,
+            DEFAULT_PROFILE.loop,
+            DEFAULT_PROFILE.jitter,
+            "the trace's measured times",
+            DEFAULT_PROFILE.flow,
         )
     path = Path(spec)
     if not path.is_file():
@@ -111,7 +125,7 @@ def load_profile(spec: str | None) -> CostProfile:
     costs = data.get("costs_ms", data)
     if not isinstance(costs, dict):
         raise ValueError(f"cost profile {spec}: costs_ms must be a JSON object, got {costs!r}")
-    known = {*MODULE_KEYS, "loop", "jitter"}
+    known = {*MODULE_KEYS, "loop", "flow", "jitter"}
     unknown = sorted(k for k in costs if k not in known and k != "about")
     if unknown:
         raise ValueError(f"cost profile {spec}: unknown entries {unknown} (known: {sorted(known)})")
@@ -123,6 +137,7 @@ def load_profile(spec: str | None) -> CostProfile:
             costs.get("loop", d.loop),
             costs.get("jitter", d.jitter),
             str(data.get("about", costs.get("about", spec))),
+            costs.get("flow", d.flow),
         )
     except ValueError as exc:
         raise ValueError(f"{spec}: {exc}") from None

@@ -239,6 +239,7 @@ def replay(
         charge_scheduler=charge_scheduler,
         offline=name in OFFLINE,
         loop_ms=profile.loop,
+        flow_ms=profile.flow,
     )
     return sim.run(frames_of(trace) if frames is None else frames)
 

@@ -85,6 +85,7 @@ class StreamSimulator:
         charge_scheduler: bool = True,
         offline: bool = False,
         loop_ms: float | None = None,
+        flow_ms: float = 0.0,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
@@ -97,6 +98,10 @@ class StreamSimulator:
         if loop_ms is not None and not (np.isfinite(loop_ms) and loop_ms >= 0):
             raise ValueError(f"loop_ms must be a number of ms >= 0, got {loop_ms}")
         self.loop_ms = loop_ms  # modelled loop cost per frame (None: the measured CPU time)
+        if not (np.isfinite(flow_ms) and flow_ms >= 0):
+            raise ValueError(f"flow_ms must be a number of ms >= 0, got {flow_ms}")
+        self.flow_ms = flow_ms  # modelled, per box the optical flow worked on (with loop_ms)
+        self._frame_loop_ms: float | None = loop_ms  # this frame's modelled loop cost
         self._flight: dict[str, _InFlight] = {}
         self._free_at: dict[str, float] = {"device": -np.inf} | {name: -np.inf for name in pipeline.stages}
         self._last_t: dict[str, float] = {}
@@ -110,6 +115,8 @@ class StreamSimulator:
         wall0 = _loop_clock()
         ctx = pipe.begin(frame)
         now = ctx.t
+        if self.loop_ms is not None:  # the loop's own work and the flow's boxes (tracking/flow.py)
+            self._frame_loop_ms = self.loop_ms + self.flow_ms * ctx.flow_boxes
         arrived = self._deliver(ctx, now)
         run_ms: dict[str, float] = {}
 
@@ -145,7 +152,7 @@ class StreamSimulator:
         if not self.charge_scheduler:
             charged = 0.0
         else:
-            charged = self.loop_ms if self.loop_ms is not None else sched_ms
+            charged = self._frame_loop_ms if self._frame_loop_ms is not None else sched_ms
         return SimFrame(
             frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
             pose_age, charged,
@@ -158,8 +165,8 @@ class StreamSimulator:
         else:
             if not self.charge_scheduler:
                 loop_s = 0.0
-            elif self.loop_ms is not None:
-                loop_s = self.loop_ms / 1000.0  # modelled: the same whatever the host's load
+            elif self._frame_loop_ms is not None:
+                loop_s = self._frame_loop_ms / 1000.0  # modelled: the same whatever the host's load
             else:
                 loop_s = _loop_clock() - wall0
             ready = now + loop_s

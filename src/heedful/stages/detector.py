@@ -66,7 +66,7 @@ class DetectorStage(Stage):
         fused = getattr(pipe.policy, "detections_fused", None)
         if fused is not None:  # the run's residuals and births: what the value model learns from
             fused(result)
-        if late > 0:
+        if late > 0 and not pipe.carry_late(job.index, job.t, ctx.frame.index, ctx.moving):
             camera = pipe.camera_since(job.index, ctx.frame.index)
             if camera is not None:  # the view moved since the run's frame: so do its tracks
                 tr.compensate(camera)
@@ -75,6 +75,7 @@ class DetectorStage(Stage):
                 observed = tr.observed.copy()
                 tr.predict(late, *pipe.config.motion.scales(moving, late))
                 tr.observed[:] = observed  # observed, on the frame it was computed on
+        if late > 0:
             result.died += tr.drop_outside(size)
         ctx.born += result.born
         ctx.died += result.died

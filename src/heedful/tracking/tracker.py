@@ -148,6 +148,7 @@ class Tracker:
         self._aside: dict[str, np.ndarray] = {name: getattr(self, name)[:0].copy() for name in self._FIELDS}
         self._aside["state"] = np.zeros(0, dtype=np.int64)
         self._updated = False  # has a detector run been fused yet
+        self._step: tuple[np.ndarray, float, np.ndarray, np.ndarray] | None = None  # the last predict's
         self._xyxy_key: bytes | None = None
         self._xyxy = np.zeros((0, 4))
 
@@ -211,6 +212,8 @@ class Tracker:
             aside["observed"][:] = False
         if not len(self):
             return
+        # the step's start, for a measurement of the step itself (follow)
+        self._step = (self.ids.copy(), float(dt), self.filter_blocks.copy(), self.blocks.copy())
         _, self.filter_blocks = kalman.predict_blocks(
             self.mean, self.filter_blocks, dt, self.params.kalman, None, velocity_damping
         )
@@ -239,6 +242,31 @@ class Tracker:
             aside["filter_blocks"] * var_scale,
         )
 
+    def follow(self, centre: np.ndarray, var: np.ndarray, rows: np.ndarray) -> None:
+        """Fuse how far the reported tracks at ``rows`` moved over the last :meth:`predict`: the
+        flow's measurement (tracking/flow.py), given as where it puts each box centre, ``centre``
+        (k, 2) px, of variance ``var`` (k,) px^2 per coordinate, into their filter and into the
+        covariances the value model prices (prior and posterior alike: the uncertainty now is the
+        measured one; kalman.update_displacement_blocks). Not a detection: nothing about the
+        track's life (hits, misses, when it was last observed) changes. Needs the step it
+        measures: a :meth:`predict` since the last change of the tracks."""
+        rows = np.asarray(rows, np.int64).reshape(-1)
+        if not len(rows):
+            return
+        step = self._step
+        if step is None or not np.array_equal(step[0], self.ids):
+            raise ValueError("Tracker.follow measures the last predict's step: predict before following")
+        _, dt, filter_before, blocks_before = step
+        mean, self.filter_blocks[rows] = kalman.update_displacement_blocks(
+            self.mean[rows], self.filter_blocks[rows], filter_before[rows], dt, centre, var
+        )
+        _, blocks = kalman.update_displacement_blocks(
+            self.mean[rows], self.blocks[rows], blocks_before[rows], dt, centre, var
+        )
+        self.mean[rows] = mean
+        self.blocks[rows] = blocks
+        self.prior_blocks[rows] = blocks
+
     def update(
         self,
         detections: Detections,
@@ -252,6 +280,7 @@ class Tracker:
         detections were computed on, for the appearance cue (none without it)."""
         p = self.params
         first, self._updated = not self._updated, True
+        self._step = None  # a measurement of the last step no longer applies to these tracks
         rows = self._merged()  # reported tracks first, then the ones aside
         state = rows["state"]
         boxes = xywh_center_to_xyxy(rows["mean"][:, :4]) if len(state) else np.zeros((0, 4))
@@ -465,6 +494,7 @@ class Tracker:
             setattr(self, name, snap[name].copy())
         self._aside = {name: value.copy() for name, value in snap["aside"].items()}
         self._updated = snap["updated"]
+        self._step = None
 
     def _keep(self, mask: np.ndarray) -> None:
         if mask.all():

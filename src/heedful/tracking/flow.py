@@ -1,0 +1,155 @@
+"""Boxes carried by optical flow between detector runs (docs/tracking.md, "Carried by flow").
+
+While the detector sleeps, a constant-velocity prediction is all that moves a track, and people
+do not walk at constant velocity: on the development clip at 7 FPS, with the detector on every
+third frame, 8 % of the carried boxes had drifted below IoU 0.5 of their detection when it came.
+What MediaPipe's box tracking and DeepStream's NvDCF tracker do between inference runs is
+measure each box's motion on the image itself; heedful does it with OpenCV's pyramidal
+Lucas-Kanade flow, and fuses what it measures into the Kalman filter as a measurement of the box
+centre, so that the filter's velocity learns from it and its covariance (and with it the
+detector's value) says how well the box is held:
+
+- per box, corners (``cv2.goodFeaturesToTrack``) inside its inner part (the middle 70 % of its
+  width, 80 % of its height: less background) on the previous frame, tracked into this frame and
+  back again; a point whose round trip misses by more than ``fb_error`` px is dropped (Kalal et
+  al.'s forward-backward check, as MedianFlow does);
+- each box is worked on at a size of at most ``work_height`` px (a crop around it, resized), so
+  that a box costs about the same whatever the frame's resolution;
+- the measurement is the median displacement of the points kept (``min_points`` at least), its
+  variance the median absolute deviation's over the points, plus a floor of ``noise_floor`` box
+  heights per square root of the step's seconds (the flow of a body is not one displacement:
+  limbs swing around the torso, more the longer the step);
+- a box that overlaps another track's by IoU ``occlusion_iou`` or more is not measured: its points
+  may lie on the other person, and a flow that follows the occluder carries both tracks onto one
+  body (measured: identity switches rose with flow on overlapping boxes).
+
+Chosen on the development split's labelled clip (PETS09-S2L1, 7 FPS): the floor at 0.5 %, 1 %,
+2 % and 5 % of the height a step (with and without a share of the displacement), gating at IoU
+0, 0.05 and 1 (docs/tracking.md gives the figures); the floor is written per square root of a
+second so that a 30 FPS stream's steps are not drowned by a 7 FPS one's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from heedful.types import box_iou
+
+_LK_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+
+
+@dataclass(frozen=True)
+class FlowParams:
+    """How boxes are carried by flow (module docstring); ``enabled`` False: by the motion model only."""
+
+    enabled: bool = True
+    work_height: float = 96.0  # px: each box's crop is resized so the box is at most this tall
+    margin: float = 0.5  # the crop around a box: this share of its size on every side
+    max_points: int = 30
+    min_points: int = 5
+    fb_error: float = 1.0  # px at the working size: forward-backward round trip
+    # the measurement's standard deviation at least this many box heights per sqrt(second) of
+    # the step (a body's parts move about its centre as a random walk: 0.05 heights at 7 FPS)
+    noise_floor: float = 0.13
+    occlusion_iou: float = 0.05  # boxes overlapping another this much are not measured
+    window: int = 15  # px: Lucas-Kanade window (three pyramid levels)
+
+    def __post_init__(self) -> None:
+        for name in ("work_height", "margin", "fb_error", "noise_floor"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"FlowParams.{name} must be a positive finite number, got {value}")
+        if not 0 <= self.occlusion_iou <= 1:
+            raise ValueError(f"FlowParams.occlusion_iou must be in [0, 1], got {self.occlusion_iou}")
+        if not 1 <= self.min_points <= self.max_points:
+            raise ValueError(
+                f"FlowParams needs 1 <= min_points <= max_points, got {self.min_points}, {self.max_points}"
+            )
+        if self.window < 3 or self.window % 2 == 0:
+            raise ValueError(f"FlowParams.window must be an odd number of px >= 3, got {self.window}")
+
+
+@dataclass
+class FlowMeasurement:
+    """Per box: the centre's displacement (n, 2) px from the previous frame to this one, its
+    variance per coordinate (n,) px^2, and whether it was measured (n,) (the rest are NaN)."""
+
+    shift: np.ndarray
+    var: np.ndarray
+    ok: np.ndarray
+    tried: int  # boxes worked on (what the flow cost: a box gated out costs nothing)
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+def box_flow(
+    prev: np.ndarray, image: np.ndarray, boxes: np.ndarray, params: FlowParams, dt: float
+) -> FlowMeasurement:
+    """The flow of each ``xyxy`` box of the previous frame ``prev`` into ``image`` (both RGB or
+    gray, the same size), ``dt`` seconds later (module docstring)."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    n = len(boxes)
+    shift, var, ok = np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool)
+    if prev.shape[:2] != image.shape[:2]:
+        raise ValueError(f"box_flow: frames of different sizes {prev.shape[:2]} and {image.shape[:2]}")
+    measure = np.ones(n, bool)
+    if n > 1:
+        iou = box_iou(boxes, boxes)
+        np.fill_diagonal(iou, 0.0)
+        measure = iou.max(axis=1) < max(params.occlusion_iou, 1e-12)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"box_flow: the step between the frames must be > 0 s, got {dt}")
+    floor = float(dt)  # the floor's variance grows with the step
+    height, width = image.shape[:2]
+    tried = 0
+    for i in np.flatnonzero(measure):
+        x1, y1, x2, y2 = boxes[i]
+        bw, bh = x2 - x1, y2 - y1
+        if not (bw >= 2 and bh >= 2):
+            continue
+        # the crop: the box and a margin, inside the frame
+        cx1, cy1 = (
+            int(max(np.floor(x1 - params.margin * bw), 0)),
+            int(max(np.floor(y1 - params.margin * bh), 0)),
+        )
+        cx2 = int(min(np.ceil(x2 + params.margin * bw), width))
+        cy2 = int(min(np.ceil(y2 + params.margin * bh), height))
+        if cx2 - cx1 < 8 or cy2 - cy1 < 8:
+            continue
+        tried += 1
+        scale = min(1.0, params.work_height / bh)
+        size = (max(int(round((cx2 - cx1) * scale)), 8), max(int(round((cy2 - cy1) * scale)), 8))
+        a = _gray(cv2.resize(prev[cy1:cy2, cx1:cx2], size, interpolation=cv2.INTER_LINEAR))
+        b = _gray(cv2.resize(image[cy1:cy2, cx1:cx2], size, interpolation=cv2.INTER_LINEAR))
+        sx, sy = size[0] / (cx2 - cx1), size[1] / (cy2 - cy1)
+        mask = np.zeros_like(a)
+        mx1, mx2 = int((x1 + 0.15 * bw - cx1) * sx), int(np.ceil((x2 - 0.15 * bw - cx1) * sx))
+        my1, my2 = int((y1 + 0.1 * bh - cy1) * sy), int(np.ceil((y2 - 0.1 * bh - cy1) * sy))
+        mask[max(my1, 0) : my2, max(mx1, 0) : mx2] = 255
+        points = cv2.goodFeaturesToTrack(a, params.max_points, 0.01, 3, mask=mask)
+        if points is None or len(points) < params.min_points:
+            continue
+        win = (params.window, params.window)
+        # (the fourth argument, nextPts, is an output)
+        ahead, st1, _ = cv2.calcOpticalFlowPyrLK(
+            a, b, points, points.copy(), winSize=win, maxLevel=2, criteria=_LK_CRITERIA
+        )
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(
+            b, a, ahead, ahead.copy(), winSize=win, maxLevel=2, criteria=_LK_CRITERIA
+        )
+        good = (st1[:, 0] == 1) & (st2[:, 0] == 1)
+        good &= np.linalg.norm((back - points)[:, 0], axis=1) < params.fb_error
+        if good.sum() < params.min_points:
+            continue
+        d = (ahead - points)[good, 0] / np.array([sx, sy])  # frame px
+        med = np.median(d, axis=0)
+        spread = 1.4826 * float(np.median(np.abs(d - med)))
+        shift[i] = med
+        var[i] = spread**2 / good.sum() + floor * (params.noise_floor * bh) ** 2
+        ok[i] = True
+    return FlowMeasurement(shift, var, ok, tried)

@@ -1,0 +1,201 @@
+"""Boxes carried by optical flow between detector runs (heedful.tracking.flow), on images whose
+motion is known: a noise-textured patch shifted by a known amount, and a synthetic scene whose
+actor circles (not at constant velocity), carried under a detector that runs every 15th frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from heedful.bench.policies import IntervalPolicy
+from heedful.config import Config
+from heedful.pipeline import Pipeline
+from heedful.runtime.replay import StreamSimulator
+from heedful.synthetic import Actor, SyntheticScene, TruthDetector
+from heedful.tracking import kalman
+from heedful.tracking.flow import FlowParams, box_flow
+from heedful.tracking.tracker import Tracker
+from heedful.types import Detections, box_iou
+
+FPS = 30.0
+
+
+def _noise(h: int, w: int, seed: int) -> np.ndarray:
+    """Smooth random texture (4 px blobs), RGB uint8: corners everywhere, no periodicity."""
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 255, size=(h // 4 + 2, w // 4 + 2, 3), dtype=np.uint8)
+    return np.kron(small, np.ones((4, 4, 1), np.uint8))[:h, :w]
+
+
+def _shifted_patch(dx: float, dy: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two frames: a textured 60x120 patch over a textured background, moved by (dx, dy) px
+    (integer and half-pixel parts both: the second frame is resampled)."""
+    import cv2
+
+    background = _noise(240, 320, 1)
+    patch = _noise(120, 60, 2)
+    first = background.copy()
+    first[60:180, 100:160] = patch
+    matrix = np.float32([[1, 0, dx], [0, 1, dy]])
+    moved = cv2.warpAffine(first, matrix, (320, 240), flags=cv2.INTER_LINEAR)
+    second = background.copy()
+    x1, y1 = 100 + int(math.ceil(dx)), 60 + int(math.ceil(dy))
+    second[y1 : y1 + 118, x1 : x1 + 58] = moved[y1 : y1 + 118, x1 : x1 + 58]
+    return first, second, np.array([[100.0, 60.0, 160.0, 180.0]])
+
+
+@pytest.mark.parametrize("shift", [(3.0, -2.0), (6.5, 4.5), (-9.0, 0.5)])
+def test_box_flow_measures_a_known_shift(shift: tuple[float, float]) -> None:
+    first, second, box = _shifted_patch(*shift)
+    m = box_flow(first, second, box, FlowParams(), 1 / FPS)
+    assert m.ok.tolist() == [True] and m.tried == 1
+    np.testing.assert_allclose(m.shift[0], shift, atol=0.35)
+    floor = FlowParams().noise_floor * 120.0
+    assert m.var[0] >= floor**2 / FPS  # at least the floor: a body's flow is not one displacement
+
+
+def test_box_flow_skips_what_it_cannot_measure() -> None:
+    flat = np.full((240, 320, 3), 90, np.uint8)  # no corner anywhere
+    m = box_flow(flat, flat, np.array([[100.0, 60.0, 160.0, 180.0]]), FlowParams(), 1 / FPS)
+    assert m.ok.tolist() == [False] and np.isnan(m.shift).all()
+    first, second, box = _shifted_patch(3.0, 0.0)
+    overlapping = np.concatenate([box, box + [20.0, 0.0, 20.0, 0.0]])  # IoU 0.5: gated out
+    m = box_flow(first, second, overlapping, FlowParams(), 1 / FPS)
+    assert m.ok.tolist() == [False, False] and m.tried == 0
+    m = box_flow(first, second, overlapping, FlowParams(occlusion_iou=1.0), 1 / FPS)  # the gate off
+    assert m.ok.all() and m.tried == 2
+    with pytest.raises(ValueError, match="different sizes"):
+        box_flow(first, second[:100], box, FlowParams(), 1 / FPS)
+    with pytest.raises(ValueError, match="step between the frames"):
+        box_flow(first, second, box, FlowParams(), 0.0)
+
+
+def test_flow_params_are_checked() -> None:
+    for bad in ({"noise_floor": 0.0}, {"occlusion_iou": 1.5}, {"min_points": 40}, {"window": 4}):
+        with pytest.raises(ValueError, match="FlowParams"):
+            FlowParams(**bad)
+
+
+def _one_track(vx: float = 0.0) -> Tracker:
+    tr = Tracker()
+    box = np.array([[100.0, 100.0, 140.0, 200.0]])
+    one = Detections(box, np.array([0.9]), np.array([0]), np.array(["person"], dtype=object))
+    tr.update(one, 0.0)
+    tr.mean[0, 4] = vx
+    return tr
+
+
+def test_follow_fuses_the_step_s_displacement() -> None:
+    """The flow measures the step, not the position: a sure flow puts the centre where it says
+    but leaves the position as uncertain as it was before the step (its start's error is in
+    both), and teaches the velocity; the sizes are untouched, and it is not a detection."""
+    tr = _one_track(vx=0.0)
+    with pytest.raises(ValueError, match="predict before following"):
+        tr.follow(np.array([[121.0, 150.0]]), np.array([0.01]), np.array([0]))
+    start_pp = tr.filter_blocks[0, 0, :2].copy()
+    tr.predict(1 / FPS)
+    size = tr.mean[0, 2:4].copy()
+    tr.follow(np.array([[121.0, 150.0]]), np.array([1e-6]), np.array([0]))
+    np.testing.assert_allclose(tr.mean[0, :2], [121.0, 150.0], atol=1e-3)
+    assert (tr.filter_blocks[0, 0, :2] >= start_pp * (1 - 1e-6)).all()  # no surer than before
+    assert tr.mean[0, 4] > 0  # it moved right: so does the velocity
+    np.testing.assert_allclose(tr.mean[0, 2:4], size)
+    np.testing.assert_allclose(tr.prior_blocks, tr.blocks)  # the value model sees the measured state
+    assert tr.hits[0] == 1 and tr.misses[0] == 0
+    # a vague flow barely moves the prediction
+    tr = _one_track()
+    tr.predict(1 / FPS)
+    tr.follow(np.array([[121.0, 150.0]]), np.array([1e6]), np.array([0]))
+    assert abs(tr.mean[0, 0] - 120.0) < 0.01
+
+
+def test_update_displacement_blocks_is_the_conditioning_on_the_step() -> None:
+    """Against the joint Gaussian of (start, end) states written out: conditioning the end on
+    its centre minus the start's centre."""
+    p = kalman.KalmanParams()
+    mean0, cov0 = kalman.initiate(np.array([[50.0, 60.0, 20.0, 40.0]]), p)
+    mean0, cov0 = kalman.update(*kalman.predict(mean0, cov0, 0.2, p), np.array([[52.0, 59.0, 20.0, 41.0]]), p)
+    dt = 0.1
+    mean1, cov1 = kalman.predict(mean0, cov0, dt, p)
+    before, prior = kalman.cov_to_blocks(cov0), kalman.cov_to_blocks(cov1)
+    assert before is not None and prior is not None
+    z = np.array([[mean1[0, 0] + 1.5, mean1[0, 1] - 0.7]])
+    got_mean, got_blocks = kalman.update_displacement_blocks(mean1, prior, before, dt, z, np.array([0.5]))
+    f = kalman.transition(dt)
+    q = cov1[0] - f @ cov0[0] @ f.T
+    joint = np.block([[cov0[0], cov0[0] @ f.T], [f @ cov0[0], f @ cov0[0] @ f.T + q]])
+    h = np.zeros((2, 16))
+    h[[0, 1], [8, 9]], h[[0, 1], [0, 1]] = 1.0, -1.0  # end centre - start centre
+    s = h @ joint @ h.T + 0.5 * np.eye(2)
+    gain = joint @ h.T @ np.linalg.inv(s)
+    d = z[0] - mean0[0, :2]
+    joint_mean = np.concatenate([mean0[0], mean1[0]])
+    want = joint_mean + gain @ (d - h @ joint_mean)
+    want_cov = joint - gain @ s @ gain.T
+    np.testing.assert_allclose(got_mean[0], want[8:], rtol=1e-9)
+    np.testing.assert_allclose(kalman.blocks_to_cov(got_blocks)[0], want_cov[8:, 8:], rtol=1e-7, atol=1e-9)
+
+
+def _circling_scene() -> SyntheticScene:
+    """One 60x80 actor circling (radius 30 px, a turn in 3 s): its velocity always changes."""
+
+    def circle(s: float) -> tuple[float, float]:
+        a = 2 * math.pi * s / 3.0
+        return 30.0 * math.cos(a), 30.0 * math.sin(a)
+
+    return SyntheticScene(actors=[Actor("cup", (250, 180), (60, 80), class_id=41, path=circle)])
+
+
+def _carried_iou(config: Config, seconds: float = 6.0) -> tuple[float, list[int]]:
+    scene = _circling_scene()
+    pipe = Pipeline(TruthDetector(scene, prior_ms=20.0), None, config, policy=IntervalPolicy(15))
+    ious, flowed = [], []
+    for frame in scene.frames(seconds):
+        record = pipe.step(frame)
+        flowed.append(record.flow_boxes)
+        if "detector" not in record.ran and record.tracks:
+            truth = scene.truth(frame.t).xyxy
+            ious.append(float(box_iou(np.array([record.tracks[0]["xyxy"]]), truth)[0, 0]))
+    return float(np.mean(ious)), flowed
+
+
+def test_flow_carries_a_turning_box_that_the_motion_model_loses() -> None:
+    with_flow, flowed = _carried_iou(Config())
+    without, none = _carried_iou(Config().replace(flow=FlowParams(enabled=False)))
+    assert with_flow > 0.8 and with_flow > without + 0.3, (with_flow, without)
+    assert sum(flowed) >= len(flowed) - 2 and not any(none)
+    paper, paper_flowed = _carried_iou(Config(variant="paper"))  # the paper's tracker predicts only
+    assert not any(paper_flowed) and paper < with_flow
+
+
+def test_the_simulated_clock_charges_the_flow_per_box() -> None:
+    scene = SyntheticScene(actors=[Actor("cup", (100, 100), (60, 80), (40.0, 0.0), class_id=41),
+                                   Actor("box", (400, 250), (80, 80), (-30.0, 10.0), class_id=1)])  # fmt: skip
+    pipe = Pipeline(TruthDetector(scene, prior_ms=20.0), None, Config(), policy=IntervalPolicy(4))
+    sim = StreamSimulator(pipe, lambda index: 20.0, loop_ms=1.0, flow_ms=2.5)
+    frames = sim.run(scene.frames(1.0))
+    charged = [f.loop_ms for f in frames]
+    boxes = [f.record.flow_boxes for f in frames]
+    assert max(boxes) == 2
+    np.testing.assert_allclose(charged, [1.0 + 2.5 * b for b in boxes])
+    with pytest.raises(ValueError, match="flow_ms"):
+        StreamSimulator(pipe, lambda index: 20.0, flow_ms=-1.0)
+
+
+def test_a_late_detector_result_is_carried_forward_through_the_logged_flow() -> None:
+    """A detection landing frames after its own frame is fused there and brought to now by the
+    flow measured in between (not by one constant-velocity step), so the box is where the actor is."""
+    scene = _circling_scene()
+    late_ious = {}
+    for name, config in (("flow", Config()), ("no flow", Config().replace(flow=FlowParams(enabled=False)))):
+        pipe = Pipeline(TruthDetector(scene, prior_ms=20.0), None, config, policy=IntervalPolicy(15))
+        sim = StreamSimulator(pipe, lambda index: 150.0)  # lands 5 frames late
+        ious = []
+        for f in sim.run(scene.frames(6.0)):
+            if "detector" in f.arrived and f.record.tracks:
+                truth = scene.truth(f.t).xyxy
+                ious.append(float(box_iou(np.array([f.record.tracks[0]["xyxy"]]), truth)[0, 0]))
+        late_ious[name] = float(np.mean(ious[1:]))
+    assert late_ious["flow"] > 0.8 and late_ious["flow"] > late_ious["no flow"] + 0.3, late_ious
