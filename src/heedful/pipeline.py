@@ -41,7 +41,7 @@ from heedful.stages.pose import PoseStage
 from heedful.timebase import TimeBase
 from heedful.tracking import kalman
 from heedful.tracking.bytetrack import ByteTrackTracker
-from heedful.tracking.flow import box_flow
+from heedful.tracking.flow import FlowMeasurement, box_flow
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.tracking.tracker import Tracker
 from heedful.types import KEYPOINT_MIN_CONF, Frame, Poses
@@ -154,9 +154,9 @@ class Pipeline:
         # a late detector result is carried through the frames since its own (camera_since)
         self.camera_log: dict[int, np.ndarray] = {}
         self._prev_image: np.ndarray | None = None  # the previous frame (the flow's, tracking/flow.py)
-        # per frame with flow on: its time and the flow measured into it (track ids, centre shifts,
-        # variances), kept as the camera's are, to carry a late detector result forward
-        self.flow_log: dict[int, tuple[float, np.ndarray, np.ndarray, np.ndarray]] = {}
+        # per frame with flow on: its time and the flow measured into it (the track ids and their
+        # measurement), kept as the camera's are, to carry a late detector result forward
+        self.flow_log: dict[int, tuple[float, np.ndarray, FlowMeasurement | None]] = {}
         self.scene = SceneAnalyzer(self.config.scene_params)
         self._no_memory = PoseMemory()  # the memory and pending set of a pipeline without pose
         self.timebase = TimeBase()
@@ -354,32 +354,31 @@ class Pipeline:
         self, frame: Frame, t: float, dt: float | None, prev_ids: np.ndarray, prev_boxes: np.ndarray
     ) -> int:
         """Carry the tracks by optical flow from the previous frame to ``frame`` (tracking/flow.py):
-        each box's measured displacement, from where it was on the previous frame, is fused as a
-        measurement of its centre, and logged (:meth:`carry_late`). Returns the boxes worked on
-        (what the flow cost)."""
+        each box's measured move and scale change, from where it was on the previous frame, is
+        fused as a measurement of the step (Tracker.follow) and logged (:meth:`carry_late`).
+        Returns the boxes worked on (what the flow cost)."""
         prev, self._prev_image = self._prev_image, frame.image
         if not self.config.carried_by_flow or isinstance(self.tracker, ByteTrackTracker):
             return 0  # (the yardstick is ByteTrack as published)
         tr = self.tracker
-        empty = (t, np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0))
-        self.flow_log[frame.index] = empty
+        self.flow_log[frame.index] = (t, np.zeros(0, np.int64), None)
         _trim(self.flow_log, frame.index)
         if prev is None or dt is None or prev.shape != frame.image.shape or not len(prev_ids):
             return 0
         if not np.array_equal(tr.ids, prev_ids):  # (nothing between the two frames changes them)
             return 0
         flow = box_flow(prev, frame.image, prev_boxes, self.config.flow, dt)
-        rows = np.flatnonzero(flow.ok)
-        if len(rows):
-            centres = 0.5 * (prev_boxes[rows, :2] + prev_boxes[rows, 2:]) + flow.shift[rows]
-            tr.follow(centres, flow.var[rows], rows)
-            self.flow_log[frame.index] = (t, prev_ids[rows].copy(), flow.shift[rows], flow.var[rows])
+        if flow.ok.any():
+            rows = np.flatnonzero(flow.ok)
+            tr.follow(*flow.boxes(prev_boxes), rows)
+            self.flow_log[frame.index] = (t, prev_ids[rows].copy(), flow.take(rows))
         return flow.tried
 
     def carry_late(self, index: int, t: float, until: int, moving: dict[int, bool]) -> bool:
         """Bring the tracks, fused with a detector result of frame ``index`` (time ``t``), forward
         to frame ``until`` as the frames between moved them: per frame, the camera's motion, the
-        prediction and the flow measured into it (each shift applied to where the box is now).
+        prediction and the flow measured into it (each move and scale applied to where the box is
+        now).
         False, with nothing done, when no flow was logged for ``until`` (flow off: the caller
         predicts in one step)."""
         if until not in self.flow_log:
@@ -387,21 +386,20 @@ class Pipeline:
         tr = self.tracker
         observed = tr.observed.copy() if len(tr) else None
         for f in sorted(i for i in self.flow_log if index < i <= until):
-            t_f, ids, shift, var = self.flow_log[f]
+            t_f, ids, flow = self.flow_log[f]
             before = tr.xyxy.copy()
             if f in self.camera_log:
                 tr.compensate(self.camera_log[f])
-            if len(tr) and t_f > t:
-                still = np.array([moving.get(int(i), True) for i in tr.ids], dtype=bool)
-                tr.predict(t_f - t, *self.config.motion.scales(still, t_f - t))
-            t = max(t, t_f)
-            if len(ids) and len(tr):
-                at = {int(i): k for k, i in enumerate(tr.ids.tolist())}
-                pairs = [(at[int(i)], k) for k, i in enumerate(ids.tolist()) if int(i) in at]
-                if pairs:
-                    rows, cols = np.array(pairs).T
-                    centres = 0.5 * (before[rows, :2] + before[rows, 2:]) + shift[cols]
-                    tr.follow(centres, var[cols], rows)
+            if not (len(tr) and t_f > t):
+                continue
+            still = np.array([moving.get(int(i), True) for i in tr.ids], dtype=bool)
+            tr.predict(t_f - t, *self.config.motion.scales(still, t_f - t))
+            t = t_f
+            at = {int(i): k for k, i in enumerate(tr.ids.tolist())}
+            pairs = [(at[int(i)], k) for k, i in enumerate(ids.tolist()) if int(i) in at]
+            if flow is not None and pairs:
+                rows, cols = np.array(pairs).T
+                tr.follow(*flow.take(cols).boxes(before[rows]), rows)
         if observed is not None and len(observed) == len(tr):
             tr.observed[:] = observed  # observed, on the frame it was computed on
         return True

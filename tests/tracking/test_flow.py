@@ -52,8 +52,29 @@ def test_box_flow_measures_a_known_shift(shift: tuple[float, float]) -> None:
     m = box_flow(first, second, box, FlowParams(), 1 / FPS)
     assert m.ok.tolist() == [True] and m.tried == 1
     np.testing.assert_allclose(m.shift[0], shift, atol=0.35)
+    assert abs(m.scale[0] - 1.0) < 0.02  # moved, not resized
     floor = FlowParams().noise_floor * 120.0
     assert m.var[0] >= floor**2 / FPS  # at least the floor: a body's flow is not one displacement
+
+
+def test_box_flow_measures_a_known_scale_change() -> None:
+    """A patch that grows by 8 % about its centre (a person walking towards the camera): the
+    scale is MedianFlow's median ratio of pairwise distances; the centre does not move."""
+    import cv2
+
+    background = _noise(240, 320, 1)
+    first = background.copy()
+    first[60:180, 100:160] = _noise(120, 60, 2)
+    grown = cv2.warpAffine(first, cv2.getRotationMatrix2D((130.0, 120.0), 0.0, 1.08), (320, 240))
+    second = background.copy()
+    second[56:184, 98:162] = grown[56:184, 98:162]
+    m = box_flow(first, second, np.array([[100.0, 60.0, 160.0, 180.0]]), FlowParams(), 1 / FPS)
+    assert m.ok.tolist() == [True]
+    assert abs(m.scale[0] - 1.08) < 0.02
+    np.testing.assert_allclose(m.shift[0], [0.0, 0.0], atol=0.5)
+    measured, var = m.boxes(np.array([[100.0, 60.0, 160.0, 180.0]]))
+    np.testing.assert_allclose(measured[0], [130.0, 120.0, 60.0 * m.scale[0], 120.0 * m.scale[0]], atol=0.5)
+    assert (var > 0).all()
 
 
 def test_box_flow_skips_what_it_cannot_measure() -> None:
@@ -92,28 +113,28 @@ def test_follow_fuses_the_step_s_displacement() -> None:
     but leaves the position as uncertain as it was before the step (its start's error is in
     both), and teaches the velocity; the sizes are untouched, and it is not a detection."""
     tr = _one_track(vx=0.0)
+    moved = np.array([[121.0, 150.0, 44.0, 110.0]])  # 1 px right, 10 % larger
     with pytest.raises(ValueError, match="predict before following"):
-        tr.follow(np.array([[121.0, 150.0]]), np.array([0.01]), np.array([0]))
-    start_pp = tr.filter_blocks[0, 0, :2].copy()
+        tr.follow(moved, np.full((1, 4), 0.01), np.array([0]))
+    start_pp = tr.filter_blocks[0, 0].copy()
     tr.predict(1 / FPS)
-    size = tr.mean[0, 2:4].copy()
-    tr.follow(np.array([[121.0, 150.0]]), np.array([1e-6]), np.array([0]))
-    np.testing.assert_allclose(tr.mean[0, :2], [121.0, 150.0], atol=1e-3)
-    assert (tr.filter_blocks[0, 0, :2] >= start_pp * (1 - 1e-6)).all()  # no surer than before
-    assert tr.mean[0, 4] > 0  # it moved right: so does the velocity
-    np.testing.assert_allclose(tr.mean[0, 2:4], size)
-    np.testing.assert_allclose(tr.prior_blocks, tr.blocks)  # the value model sees the measured state
+    value_prior = tr.prior_blocks.copy()
+    tr.follow(moved, np.full((1, 4), 1e-6), np.array([0]))
+    np.testing.assert_allclose(tr.mean[0, :4], moved[0], atol=1e-3)
+    assert (tr.filter_blocks[0, 0] >= start_pp * (1 - 1e-6)).all()  # no surer than before
+    assert tr.mean[0, 4] > 0 and (tr.mean[0, 6:8] > 0).all()  # moving right, growing
+    np.testing.assert_array_equal(tr.prior_blocks, value_prior)  # the value model's: the motion model's
     assert tr.hits[0] == 1 and tr.misses[0] == 0
     # a vague flow barely moves the prediction
     tr = _one_track()
     tr.predict(1 / FPS)
-    tr.follow(np.array([[121.0, 150.0]]), np.array([1e6]), np.array([0]))
-    assert abs(tr.mean[0, 0] - 120.0) < 0.01
+    tr.follow(moved, np.full((1, 4), 1e6), np.array([0]))
+    assert abs(tr.mean[0, 0] - 120.0) < 0.01 and abs(tr.mean[0, 3] - 100.0) < 0.01
 
 
 def test_update_displacement_blocks_is_the_conditioning_on_the_step() -> None:
     """Against the joint Gaussian of (start, end) states written out: conditioning the end on
-    its centre minus the start's centre."""
+    its box minus the start's box."""
     p = kalman.KalmanParams()
     mean0, cov0 = kalman.initiate(np.array([[50.0, 60.0, 20.0, 40.0]]), p)
     mean0, cov0 = kalman.update(*kalman.predict(mean0, cov0, 0.2, p), np.array([[52.0, 59.0, 20.0, 41.0]]), p)
@@ -121,16 +142,17 @@ def test_update_displacement_blocks_is_the_conditioning_on_the_step() -> None:
     mean1, cov1 = kalman.predict(mean0, cov0, dt, p)
     before, prior = kalman.cov_to_blocks(cov0), kalman.cov_to_blocks(cov1)
     assert before is not None and prior is not None
-    z = np.array([[mean1[0, 0] + 1.5, mean1[0, 1] - 0.7]])
-    got_mean, got_blocks = kalman.update_displacement_blocks(mean1, prior, before, dt, z, np.array([0.5]))
+    z = mean1[:, :4] + [[1.5, -0.7, 0.4, -1.0]]
+    var = np.array([[0.5, 0.5, 0.2, 0.3]])
+    got_mean, got_blocks = kalman.update_displacement_blocks(mean1, prior, before, dt, z, var)
     f = kalman.transition(dt)
     q = cov1[0] - f @ cov0[0] @ f.T
     joint = np.block([[cov0[0], cov0[0] @ f.T], [f @ cov0[0], f @ cov0[0] @ f.T + q]])
-    h = np.zeros((2, 16))
-    h[[0, 1], [8, 9]], h[[0, 1], [0, 1]] = 1.0, -1.0  # end centre - start centre
-    s = h @ joint @ h.T + 0.5 * np.eye(2)
+    h = np.zeros((4, 16))
+    h[range(4), range(8, 12)], h[range(4), range(4)] = 1.0, -1.0  # end box - start box
+    s = h @ joint @ h.T + np.diag(var[0])
     gain = joint @ h.T @ np.linalg.inv(s)
-    d = z[0] - mean0[0, :2]
+    d = z[0] - mean0[0, :4]
     joint_mean = np.concatenate([mean0[0], mean1[0]])
     want = joint_mean + gain @ (d - h @ joint_mean)
     want_cov = joint - gain @ s @ gain.T

@@ -15,10 +15,14 @@ detector's value) says how well the box is held:
   al.'s forward-backward check, as MedianFlow does);
 - each box is worked on at a size of at most ``work_height`` px (a crop around it, resized), so
   that a box costs about the same whatever the frame's resolution;
-- the measurement is the median displacement of the points kept (``min_points`` at least), its
-  variance the median absolute deviation's over the points, plus a floor of ``noise_floor`` box
-  heights per square root of the step's seconds (the flow of a body is not one displacement:
-  limbs swing around the torso, more the longer the step);
+- the measurement (``min_points`` kept at least) is the box's scale change, MedianFlow's median
+  ratio of the points' pairwise distances after and before (pairs at least a tenth of the box
+  height apart; without it a size rate the filter learned from two detections would stretch a
+  carried box for as long as the detector sleeps), and the centre's move, the median of the
+  points' moves once that scaling about the centre is taken out; the variances are the median
+  absolute deviations' over the points plus a floor of ``noise_floor`` box heights (a share of
+  the size for the scale) per square root of the step's seconds (the flow of a body is not one
+  displacement: limbs swing around the torso, more the longer the step);
 - a box that overlaps another track's by IoU ``occlusion_iou`` or more is not measured: its points
   may lie on the other person, and a flow that follows the occluder carries both tracks onto one
   body (measured: identity switches rose with flow on overlapping boxes).
@@ -74,13 +78,36 @@ class FlowParams:
 
 @dataclass
 class FlowMeasurement:
-    """Per box: the centre's displacement (n, 2) px from the previous frame to this one, its
-    variance per coordinate (n,) px^2, and whether it was measured (n,) (the rest are NaN)."""
+    """Per box: the centre's displacement (n, 2) px from the previous frame to this one and its
+    variance per coordinate (n,) px^2, the box's scale change (n,) (MedianFlow's: the median
+    ratio of the points' pairwise distances after and before) and its variance (n,), and whether
+    it was measured (n,) (the rest are NaN)."""
 
     shift: np.ndarray
     var: np.ndarray
+    scale: np.ndarray
+    scale_var: np.ndarray
     ok: np.ndarray
     tried: int  # boxes worked on (what the flow cost: a box gated out costs nothing)
+
+    def take(self, rows: np.ndarray) -> FlowMeasurement:
+        """The measurement of the boxes at ``rows`` only (``tried`` counts those measured)."""
+        rows = np.asarray(rows, np.int64).reshape(-1)
+        return FlowMeasurement(
+            self.shift[rows], self.var[rows], self.scale[rows], self.scale_var[rows], self.ok[rows],
+            int(self.ok[rows].sum()),
+        )  # fmt: skip
+
+    def boxes(self, before: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the measured boxes are now, as the filter's ``(cx, cy, w, h)`` (k, 4), and the
+        variances of those four (k, 4) px^2, for the boxes ``before`` (n, 4) ``xyxy`` at ``ok``."""
+        b = np.asarray(before, np.float64).reshape(-1, 4)[self.ok]
+        wh = b[:, 2:] - b[:, :2]
+        centre = 0.5 * (b[:, :2] + b[:, 2:]) + self.shift[self.ok]
+        size = wh * self.scale[self.ok, None]
+        var_size = wh**2 * self.scale_var[self.ok, None]
+        var = np.concatenate([np.repeat(self.var[self.ok, None], 2, axis=1), var_size], axis=1)
+        return np.concatenate([centre, size], axis=1), var
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -95,6 +122,7 @@ def box_flow(
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     n = len(boxes)
     shift, var, ok = np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool)
+    scale, scale_var = np.full(n, np.nan), np.full(n, np.nan)
     if prev.shape[:2] != image.shape[:2]:
         raise ValueError(f"box_flow: frames of different sizes {prev.shape[:2]} and {image.shape[:2]}")
     measure = np.ones(n, bool)
@@ -122,8 +150,8 @@ def box_flow(
         if cx2 - cx1 < 8 or cy2 - cy1 < 8:
             continue
         tried += 1
-        scale = min(1.0, params.work_height / bh)
-        size = (max(int(round((cx2 - cx1) * scale)), 8), max(int(round((cy2 - cy1) * scale)), 8))
+        zoom = min(1.0, params.work_height / bh)
+        size = (max(int(round((cx2 - cx1) * zoom)), 8), max(int(round((cy2 - cy1) * zoom)), 8))
         a = _gray(cv2.resize(prev[cy1:cy2, cx1:cx2], size, interpolation=cv2.INTER_LINEAR))
         b = _gray(cv2.resize(image[cy1:cy2, cx1:cx2], size, interpolation=cv2.INTER_LINEAR))
         sx, sy = size[0] / (cx2 - cx1), size[1] / (cy2 - cy1)
@@ -146,10 +174,26 @@ def box_flow(
         good &= np.linalg.norm((back - points)[:, 0], axis=1) < params.fb_error
         if good.sum() < params.min_points:
             continue
-        d = (ahead - points)[good, 0] / np.array([sx, sy])  # frame px
+        # the points in frame px, about the box's centre
+        centre = np.array([0.5 * (x1 + x2), 0.5 * (y1 + y2)])
+        p0 = points[good, 0] / np.array([sx, sy]) + [cx1, cy1] - centre
+        p1 = ahead[good, 0] / np.array([sx, sy]) + [cx1, cy1] - centre
+        # the scale: pairwise distances after over before (both axes alike)
+        first, second = np.triu_indices(len(p0), 1)
+        d0 = np.linalg.norm(p0[first] - p0[second], axis=1)
+        far = d0 > 0.1 * bh  # pairs too close give ratios of noise
+        scale[i], scale_var[i] = 1.0, floor * params.noise_floor**2
+        if far.sum() >= params.min_points:
+            ratio = np.log(np.linalg.norm(p1[first] - p1[second], axis=1)[far] / d0[far])
+            mid = float(np.median(ratio))
+            ratio_spread = 1.4826 * float(np.median(np.abs(ratio - mid)))
+            scale[i] = float(np.exp(mid))
+            scale_var[i] += ratio_spread**2 / good.sum()
+        # the centre's move: what is left of each point's once the box's scaling is taken out
+        d = p1 - scale[i] * p0
         med = np.median(d, axis=0)
         spread = 1.4826 * float(np.median(np.abs(d - med)))
         shift[i] = med
         var[i] = spread**2 / good.sum() + floor * (params.noise_floor * bh) ** 2
         ok[i] = True
-    return FlowMeasurement(shift, var, ok, tried)
+    return FlowMeasurement(shift, var, scale, scale_var, ok, tried)

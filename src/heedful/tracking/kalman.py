@@ -242,37 +242,34 @@ def update_displacement_blocks(
     blocks: np.ndarray,
     before: np.ndarray,
     dt: float,
-    centre: np.ndarray,
+    measured: np.ndarray,
     var: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The prior (``mean``, ``blocks``) of a step of ``dt`` s fused with a measurement of how far
-    each box centre moved over that step: the flow's (tracking/flow.py), given as where it puts
-    the centre, ``centre`` (n, 2) px, of variance ``var`` (n,) px^2 per coordinate. ``before``: the
+    each box moved over that step: the flow's (tracking/flow.py), given as where it puts the box,
+    ``measured`` (n, 4) ``(cx, cy, w, h)`` px, of variances ``var`` (n, 4) px^2. ``before``: the
     blocks at the start of the step (of the state the displacement is counted from).
 
-    A displacement is not a position: the centre's error at the step's start is in both the
-    prediction and the measured centre, so it cancels from the innovation and the position's
+    A displacement is not a position: the box's error at the step's start is in both the
+    prediction and the measured box, so it cancels from the innovation and the position's
     variance does not fall below what it was. Per coordinate, with (pp0, pv0) the start's blocks
     and (pp, pv, vv) the prior's, the displacement ``d = p - p0`` has variance ``pp - pp0 - 2 dt
     pv0`` (plus ``var``) and covariances ``pp - pp0 - dt pv0`` with the position and ``pv - pv0``
-    with the velocity; the update is the Gaussian conditioning on it. The sizes and their rates
-    are left as they are."""
-    z = np.asarray(centre, np.float64).reshape(-1, 2)
-    r = np.asarray(var, np.float64).reshape(-1, 1)
-    pp, pv, vv = blocks[:, 0, :2], blocks[:, 1, :2], blocks[:, 2, :2]
-    pp0, pv0 = before[:, 0, :2], before[:, 1, :2]
+    with the velocity; the update is the Gaussian conditioning on it."""
+    z = np.asarray(measured, np.float64).reshape(-1, 4)
+    r = np.asarray(var, np.float64).reshape(-1, 4)
+    pp, pv, vv = blocks[:, 0], blocks[:, 1], blocks[:, 2]
+    pp0, pv0 = before[:, 0], before[:, 1]
     cov_pd = pp - pp0 - dt * pv0
     cov_vd = pv - pv0
     s = np.maximum(cov_pd - dt * pv0, 0.0) + r
     kp, kv = cov_pd / s, cov_vd / s
-    innovation = z - mean[:, :2]
-    new_mean = mean.copy()
-    new_mean[:, :2] += kp * innovation
-    new_mean[:, 4:6] += kv * innovation
-    out = blocks.copy()
-    out[:, 0, :2] = (pp - kp * kp * s) * (1.0 + RIDGE)
-    out[:, 1, :2] = pv - kp * kv * s
-    out[:, 2, :2] = (vv - kv * kv * s) * (1.0 + RIDGE)
+    innovation = z - mean[:, :4]
+    new_mean = np.concatenate([mean[:, :4] + kp * innovation, mean[:, 4:] + kv * innovation], axis=1)
+    out = np.empty_like(blocks)
+    out[:, 0] = (pp - kp * kp * s) * (1.0 + RIDGE)
+    out[:, 1] = pv - kp * kv * s
+    out[:, 2] = (vv - kv * kv * s) * (1.0 + RIDGE)
     return new_mean, out
 
 

@@ -148,7 +148,7 @@ class Tracker:
         self._aside: dict[str, np.ndarray] = {name: getattr(self, name)[:0].copy() for name in self._FIELDS}
         self._aside["state"] = np.zeros(0, dtype=np.int64)
         self._updated = False  # has a detector run been fused yet
-        self._step: tuple[np.ndarray, float, np.ndarray, np.ndarray] | None = None  # the last predict's
+        self._step: tuple[np.ndarray, float, np.ndarray] | None = None  # the last predict's start
         self._xyxy_key: bytes | None = None
         self._xyxy = np.zeros((0, 4))
 
@@ -213,7 +213,7 @@ class Tracker:
         if not len(self):
             return
         # the step's start, for a measurement of the step itself (follow)
-        self._step = (self.ids.copy(), float(dt), self.filter_blocks.copy(), self.blocks.copy())
+        self._step = (self.ids.copy(), float(dt), self.filter_blocks.copy())
         _, self.filter_blocks = kalman.predict_blocks(
             self.mean, self.filter_blocks, dt, self.params.kalman, None, velocity_damping
         )
@@ -242,13 +242,16 @@ class Tracker:
             aside["filter_blocks"] * var_scale,
         )
 
-    def follow(self, centre: np.ndarray, var: np.ndarray, rows: np.ndarray) -> None:
+    def follow(self, measured: np.ndarray, var: np.ndarray, rows: np.ndarray) -> None:
         """Fuse how far the reported tracks at ``rows`` moved over the last :meth:`predict`: the
-        flow's measurement (tracking/flow.py), given as where it puts each box centre, ``centre``
-        (k, 2) px, of variance ``var`` (k,) px^2 per coordinate, into their filter and into the
-        covariances the value model prices (prior and posterior alike: the uncertainty now is the
-        measured one; kalman.update_displacement_blocks). Not a detection: nothing about the
-        track's life (hits, misses, when it was last observed) changes. Needs the step it
+        flow's measurement (tracking/flow.py), given as where it puts each box, ``measured``
+        (k, 4) ``(cx, cy, w, h)`` px, of variances ``var`` (k, 4) px^2, into their filter
+        (kalman.update_displacement_blocks). The covariances the value model prices (``blocks``,
+        ``prior_blocks``) are left to the motion model: the flow's own variance under-states its
+        error where it matters most (people crossing, half hidden), and a detector priced by it
+        ran on 227 of the dev clip's 795 frames for IDF1 0.497, against 294 and 0.588 priced by
+        the motion model (docs/tracking.md, "Carried by flow"). Not a detection: nothing about
+        the track's life (hits, misses, when it was last observed) changes. Needs the step it
         measures: a :meth:`predict` since the last change of the tracks."""
         rows = np.asarray(rows, np.int64).reshape(-1)
         if not len(rows):
@@ -256,16 +259,10 @@ class Tracker:
         step = self._step
         if step is None or not np.array_equal(step[0], self.ids):
             raise ValueError("Tracker.follow measures the last predict's step: predict before following")
-        _, dt, filter_before, blocks_before = step
-        mean, self.filter_blocks[rows] = kalman.update_displacement_blocks(
-            self.mean[rows], self.filter_blocks[rows], filter_before[rows], dt, centre, var
+        _, dt, before = step
+        self.mean[rows], self.filter_blocks[rows] = kalman.update_displacement_blocks(
+            self.mean[rows], self.filter_blocks[rows], before[rows], dt, measured, var
         )
-        _, blocks = kalman.update_displacement_blocks(
-            self.mean[rows], self.blocks[rows], blocks_before[rows], dt, centre, var
-        )
-        self.mean[rows] = mean
-        self.blocks[rows] = blocks
-        self.prior_blocks[rows] = blocks
 
     def update(
         self,
