@@ -52,12 +52,12 @@ def parse_costs(costs: str | dict[str, float] | None) -> dict[str, float]:
             raise ValueError(f"costs: {path} is not a JSON file ({exc})") from None
         if not isinstance(data, dict):
             raise ValueError(f"costs: {path} must hold a table of module costs, got {type(data).__name__}")
-        if "costs_ms" in data:  # heedful profile's output: its modules' costs (loop and jitter are
-            # the benchmark's cost profile's, not a module's)
+        if "costs_ms" in data:  # heedful profile's output: its modules' costs (loop, flow and
+            # jitter are the benchmark's cost profile's, not a module's)
             inner = data["costs_ms"]
             if not isinstance(inner, dict):
                 raise ValueError(f"costs: {path}: costs_ms must be a table")
-            pairs = {str(k): v for k, v in inner.items() if k not in ("loop", "jitter")}
+            pairs = {str(k): v for k, v in inner.items() if k not in ("loop", "flow", "jitter")}
         else:
             pairs = {str(k): v for k, v in data.items()}
     else:

@@ -512,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--costs",
         default=None,
-        help="cost profile JSON {detector: ms, pose: ms per crop, loop: ms per frame, jitter: cv}, or "
+        help="cost profile JSON {detector: ms, pose: ms per crop, loop: ms per frame, flow: ms per box, jitter: cv}, or "
         "'trace' (the trace's measured times); default: heedful's shipped profile (docs/benchmark.md)",
     )
     bench.add_argument(

@@ -157,6 +157,9 @@ class Pipeline:
         # per frame with flow on: its time and the flow measured into it (the track ids and their
         # measurement), kept as the camera's are, to carry a late detector result forward
         self.flow_log: dict[int, tuple[float, np.ndarray, FlowMeasurement | None]] = {}
+        # the tracks as they were before this frame's flow was fused (frame index, snapshot): a
+        # detection of this frame supersedes the flow into it (tracks_for_detection)
+        self._unflowed: tuple[int, dict] | None = None
         self.scene = SceneAnalyzer(self.config.scene_params)
         self._no_memory = PoseMemory()  # the memory and pending set of a pipeline without pose
         self.timebase = TimeBase()
@@ -279,6 +282,7 @@ class Pipeline:
         t, dt = self.timebase.advance(frame.t, frame.index)
         prev_ids = self.tracker.ids.copy()
         prev_boxes = self.tracker.xyxy.copy()
+        prev_shadow = self.tracker.flow_xyxy
         analysis = self.scene.analyze(frame.image, self.tracker.xyxy)
         if analysis.camera is not None:  # the camera moved: the tracks move with the view
             self.tracker.compensate(analysis.camera)
@@ -293,7 +297,7 @@ class Pipeline:
             self.tracker.predict(dt, *motion)
         else:
             self.tracker.observed[:] = False
-        flowed = self._follow_flow(frame, t, dt, prev_ids, prev_boxes)
+        flowed = self._follow_flow(frame, t, dt, prev_ids, prev_boxes, prev_shadow)
         rel = np.asarray(self.relevance_model.relevance(state), float).reshape(-1)
         rel = np.minimum(np.maximum(rel, 0.0), 1.0)  # np.clip's numbers, without its Python overhead
         self.relevance = dict(zip(prev_ids.tolist(), rel.tolist())) if len(rel) == len(prev_ids) else {}
@@ -351,7 +355,13 @@ class Pipeline:
 
     # -- helpers ---------------------------------------------------------------------------------
     def _follow_flow(
-        self, frame: Frame, t: float, dt: float | None, prev_ids: np.ndarray, prev_boxes: np.ndarray
+        self,
+        frame: Frame,
+        t: float,
+        dt: float | None,
+        prev_ids: np.ndarray,
+        prev_boxes: np.ndarray,
+        prev_shadow: np.ndarray,
     ) -> int:
         """Carry the tracks by optical flow from the previous frame to ``frame`` (tracking/flow.py):
         each box's measured move and scale change, from where it was on the previous frame, is
@@ -369,10 +379,24 @@ class Pipeline:
             return 0
         flow = box_flow(prev, frame.image, prev_boxes, self.config.flow, dt)
         if flow.ok.any():
+            self._unflowed = (frame.index, tr.snapshot())
             rows = np.flatnonzero(flow.ok)
-            tr.follow(*flow.boxes(prev_boxes), rows)
+            tr.follow(flow.take(rows), rows, prev_boxes[rows], prev_shadow[rows])
             self.flow_log[frame.index] = (t, prev_ids[rows].copy(), flow.take(rows))
         return flow.tried
+
+    def tracks_for_detection(self, index: int) -> dict | None:
+        """The tracks a detector result of frame ``index`` is to be fused into: as they were
+        before that frame's flow when it was fused there and nothing has changed them since
+        (the detection supersedes the flow into its own frame: both measure that frame, and the
+        flow's error is not independent of the detection's), else None (as they are)."""
+        if self._unflowed is not None and self._unflowed[0] == index:
+            return self._unflowed[1]
+        return None
+
+    def detections_fused(self) -> None:
+        """A detector result was fused: the tracks before this frame's flow are history."""
+        self._unflowed = None
 
     def carry_late(self, index: int, t: float, until: int, moving: dict[int, bool]) -> bool:
         """Bring the tracks, fused with a detector result of frame ``index`` (time ``t``), forward
@@ -387,7 +411,7 @@ class Pipeline:
         observed = tr.observed.copy() if len(tr) else None
         for f in sorted(i for i in self.flow_log if index < i <= until):
             t_f, ids, flow = self.flow_log[f]
-            before = tr.xyxy.copy()
+            before, shadow = tr.xyxy.copy(), tr.flow_xyxy
             if f in self.camera_log:
                 tr.compensate(self.camera_log[f])
             if not (len(tr) and t_f > t):
@@ -399,7 +423,7 @@ class Pipeline:
             pairs = [(at[int(i)], k) for k, i in enumerate(ids.tolist()) if int(i) in at]
             if flow is not None and pairs:
                 rows, cols = np.array(pairs).T
-                tr.follow(*flow.take(cols).boxes(before[rows]), rows)
+                tr.follow(flow.take(cols), rows, before[rows], shadow[rows])
         if observed is not None and len(observed) == len(tr):
             tr.observed[:] = observed  # observed, on the frame it was computed on
         return True

@@ -16,14 +16,15 @@ def test_profile_is_a_bench_cost_profile(shared_data: Path, tmp_path: Path) -> N
     clip = shared_data / "clips" / "seated-webcam.mp4"  # a person on every frame: pose crops to time
     out = profile_modules("mediapipe", "body", None, str(clip), frames=4)
     costs = out["costs_ms"]
-    assert set(costs) == {"detector", "pose", "loop", "jitter"}
+    assert set(costs) == {"detector", "pose", "loop", "flow", "jitter"}
     assert costs["detector"] == pytest.approx(out["modules"]["detector"]["ms_median"])
     assert costs["pose"] == pytest.approx(out["modules"]["pose"]["ms_median"])
-    assert costs["loop"] > 0 and 0 <= costs["jitter"] <= 1
+    assert costs["loop"] > 0 and costs["flow"] > 0 and 0 <= costs["jitter"] <= 1
     path = tmp_path / "profile.json"
     path.write_text(json.dumps(out))
     profile = load_profile(str(path))
     assert (profile.detector, profile.pose, profile.loop) == (costs["detector"], costs["pose"], costs["loop"])
+    assert profile.flow == costs["flow"]
 
 
 @pytest.mark.slow

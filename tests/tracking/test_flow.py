@@ -15,7 +15,7 @@ from heedful.pipeline import Pipeline
 from heedful.runtime.replay import StreamSimulator
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector
 from heedful.tracking import kalman
-from heedful.tracking.flow import FlowParams, box_flow
+from heedful.tracking.flow import FlowMeasurement, FlowParams, box_flow
 from heedful.tracking.tracker import Tracker
 from heedful.types import Detections, box_iou
 
@@ -108,28 +108,61 @@ def _one_track(vx: float = 0.0) -> Tracker:
     return tr
 
 
+def _measured(var: float) -> FlowMeasurement:
+    """1 px right and 10 % larger, of variance ``var`` (px^2 for the centre, squared share for the
+    scale)."""
+    one = np.ones(1)
+    return FlowMeasurement(np.array([[1.0, 0.0]]), var * one, 1.1 * one, var * one, np.ones(1, bool), 1)
+
+
 def test_follow_fuses_the_step_s_displacement() -> None:
-    """The flow measures the step, not the position: a sure flow puts the centre where it says
-    but leaves the position as uncertain as it was before the step (its start's error is in
-    both), and teaches the velocity; the sizes are untouched, and it is not a detection."""
+    """The flow measures the step, not the position: a sure flow puts the box where it says but
+    leaves the position as uncertain as it was before the step (its start's error is in both),
+    and teaches the velocity; the value model's covariances are the motion model's; it is not a
+    detection."""
     tr = _one_track(vx=0.0)
-    moved = np.array([[121.0, 150.0, 44.0, 110.0]])  # 1 px right, 10 % larger
+    box = tr.xyxy.copy()
     with pytest.raises(ValueError, match="predict before following"):
-        tr.follow(moved, np.full((1, 4), 0.01), np.array([0]))
+        tr.follow(_measured(0.01), np.array([0]), box, tr.flow_xyxy)
     start_pp = tr.filter_blocks[0, 0].copy()
     tr.predict(1 / FPS)
     value_prior = tr.prior_blocks.copy()
-    tr.follow(moved, np.full((1, 4), 1e-6), np.array([0]))
-    np.testing.assert_allclose(tr.mean[0, :4], moved[0], atol=1e-3)
+    tr.follow(_measured(1e-9), np.array([0]), box, box)
+    np.testing.assert_allclose(tr.mean[0, :4], [121.0, 150.0, 44.0, 110.0], atol=1e-3)
     assert (tr.filter_blocks[0, 0] >= start_pp * (1 - 1e-6)).all()  # no surer than before
     assert tr.mean[0, 4] > 0 and (tr.mean[0, 6:8] > 0).all()  # moving right, growing
     np.testing.assert_array_equal(tr.prior_blocks, value_prior)  # the value model's: the motion model's
     assert tr.hits[0] == 1 and tr.misses[0] == 0
+    np.testing.assert_allclose(tr.flow_xyxy[0], [99.0, 95.0, 143.0, 205.0], atol=1e-6)  # the raw flow's box
     # a vague flow barely moves the prediction
     tr = _one_track()
     tr.predict(1 / FPS)
-    tr.follow(moved, np.full((1, 4), 1e6), np.array([0]))
+    tr.follow(_measured(1e6), np.array([0]), box, box)
     assert abs(tr.mean[0, 0] - 120.0) < 0.01 and abs(tr.mean[0, 3] - 100.0) < 0.01
+
+
+def test_the_flow_is_fused_only_while_the_detections_say_it_carries_better() -> None:
+    """The trust is learned from the detector's own runs: a track whose flow box ended nearer to
+    its next detection than the motion model's keeps the flow; one whose flow led it astray (a
+    gesturing arm, the scenery) is carried by the motion model until the detections say otherwise."""
+    person = Detections(np.array([[100.0, 100.0, 140.0, 200.0]]), [0.9], [0], ["person"])
+    for truth_dx, trusted in ((5.0, True), (-5.0, False)):
+        tr = _one_track()
+        assert tr.flow_trust[0] == 0.0  # trusted until judged
+        box = tr.xyxy.copy()
+        tr.predict(1 / FPS)
+        moved = FlowMeasurement(
+            np.array([[5.0, 0.0]]), np.ones(1), np.ones(1), np.full(1, 1e-4), np.ones(1, bool), 1
+        )
+        tr.follow(moved, np.array([0]), box, box)  # the flow says: 5 px right
+        tr.update(Detections(person.xyxy + [truth_dx, 0.0, truth_dx, 0.0], [0.9], [0], ["person"]), 1 / FPS)
+        assert (tr.flow_trust[0] > 0) == trusted and tr.flow_prior != 0.0
+        tr.predict(1 / FPS)
+        before = tr.mean[0, 0]
+        box = tr.xyxy.copy()
+        tr.follow(moved, np.array([0]), box, tr.flow_xyxy)
+        assert (tr.mean[0, 0] > before + 1.0) == trusted  # fused only where trusted
+        assert tr.flowed[0]  # the counterfactual is carried either way
 
 
 def test_update_displacement_blocks_is_the_conditioning_on_the_step() -> None:

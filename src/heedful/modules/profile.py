@@ -3,7 +3,9 @@
 The output is also a benchmark cost profile (``heedful bench --costs``, heedful.bench.costs): its
 ``costs_ms`` holds the detector's median ms a frame, the pose module's median ms a crop, the
 scheduling loop's median own time a frame (``heedful run``'s loop with these modules, module
-calls excluded) and ``jitter``, the robust coefficient of variation of the module times
+calls and the optical flow excluded), ``flow``, the median ms a box of the flow that carries the
+tracks between detector runs (tracking/flow.py, on each frame's detections into the next), and
+``jitter``, the robust coefficient of variation of the module times
 (interquartile range / 1.349 / median, pooled over both modules' runs relative to their medians).
 """
 
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import os
 import platform
+import time
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +44,12 @@ def _stats(ms: list[float]) -> dict[str, Any]:
 def _loop_ms(detector: Any, pose: Any, clip: str, frames: int) -> float:
     """The median per-frame own time of the scheduling loop (module calls excluded) with these
     modules, over the first ``frames`` frames of ``clip``."""
+    from heedful.config import Config
     from heedful.io.sources import open_source
     from heedful.pipeline import Pipeline
+    from heedful.tracking.flow import FlowParams
 
-    pipe = Pipeline(detector, pose)
+    pipe = Pipeline(detector, pose, Config().replace(flow=FlowParams(enabled=False)))  # (the flow: apart)
     ms: list[float] = []
     with open_source(clip) as src:
         for i, frame in enumerate(src):
@@ -68,17 +73,26 @@ def profile_modules(
     (``warnings``: a module that never ran, so its cost is missing)."""
     from heedful.io.sources import open_source
     from heedful.modules.registry import build_detector, build_pose
+    from heedful.tracking.flow import FlowParams, box_flow
 
     detector = build_detector(detector_name, models_dir, device=device)
     pose = build_pose(pose_name, device=device)
     clip = source or _default_clip()
     det_ms: list[float] = []
     crop_ms: list[float] = []
+    flow_ms: list[float] = []
+    prev: Any = None
     with open_source(clip) as src:
         for i, frame in enumerate(src):
             if i >= frames + 2:
                 break
+            if prev is not None and len(prev[1]) and frame.t > prev[2]:
+                t0 = time.perf_counter()
+                flow = box_flow(prev[0], frame.image, prev[1], FlowParams(), frame.t - prev[2])
+                if flow.tried:
+                    flow_ms.append((time.perf_counter() - t0) * 1000.0 / flow.tried)
             dets = detector(frame)
+            prev = (frame.image, np.asarray(dets.xyxy, np.float64).reshape(-1, 4), frame.t)
             if i >= 2:  # the first runs warm the model up
                 det_ms.append(detector.last_ms)
             people = dets[dets.class_name == "person"]
@@ -91,6 +105,8 @@ def profile_modules(
     rel += [m / float(np.median(crop_ms)) for m in crop_ms] if crop_ms else []
     jitter = float((np.percentile(rel, 75) - np.percentile(rel, 25)) / 1.349) if len(rel) >= 4 else 0.0
     costs: dict[str, Any] = {"loop": loop_ms, "jitter": min(jitter, 1.0)}
+    if flow_ms:
+        costs["flow"] = float(np.median(flow_ms))
     if det_ms:
         costs["detector"] = float(np.median(det_ms))
     if crop_ms:

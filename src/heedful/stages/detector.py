@@ -44,7 +44,9 @@ class DetectorStage(Stage):
         hook = getattr(pipe.policy, "detector_submitted", None)
         if hook is not None:
             hook(ctx.t)
-        snapshot = pipe.tracker.snapshot() if late else None
+        snapshot = None
+        if late:  # the tracks to fuse its result into, kept (before this frame's flow: Pipeline)
+            snapshot = pipe.tracks_for_detection(ctx.frame.index) or pipe.tracker.snapshot()
         return DetectorJob(ctx.frame.index, ctx.t, snapshot, ctx.frame.image)
 
     def apply(self, ctx: FrameContext, job: Job, output: Detections) -> None:
@@ -62,6 +64,9 @@ class DetectorStage(Stage):
                 )
             tr.restore(job.snapshot)
             tr.observed[:] = False  # observed: by this run (not by one fused on the snapshot's frame)
+        elif (unflowed := pipe.tracks_for_detection(job.index)) is not None:
+            tr.restore(unflowed)  # this frame's detection supersedes the flow into it
+        pipe.detections_fused()
         result = tr.update(output, job.t, size, job.image)
         fused = getattr(pipe.policy, "detections_fused", None)
         if fused is not None:  # the run's residuals and births: what the value model learns from

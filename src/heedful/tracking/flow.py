@@ -19,8 +19,9 @@ detector's value) says how well the box is held:
   ratio of the points' pairwise distances after and before (pairs at least a tenth of the box
   height apart; without it a size rate the filter learned from two detections would stretch a
   carried box for as long as the detector sleeps), and the centre's move, the median of the
-  points' moves once that scaling about the centre is taken out; the variances are the median
-  absolute deviations' over the points plus a floor of ``noise_floor`` box heights (a share of
+  points' moves once that scaling about the centre is taken out; the variances are the points'
+  own spread (their median absolute deviation: where the points disagree, a body's parts moving
+  apart, a box's move is ambiguous however many points there are) plus a floor of ``noise_floor`` box heights (a share of
   the size for the scale) per square root of the step's seconds (the flow of a body is not one
   displacement: limbs swing around the torso, more the longer the step);
 - a box that overlaps another track's by IoU ``occlusion_iou`` or more is not measured: its points
@@ -188,12 +189,38 @@ def box_flow(
             mid = float(np.median(ratio))
             ratio_spread = 1.4826 * float(np.median(np.abs(ratio - mid)))
             scale[i] = float(np.exp(mid))
-            scale_var[i] += ratio_spread**2 / good.sum()
+            scale_var[i] += ratio_spread**2
         # the centre's move: what is left of each point's once the box's scaling is taken out
         d = p1 - scale[i] * p0
         med = np.median(d, axis=0)
         spread = 1.4826 * float(np.median(np.abs(d - med)))
         shift[i] = med
-        var[i] = spread**2 / good.sum() + floor * (params.noise_floor * bh) ** 2
+        var[i] = spread**2 + floor * (params.noise_floor * bh) ** 2
         ok[i] = True
     return FlowMeasurement(shift, var, scale, scale_var, ok, tried)
+
+
+# -- which carries a box better, learned online from the detector's own runs ---------------------
+# Per track, two counterfactual boxes run beside the filter from its last detection: the motion
+# model's (the detection's state moved at its velocity) and the flow's (the detection's box moved
+# by the raw flow, frame by frame; by that velocity where the flow measured nothing). When the next
+# detection matches the track, the one nearer to it (by IoU) earns the difference, and the track's
+# ``flow_trust`` (an exponential average of ``IoU(flow) - IoU(motion)``) decides whether the flow is
+# fused into the filter (>= 0) while the detector sleeps. A new track starts from the stream's
+# average; the first detections of a stream start it at 0 (trusted: what the development clip
+# measured). The free label is the detection itself: nothing is fitted offline.
+TRUST_MOMENTUM = 0.7  # a track's earlier evidence kept at each detection
+
+
+def motion_box(anchor: np.ndarray, age: np.ndarray) -> np.ndarray:
+    """(n, 4) ``(cx, cy, w, h)``: the state ``anchor`` (n, 8) of the last detection moved at its
+    velocity for ``age`` (n,) seconds (the motion model's counterfactual, without damping)."""
+    return anchor[:, :4] + anchor[:, 4:] * np.asarray(age, np.float64)[:, None]
+
+
+def learn_trust(
+    trust: np.ndarray, flow_iou: np.ndarray, motion_iou: np.ndarray, momentum: float = TRUST_MOMENTUM
+) -> np.ndarray:
+    """The tracks' new trust in the flow after a detection: ``momentum`` of the old, the rest the
+    detection's verdict ``flow_iou - motion_iou``."""
+    return momentum * np.asarray(trust, np.float64) + (1.0 - momentum) * (flow_iou - motion_iou)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from heedful.tracking import appearance, kalman
+from heedful.tracking import appearance, flow, kalman
 from heedful.types import Detections, box_iou, xywh_center_to_xyxy, xyxy_to_xywh_center
 
 _REPORTED, _LOST, _TENTATIVE = 0, 1, 2  # where a track is (module docstring)
@@ -145,6 +145,15 @@ class Tracker:
         self.det_xyxy = np.zeros((0, 4))  # the box of the detection that last updated each track
         self.signature = np.zeros((0, appearance.DIM), np.float32)  # colour signature (appearance.py)
         self.signed = np.zeros(0, dtype=bool)  # has a signature
+        # the flow's trust, learned from detections (tracking/flow.py): the state of the last
+        # detection and its age, the box the raw flow carried since, whether the flow measured it
+        # since, and the trust (fused while >= 0); ``flow_prior``: a new track's trust
+        self.anchor = np.zeros((0, 8))
+        self.anchor_age = np.zeros(0)
+        self.flow_box = np.zeros((0, 4))
+        self.flowed = np.zeros(0, dtype=bool)
+        self.flow_trust = np.zeros(0)
+        self.flow_prior = 0.0
         self._aside: dict[str, np.ndarray] = {name: getattr(self, name)[:0].copy() for name in self._FIELDS}
         self._aside["state"] = np.zeros(0, dtype=np.int64)
         self._updated = False  # has a detector run been fused yet
@@ -201,6 +210,11 @@ class Tracker:
         neither: nothing observes their motion)."""
         self.observed[:] = False
         aside = self._aside
+        # the counterfactual boxes (tracking/flow.py) move at their anchor's velocity
+        for age, box, anchor in ((aside["anchor_age"], aside["flow_box"], aside["anchor"]),
+                                 (self.anchor_age, self.flow_box, self.anchor)):  # fmt: skip
+            age += dt
+            box += anchor[:, 4:] * dt
         if len(aside["ids"]):
             _, aside["filter_blocks"] = kalman.predict_blocks(
                 aside["mean"], aside["filter_blocks"], dt, self.params.kalman
@@ -232,37 +246,57 @@ class Tracker:
         matrix = np.asarray(matrix, np.float64).reshape(2, 3)
         var_scale = abs(float(np.linalg.det(matrix[:, :2])))  # the scale squared
         self.mean = _moved(self.mean, matrix)
+        self.anchor, self.flow_box = _moved(self.anchor, matrix), _moved_boxes(self.flow_box, matrix)
         self.blocks, self.prior_blocks = self.blocks * var_scale, self.prior_blocks * var_scale
         self.filter_blocks = self.filter_blocks * var_scale
         aside = self._aside
         aside["mean"] = _moved(aside["mean"], matrix)
+        aside["anchor"], aside["flow_box"] = (
+            _moved(aside["anchor"], matrix),
+            _moved_boxes(aside["flow_box"], matrix),
+        )
         aside["blocks"], aside["prior_blocks"], aside["filter_blocks"] = (
             aside["blocks"] * var_scale,
             aside["prior_blocks"] * var_scale,
             aside["filter_blocks"] * var_scale,
         )
 
-    def follow(self, measured: np.ndarray, var: np.ndarray, rows: np.ndarray) -> None:
-        """Fuse how far the reported tracks at ``rows`` moved over the last :meth:`predict`: the
-        flow's measurement (tracking/flow.py), given as where it puts each box, ``measured``
-        (k, 4) ``(cx, cy, w, h)`` px, of variances ``var`` (k, 4) px^2, into their filter
-        (kalman.update_displacement_blocks). The covariances the value model prices (``blocks``,
-        ``prior_blocks``) are left to the motion model: the flow's own variance under-states its
-        error where it matters most (people crossing, half hidden), and a detector priced by it
-        ran on 227 of the dev clip's 795 frames for IDF1 0.497, against 294 and 0.588 priced by
-        the motion model (docs/tracking.md, "Carried by flow"). Not a detection: nothing about
-        the track's life (hits, misses, when it was last observed) changes. Needs the step it
-        measures: a :meth:`predict` since the last change of the tracks."""
+    def follow(
+        self, measured: flow.FlowMeasurement, rows: np.ndarray, before: np.ndarray, shadow: np.ndarray
+    ) -> None:
+        """Fuse the flow's measurement of how the reported tracks at ``rows`` moved over the last
+        :meth:`predict` (tracking/flow.py: ``measured``, one entry per row) into the filter of
+        those whose ``flow_trust`` is not negative (kalman.update_displacement_blocks), and carry
+        every measured track's counterfactual flow box with it. ``before``: the rows' boxes at the
+        step's start (``xyxy``, before the camera's motion: the flow measured the image), and
+        ``shadow`` their flow boxes then (``flow_xyxy``). The covariances the value model prices
+        (``blocks``, ``prior_blocks``) are left to the motion model: the flow's own variance
+        under-states its error where it matters most (people crossing, half hidden), and a
+        detector priced by it ran on 227 of the dev clip's 795 frames for IDF1 0.497, against 294
+        and 0.588 priced by the motion model (docs/tracking.md, "Carried by flow"). Not a
+        detection: nothing about the track's life (hits, misses, when it was last observed)
+        changes. Needs the step it measures: a :meth:`predict` since the last change of the tracks."""
         rows = np.asarray(rows, np.int64).reshape(-1)
         if not len(rows):
             return
         step = self._step
         if step is None or not np.array_equal(step[0], self.ids):
             raise ValueError("Tracker.follow measures the last predict's step: predict before following")
-        _, dt, before = step
-        self.mean[rows], self.filter_blocks[rows] = kalman.update_displacement_blocks(
-            self.mean[rows], self.filter_blocks[rows], before[rows], dt, measured, var
-        )
+        _, dt, filter_before = step
+        self.flow_box[rows] = measured.boxes(shadow)[0]
+        self.flowed[rows] = True
+        trusted = self.flow_trust[rows] >= 0.0
+        box, var = measured.boxes(before)
+        fuse = rows[trusted]
+        if len(fuse):
+            self.mean[fuse], self.filter_blocks[fuse] = kalman.update_displacement_blocks(
+                self.mean[fuse], self.filter_blocks[fuse], filter_before[fuse], dt, box[trusted], var[trusted]
+            )
+
+    @property
+    def flow_xyxy(self) -> np.ndarray:
+        """(n, 4) the boxes the raw flow carried since each track's last detection (a copy)."""
+        return xywh_center_to_xyxy(self.flow_box)
 
     def update(
         self,
@@ -341,6 +375,7 @@ class Tracker:
             rows["mean"][r], rows["filter_blocks"][r] = kalman.update_blocks(
                 rows["mean"][r], rows["filter_blocks"][r], z, p.kalman
             )
+            self._learn_flow_trust(rows, r, det_xyxy[c], known)
             rows["score"][r] = det_score[c]
             rows["misses"][r] = 0
             rows["hits"][r] += 1
@@ -435,6 +470,30 @@ class Tracker:
         rows["state"] = np.where(reported, _REPORTED, _TENTATIVE)
         return rows
 
+    def _learn_flow_trust(
+        self, rows: dict[str, np.ndarray], r: np.ndarray, det_xyxy: np.ndarray, known: np.ndarray
+    ) -> None:
+        """The detections ``det_xyxy`` matched to ``rows`` at ``r`` judge the flow against the
+        motion model on the tracks the flow measured since their last detection (tracking/flow.py,
+        "which carries a box better"); every matched track's counterfactuals start again from its
+        new state."""
+        judged = np.flatnonzero(known & rows["flowed"][r])
+        if len(judged):
+            rj = r[judged]
+            flow_xyxy = xywh_center_to_xyxy(rows["flow_box"][rj])
+            motion_xyxy = xywh_center_to_xyxy(flow.motion_box(rows["anchor"][rj], rows["anchor_age"][rj]))
+            det = det_xyxy[judged]
+            flow_iou = np.diagonal(box_iou(flow_xyxy, det)).copy()
+            motion_iou = np.diagonal(box_iou(motion_xyxy, det)).copy()
+            rows["flow_trust"][rj] = flow.learn_trust(rows["flow_trust"][rj], flow_iou, motion_iou)
+            self.flow_prior = float(
+                flow.learn_trust(np.array([self.flow_prior]), flow_iou.mean(), motion_iou.mean())[0]
+            )
+        rows["anchor"][r] = rows["mean"][r]
+        rows["anchor_age"][r] = 0.0
+        rows["flow_box"][r] = rows["mean"][r, :4]
+        rows["flowed"][r] = False
+
     def rows_for(self, det: Detections, ids: np.ndarray, t: float) -> dict[str, np.ndarray]:
         """Every field of new tracks ``ids`` started from the detections ``det`` at ``t``."""
         mean, blocks = kalman.initiate_blocks(xyxy_to_xywh_center(det.xyxy), self.params.kalman)
@@ -450,6 +509,8 @@ class Tracker:
             "born_t": np.full(k, t), "last_update_t": np.full(k, t), "observed": np.ones(k, dtype=bool),
             "det_xyxy": np.asarray(det.xyxy, np.float64).reshape(-1, 4),
             "signature": np.zeros((k, appearance.DIM), np.float32), "signed": np.zeros(k, dtype=bool),
+            "anchor": mean.copy(), "anchor_age": np.zeros(k), "flow_box": mean[:, :4].copy(),
+            "flowed": np.zeros(k, dtype=bool), "flow_trust": np.full(k, self.flow_prior),
         }  # fmt: skip
 
     def _merged(self) -> dict[str, np.ndarray]:
@@ -476,6 +537,7 @@ class Tracker:
         "ids", "mean", "blocks", "prior_blocks", "filter_blocks", "class_id", "class_name", "class_votes", "rival_id",
         "rival_name", "rival_votes", "score", "misses", "hits",
         "born_t", "last_update_t", "observed", "det_xyxy", "signature", "signed",
+        "anchor", "anchor_age", "flow_box", "flowed", "flow_trust",
     )  # fmt: skip
 
     def snapshot(self) -> dict[str, Any]:
@@ -517,6 +579,11 @@ def _vote(
     flip = r[rows["rival_votes"][r] > rows["class_votes"][r]]
     for a, b in (("class_id", "rival_id"), ("class_name", "rival_name"), ("class_votes", "rival_votes")):
         rows[a][flip], rows[b][flip] = rows[b][flip].copy(), rows[a][flip].copy()
+
+
+def _moved_boxes(box: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """(n, 4) ``(cx, cy, w, h)`` boxes moved by the camera's ``matrix`` (as :func:`_moved`)."""
+    return _moved(np.concatenate([box, np.zeros_like(box)], axis=1), matrix)[:, :4]
 
 
 def _moved(mean: np.ndarray, matrix: np.ndarray) -> np.ndarray:
