@@ -62,3 +62,13 @@ def test_snapshot_and_restore_replay_the_same_ids() -> None:
 def test_bad_frame_rate_is_refused() -> None:
     with pytest.raises(ValueError, match="frame_rate"):
         ByteTrackTracker(frame_rate=0)
+
+
+def test_frames_with_nothing_to_track() -> None:
+    """A frame with no detection, or only ones too weak to start a track: supervision returns
+    detections with no data, and the yardstick tracks nothing (found by the full benchmark: a
+    clip whose first frames are empty)."""
+    tr = ByteTrackTracker(10.0)
+    assert tr.update(Detections.empty(), 0.0).born == []
+    weak = Detections(np.array([[10.0, 10.0, 50.0, 90.0]]), [0.2], [0], ["person"])
+    assert tr.update(weak, 0.1).born == [] and len(tr) == 0
