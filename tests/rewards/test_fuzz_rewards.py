@@ -119,3 +119,12 @@ def test_pose_gains_are_finite(
     for held_var in (never, held):
         gain = pose.gain_heedful(held_var, sigma, box_ent, produced, rel)
         assert np.isfinite(gain).all() and (gain >= 0).all()
+
+
+def test_a_subnormal_step_between_runs_gives_no_slope() -> None:
+    """Found by the fuzz test above: two runs 2e-309 s apart made the slope overflow."""
+    s_last, s_prev = np.array([[0.5, 1.0]]), np.array([[0.8, 0.0]])
+    np.testing.assert_array_equal(pose.confidence_slope(s_last, s_prev, 0.0, -2.2e-309), 0.0)
+    np.testing.assert_array_equal(
+        pose.confidence_slope(s_last, s_prev, np.zeros(1), np.full(1, -2.2e-309)), 0.0
+    )

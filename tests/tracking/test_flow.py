@@ -52,7 +52,7 @@ def test_box_flow_measures_a_known_shift(shift: tuple[float, float]) -> None:
     m = box_flow(first, second, box, FlowParams(), 1 / FPS)
     assert m.ok.tolist() == [True] and m.tried == 1
     np.testing.assert_allclose(m.shift[0], shift, atol=0.35)
-    assert abs(m.scale[0] - 1.0) < 0.02  # moved, not resized
+    np.testing.assert_allclose(m.scale[0], [1.0, 1.0], atol=0.02)  # moved, not resized
     floor = FlowParams().noise_floor * 120.0
     assert m.var[0] >= floor**2 / FPS  # at least the floor: a body's flow is not one displacement
 
@@ -70,10 +70,12 @@ def test_box_flow_measures_a_known_scale_change() -> None:
     second[56:184, 98:162] = grown[56:184, 98:162]
     m = box_flow(first, second, np.array([[100.0, 60.0, 160.0, 180.0]]), FlowParams(), 1 / FPS)
     assert m.ok.tolist() == [True]
-    assert abs(m.scale[0] - 1.08) < 0.02
+    np.testing.assert_allclose(m.scale[0], [1.08, 1.08], atol=0.02)
     np.testing.assert_allclose(m.shift[0], [0.0, 0.0], atol=0.5)
     measured, var = m.boxes(np.array([[100.0, 60.0, 160.0, 180.0]]))
-    np.testing.assert_allclose(measured[0], [130.0, 120.0, 60.0 * m.scale[0], 120.0 * m.scale[0]], atol=0.5)
+    np.testing.assert_allclose(
+        measured[0], [130.0, 120.0, 60.0 * m.scale[0, 0], 120.0 * m.scale[0, 1]], atol=0.5
+    )
     assert (var > 0).all()
 
 
@@ -112,7 +114,8 @@ def _measured(var: float) -> FlowMeasurement:
     """1 px right and 10 % larger, of variance ``var`` (px^2 for the centre, squared share for the
     scale)."""
     one = np.ones(1)
-    return FlowMeasurement(np.array([[1.0, 0.0]]), var * one, 1.1 * one, var * one, np.ones(1, bool), 1)
+    two = np.ones((1, 2))
+    return FlowMeasurement(np.array([[1.0, 0.0]]), var * one, 1.1 * two, var * two, np.ones(1, bool), 1)
 
 
 def test_follow_fuses_the_step_s_displacement() -> None:

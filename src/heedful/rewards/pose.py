@@ -50,6 +50,9 @@ def extrapolate_confidence(
     return extrapolate_with_slope(s_last, slope, ahead, eps, horizon_s)
 
 
+MIN_STEP_S = 1e-9  # two runs closer than this are one instant: no slope (a subnormal step overflows)
+
+
 def confidence_slope(
     s_last: np.ndarray,
     s_prev: np.ndarray | None,
@@ -57,20 +60,21 @@ def confidence_slope(
     t_prev: np.ndarray | float | None,
 ) -> np.ndarray:
     """(..., D) confidence change per second between the last two runs, 0 where there is no
-    previous run or its time is not before the last one's (the slope of :func:`extrapolate_confidence`)."""
+    previous run or its time is not at least :data:`MIN_STEP_S` before the last one's (the slope of
+    :func:`extrapolate_confidence`)."""
     s_last = np.asarray(s_last, dtype=np.float64)
     if s_prev is None or t_prev is None:
         return np.zeros_like(s_last)
     if np.ndim(t_last) == 0 and np.ndim(t_prev) == 0:  # one pair of runs (a pose memo): no broadcasting
         step = float(t_last) - float(t_prev)  # type: ignore[arg-type]
-        if not (np.isfinite(step) and step > 0):
+        if not (np.isfinite(step) and step > MIN_STEP_S):
             return np.zeros_like(s_last)
         return (s_last - np.asarray(s_prev, float)) / step
     lead = s_last.shape[:-1]
     span = np.asarray(t_last, dtype=np.float64) - np.asarray(t_prev, dtype=np.float64)
     if span.shape != lead:  # a time shared by every row (broadcast_to is slow on small arrays)
         span = np.broadcast_to(span, lead)
-    ok = np.isfinite(span) & (span > 0)
+    ok = np.isfinite(span) & (span > MIN_STEP_S)
     diff = s_last - np.asarray(s_prev, float)
     return np.divide(diff, span[..., None], out=np.zeros_like(diff), where=ok[..., None])
 

@@ -16,8 +16,8 @@ detector's value) says how well the box is held:
 - each box is worked on at a size of at most ``work_height`` px (a crop around it, resized), so
   that a box costs about the same whatever the frame's resolution;
 - the measurement (``min_points`` kept at least) is the box's scale change, MedianFlow's median
-  ratio of the points' pairwise distances after and before (pairs at least a tenth of the box
-  height apart; without it a size rate the filter learned from two detections would stretch a
+  ratio of the points' pairwise separations after and before, per axis (a person squatting
+  shrinks in height, not in width; pairs at least a tenth of the box apart on the axis; without it a size rate the filter learned from two detections would stretch a
   carried box for as long as the detector sleeps), and the centre's move, the median of the
   points' moves once that scaling about the centre is taken out; the variances are the points'
   own spread (their median absolute deviation: where the points disagree, a body's parts moving
@@ -80,9 +80,9 @@ class FlowParams:
 @dataclass
 class FlowMeasurement:
     """Per box: the centre's displacement (n, 2) px from the previous frame to this one and its
-    variance per coordinate (n,) px^2, the box's scale change (n,) (MedianFlow's: the median
-    ratio of the points' pairwise distances after and before) and its variance (n,), and whether
-    it was measured (n,) (the rest are NaN)."""
+    variance per coordinate (n,) px^2, the box's scale change per axis (n, 2) (MedianFlow's, per
+    axis: the median ratio of the points' pairwise separations after and before) and its
+    variance (n, 2), and whether it was measured (n,) (the rest are NaN)."""
 
     shift: np.ndarray
     var: np.ndarray
@@ -105,8 +105,8 @@ class FlowMeasurement:
         b = np.asarray(before, np.float64).reshape(-1, 4)[self.ok]
         wh = b[:, 2:] - b[:, :2]
         centre = 0.5 * (b[:, :2] + b[:, 2:]) + self.shift[self.ok]
-        size = wh * self.scale[self.ok, None]
-        var_size = wh**2 * self.scale_var[self.ok, None]
+        size = wh * self.scale[self.ok]
+        var_size = wh**2 * self.scale_var[self.ok]
         var = np.concatenate([np.repeat(self.var[self.ok, None], 2, axis=1), var_size], axis=1)
         return np.concatenate([centre, size], axis=1), var
 
@@ -123,7 +123,7 @@ def box_flow(
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     n = len(boxes)
     shift, var, ok = np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool)
-    scale, scale_var = np.full(n, np.nan), np.full(n, np.nan)
+    scale, scale_var = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
     if prev.shape[:2] != image.shape[:2]:
         raise ValueError(f"box_flow: frames of different sizes {prev.shape[:2]} and {image.shape[:2]}")
     measure = np.ones(n, bool)
@@ -179,19 +179,20 @@ def box_flow(
         centre = np.array([0.5 * (x1 + x2), 0.5 * (y1 + y2)])
         p0 = points[good, 0] / np.array([sx, sy]) + [cx1, cy1] - centre
         p1 = ahead[good, 0] / np.array([sx, sy]) + [cx1, cy1] - centre
-        # the scale: pairwise distances after over before (both axes alike)
+        # the scale, per axis (a person squatting shrinks in height, not in width): the pairs'
+        # separations along each axis after over before, for pairs a tenth of the box apart on it
         first, second = np.triu_indices(len(p0), 1)
-        d0 = np.linalg.norm(p0[first] - p0[second], axis=1)
-        far = d0 > 0.1 * bh  # pairs too close give ratios of noise
+        sep0, sep1 = p0[first] - p0[second], p1[first] - p1[second]
         scale[i], scale_var[i] = 1.0, floor * params.noise_floor**2
-        if far.sum() >= params.min_points:
-            ratio = np.log(np.linalg.norm(p1[first] - p1[second], axis=1)[far] / d0[far])
-            mid = float(np.median(ratio))
-            ratio_spread = 1.4826 * float(np.median(np.abs(ratio - mid)))
-            scale[i] = float(np.exp(mid))
-            scale_var[i] += ratio_spread**2
+        for axis, extent in ((0, bw), (1, bh)):
+            far = np.abs(sep0[:, axis]) > 0.1 * extent  # pairs too close give ratios of noise
+            if far.sum() >= params.min_points:
+                ratio = np.log(np.maximum(np.abs(sep1[far, axis]), 1e-6) / np.abs(sep0[far, axis]))
+                mid = float(np.median(ratio))
+                scale[i, axis] = float(np.exp(mid))
+                scale_var[i, axis] += (1.4826 * float(np.median(np.abs(ratio - mid)))) ** 2
         # the centre's move: what is left of each point's once the box's scaling is taken out
-        d = p1 - scale[i] * p0
+        d = p1 - scale[i] * p0  # (per axis)
         med = np.median(d, axis=0)
         spread = 1.4826 * float(np.median(np.abs(d - med)))
         shift[i] = med
