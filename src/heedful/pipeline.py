@@ -281,8 +281,10 @@ class Pipeline:
         start = self.clock()
         t, dt = self.timebase.advance(frame.t, frame.index)
         prev_ids = self.tracker.ids.copy()
-        prev_boxes = self.tracker.xyxy.copy()
-        prev_shadow = self.tracker.flow_xyxy
+        # where the boxes were on the previous frame (before the camera moved them): the flow's start
+        flowing = self.config.carried_by_flow and not isinstance(self.tracker, ByteTrackTracker)
+        prev_boxes = self.tracker.xyxy.copy() if flowing else None
+        prev_shadow = self.tracker.flow_xyxy if flowing else None
         analysis = self.scene.analyze(frame.image, self.tracker.xyxy)
         if analysis.camera is not None:  # the camera moved: the tracks move with the view
             self.tracker.compensate(analysis.camera)
@@ -360,16 +362,17 @@ class Pipeline:
         t: float,
         dt: float | None,
         prev_ids: np.ndarray,
-        prev_boxes: np.ndarray,
-        prev_shadow: np.ndarray,
+        prev_boxes: np.ndarray | None,
+        prev_shadow: np.ndarray | None,
     ) -> int:
         """Carry the tracks by optical flow from the previous frame to ``frame`` (tracking/flow.py):
         each box's measured move and scale change, from where it was on the previous frame, is
         fused as a measurement of the step (Tracker.follow) and logged (:meth:`carry_late`).
-        Returns the boxes worked on (what the flow cost)."""
+        Returns the boxes worked on (what the flow cost). ``prev_boxes`` None: the flow is off
+        (by the config, or for the ByteTrack yardstick, which is ByteTrack as published)."""
         prev, self._prev_image = self._prev_image, frame.image
-        if not self.config.carried_by_flow or isinstance(self.tracker, ByteTrackTracker):
-            return 0  # (the yardstick is ByteTrack as published)
+        if prev_boxes is None or prev_shadow is None:
+            return 0
         tr = self.tracker
         self.flow_log[frame.index] = (t, np.zeros(0, np.int64), None)
         _trim(self.flow_log, frame.index)
@@ -381,8 +384,9 @@ class Pipeline:
         if flow.ok.any():
             self._unflowed = (frame.index, tr.snapshot())
             rows = np.flatnonzero(flow.ok)
-            tr.follow(flow.take(rows), rows, prev_boxes[rows], prev_shadow[rows])
-            self.flow_log[frame.index] = (t, prev_ids[rows].copy(), flow.take(rows))
+            measured = flow.take(rows)
+            tr.follow(measured, rows, prev_boxes[rows], prev_shadow[rows])
+            self.flow_log[frame.index] = (t, prev_ids[rows].copy(), measured)
         return flow.tried
 
     def tracks_for_detection(self, index: int) -> dict | None:
