@@ -467,6 +467,60 @@ def test_under_a_dear_device_a_stale_detector_waits_until_it_is_that_overdue() -
     assert 2.5 <= times[1] <= 2.5 + 2.0 / FPS, times
 
 
+def _pinned(price: float, config: Config, scene: SyntheticScene, seconds: float) -> list[FrameRecord]:
+    """``scene`` through heedful under ``config``, device time priced at ``price`` from frame 1."""
+    from heedful.scheduler import BudgetController
+
+    pipe = Pipeline(TruthDetector(scene, prior_ms=DET_MS), TruthPose(scene, prior_ms=POSE_MS), config)
+    frames = list(scene.frames(seconds))
+    records = [pipe.step(frames[0])]
+    pipe.policy.device_budget = BudgetController(500.0, lam=price, lam_min=price, lam_max=price)
+    return records + [pipe.step(f) for f in frames[1:]]
+
+
+def _walker_enters(at: float) -> SyntheticScene:
+    return SyntheticScene(
+        actors=[Actor("person", (250, 100), (90, 220), t_in=at, class_id=0, color=(60, 200, 60))]
+    )
+
+
+def test_under_a_device_budget_a_person_entering_is_priced_not_forced() -> None:
+    """Unbudgeted, a person the detector finds is posed at once ("person entered", forced). Under a
+    device budget that trigger is priced as a stale pose is: a new person is as due as a pose one
+    maximum age old, more so with each second waited, so at device time three times dearer (and a
+    pose whose own value is negligible) the run waits until the person has waited two maximum ages."""
+    scene = _walker_enters(1.0)
+    config = Config(worth={"detector": 0.5, "pose": 1e6}, budget={"device": BudgetSpec(share=0.5)})
+    free = run(scene, Config(worth={"detector": 0.5, "pose": 1e6}), seconds=5.0, pose=True)[1]
+    assert any(r.decisions["pose"].g1_reason == "person entered" for r in free)
+    records = _pinned(3.0, config, scene, 5.0)
+    assert not any(r.decisions["pose"].g1 for r in records)
+    seen = next(r.t for r in records if track_ids(r, "person"))
+    posed = next(r.t for r in records if "pose" in r.ran)
+    limit = config.pose.max_age_s
+    assert 2 * limit <= posed - seen <= 2 * limit + 2.0 / FPS, (seen, posed)
+
+
+def test_max_overdue_floors_every_module_whatever_the_price() -> None:
+    """``Config.max_overdue``: at a prohibitive price of device time, the detector still re-runs
+    once ``max_overdue`` maximum ages have passed since its start, and the pose module once it has
+    not run for as long (on one person); without it neither re-runs."""
+    scene = budget_scene()
+    base = Config(budget={"device": BudgetSpec(share=0.5)})
+    dear = _pinned(1e4, base, scene, 8.0)
+    assert sum("detector" in r.ran for r in dear[1:]) == 0 and sum("pose" in r.ran for r in dear[5:]) <= 1
+    records = _pinned(1e4, base.replace(max_overdue=1.5), scene, 8.0)
+    det = [r.t for r in records if "detector" in r.ran]
+    pose = [r.t for r in records if "pose" in r.ran]
+    det_limit = 1.5 * base.detection.max_age_s
+    pose_limit = 1.5 * base.pose.max_age_s
+    assert len(det) >= 3 and np.all(np.diff(det) <= det_limit + 2.0 / FPS), det
+    assert len(pose) >= 4 and np.all(np.diff(pose[1:]) <= pose_limit + 2.0 / FPS), pose
+    assert all(len(r.pose_targets) <= 1 for r in records if "pose" in r.ran and r.t > 1.0)
+    with pytest.raises(ValueError, match="max_overdue"):
+        Config(max_overdue=0.5)
+
+
 def test_device_budget_is_checked() -> None:
     with pytest.raises(ValueError, match="Config.budget.gpu: no such budget"):
         Config(budget={"gpu": BudgetSpec(share=0.5)})

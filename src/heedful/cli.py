@@ -378,6 +378,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             pose_outputs=args.pose_outputs,
             workers=args.workers,
             exist_ok=args.exist_ok,
+            streams=args.streams,
+            budget=_share(args.budget) if args.budget is not None else None,
         )
     except TraceInterrupted as exc:  # nothing cached: a benchmark needs every frame of the clip traced
         print(f"heedful: tracing for the benchmark stopped: {exc}; no trace cached", file=sys.stderr)
@@ -385,10 +387,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
     except (SourceError, FileNotFoundError, ValueError, ImportError) as exc:
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
-    print(
-        f"heedful: {len(results['clips'])} clips benchmarked; results in {args.out}/results.json and results.md"
-    )
+    what = f"{args.streams} streams" if args.streams is not None else f"{len(results['clips'])} clips"
+    print(f"heedful: {what} benchmarked; results in {args.out}/results.json and results.md")
     return 0
+
+
+def _share(text: str) -> float:
+    """``--budget`` of ``heedful bench --streams``: a share of the device, ``50%`` or ``0.5``."""
+    try:
+        value = float(text[:-1]) / 100.0 if text.endswith("%") else float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value <= 1:
+        raise SystemExit(f"--budget must be a share of the device like 50% (or 0.5), got {text!r}")
+    return value
 
 
 def _positive(text: str) -> float:
@@ -625,6 +637,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="also run each policy live in real time and report its gap to the simulation (live.md)",
     )
     bench.add_argument("--objective", default="generic", help=OBJECTIVE_HELP)
+    bench.add_argument(
+        "--streams",
+        type=int,
+        default=None,
+        help="mix the clips into N streams on one device and compare how it is shared (shared arbiter, "
+        "independent, round-robin, parallel, interval): the multi-stream comparison only (docs/scale.md)",
+    )
+    bench.add_argument(
+        "--budget",
+        default=None,
+        help="with --streams: the share of the device all streams get together, like 50%% (default)",
+    )
     bench.set_defaults(func=cmd_bench)
 
     prof = sub.add_parser("profile", help="measure each module's cost on this machine")

@@ -232,8 +232,18 @@ class Config:
     # one (an object or person held for a frame), or "metric", its share of one frame of its
     # axis' AP (1 / (targets of its class x classes) for boxes, 1 / people for poses)
     credit_share: str = "metric"
+    # under a device budget the age triggers are priced; a module (each person's, for pose) whose
+    # age passes ``max_overdue`` times its maximum age runs whatever the price: the floor no
+    # stream of several on one device falls below (docs/scale.md). None: priced at every age
+    max_overdue: float | None = None
 
     def __post_init__(self) -> None:
+        if self.max_overdue is not None and not (
+            isinstance(self.max_overdue, int | float) and 1 <= self.max_overdue < float("inf")
+        ):
+            raise ConfigError(
+                f"Config.max_overdue must be a number >= 1 (or None), got {_short(self.max_overdue)}"
+            )
         if self.variant not in VARIANTS:
             raise ConfigError(f"Config.variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.pose_mode not in POSE_MODES:

@@ -25,7 +25,7 @@ from heedful.rewards import detection as det_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.rewards.common import reward
 from heedful.rewards.learned import ArrivalScale, DriftScale, KeypointDriftScale, RunGap
-from heedful.scheduler import BudgetController, Decision, cap_targets, decide, decide_targets
+from heedful.scheduler import BudgetController, Decision, DevicePrice, cap_targets, decide, decide_targets
 from heedful.tracking import kalman
 
 if TYPE_CHECKING:
@@ -84,6 +84,7 @@ class _Part:
     gap: RunGap = field(default_factory=RunGap)
     drift: KeypointDriftScale = field(default_factory=KeypointDriftScale)  # learned from its runs
     persons_at_last: set[int] = field(default_factory=set)
+    last_start: float | None = None  # when a run of it last started (on anyone)
 
 
 class HeedfulPolicy(Policy):
@@ -124,7 +125,7 @@ class HeedfulPolicy(Policy):
         # by a controller on the compute of all modules together; 1 without a device budget
         self.device_price = 1.0
         spec = cfg.budget.get("device")
-        self.device_budget = (
+        self.device_budget: BudgetController | DevicePrice | None = (
             None
             if spec is None
             else BudgetController(target_ms_per_s=spec.ms_per_s or 1000.0 * (spec.share or 1.0), lam=1.0)
@@ -153,6 +154,12 @@ class HeedfulPolicy(Policy):
     @property
     def lams(self) -> dict[str, float]:
         return self._lams
+
+    def share_device(self, price: DevicePrice) -> None:
+        """Price device time by ``price`` (a :class:`~heedful.scheduler.SharedBudget`'s member:
+        one price for every stream on the device) instead of this stream's own controller; the
+        age triggers are priced as under a device budget (docs/scale.md)."""
+        self.device_budget = price
 
     # -- declared stages ----------------------------------------------------------------------
     def other(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
@@ -204,8 +211,10 @@ class HeedfulPolicy(Policy):
             # detector runs unless the budget has raised the price of device time, and a budget
             # the scene's value cannot spend is spent by age (docs/budget.md)
             floor = float(self._age_floor("detector", cost, ctx.t - started, limit))
-            if g1 and why == "detector stale":
-                g1 = False
+            if g1 and why == "detector stale":  # forced only past the floor (Config.max_overdue)
+                over = cfg.max_overdue
+                g1 = over is not None and ctx.t - started > over * limit
+                why = "age floor" if g1 else why
             terms["age"] = max(floor - gain, 0.0)
             gain = sum(terms.values())
         rho = reward(gain, lam, cost)
@@ -368,7 +377,13 @@ class HeedfulPolicy(Policy):
             # pose's age over the maximum age, unless its run is in flight
             floor = self._age_floor(stage.name, run_cost, age, limit)
             gains = np.where((slots >= 0) & ~running, np.maximum(gains, floor), gains)
-            stale = np.zeros_like(stale)
+            # a person never posed is priced too, as due as a stale pose when first tracked and
+            # more so with every second it waits: the trigger may only raise a run's value, so
+            # that a crowd walking in cannot spend the budget by force (docs/budget.md)
+            waited = np.maximum(ctx.t - tr.born_t[idx], 0.0)
+            entered = self._age_floor(stage.name, run_cost, waited + limit, limit)
+            gains = np.where(new, np.maximum(gains, entered), gains)
+            stale, new = self._floor_target(ctx, part, slots, running, age, waited + limit, limit)
         any_new, any_stale = bool(new.any()), bool(stale.any())
         if cfg.pose_mode == "frame":
             g1 = any_new or left or any_stale
@@ -407,6 +422,34 @@ class HeedfulPolicy(Policy):
             part.persons_at_last = persons
         gain = float(sum(g_list))
         return Decision(stage.name, g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+
+    def _floor_target(
+        self,
+        ctx: FrameContext,
+        part: _Part,
+        slots: np.ndarray,
+        running: np.ndarray,
+        age: np.ndarray,
+        due_for: np.ndarray,
+        limit: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Under a device budget, the people a keypoint stage is forced on, (stale, new): none
+        (every age is priced), unless ``Config.max_overdue`` sets a floor: once the stage has not
+        started on this stream for ``max_overdue`` times its maximum age ``limit``, the one person
+        who has waited longest (``age`` since their last run, ``due_for`` for people never run
+        on) and longer than that, so that the floor costs one run per period, not one per person."""
+        n = len(slots)
+        stale, new = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        over = self.pipe.config.max_overdue
+        if over is None or not n:
+            return stale, new
+        if part.last_start is not None and ctx.t - part.last_start <= over * limit:
+            return stale, new
+        wait = np.where(running, -np.inf, np.where(slots >= 0, age, due_for))
+        j = int(np.argmax(wait))
+        if wait[j] > over * limit:
+            (stale if slots[j] >= 0 else new)[j] = True
+        return stale, new
 
     @staticmethod
     def _priority(
@@ -569,6 +612,7 @@ class HeedfulPolicy(Policy):
     def keypoints_submitted(self, stage: PoseStage, targets: list[int], t: float) -> None:
         """A run of keypoint ``stage`` was started on ``targets`` at ``t``: the frames since each
         one's last run are what its horizon learns from (people never run on have none)."""
+        self._parts[stage.name].last_start = t
         table = stage.memory.table
         if table is None:
             return

@@ -13,6 +13,7 @@ compute meets a target in ms of module time per second of video (docs/budget.md)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -153,3 +154,53 @@ class BudgetController:
         log_lam = np.log(self.lam) + self.gain_per_s * dt * error
         self.lam = float(np.exp(np.clip(log_lam, np.log(self.lam_min), np.log(self.lam_max))))
         return self.lam
+
+
+class DevicePrice(Protocol):
+    """What a policy prices device time by: ``update(dt, ms)`` accounts a frame's compute and
+    returns the price (a :class:`BudgetController`'s lambda, or a shared budget's)."""
+
+    def update(self, dt: float, ms_used: float) -> float: ...
+
+
+class SharedBudget:
+    """One price on device time for several streams that share one device (docs/scale.md).
+
+    A :class:`BudgetController` on the compute of every stream together, toward one total target:
+    each stream's policy charges what it started through its :meth:`member` (the interface of a
+    controller: ``update(dt, ms) -> price``) and reads the one price back, so that at any moment
+    the runs chosen on every stream are those whose gain per device-ms beats the same price,
+    whichever stream and module they belong to: device time goes where it buys the most
+    accuracy. The streams' frames interleave, so the controller steps on the device's own clock
+    (:meth:`advance`, called by the driver at each frame of any stream), not on each stream's."""
+
+    def __init__(self, target_ms_per_s: float, **controller: float) -> None:
+        self.controller = BudgetController(target_ms_per_s=target_ms_per_s, lam=1.0, **controller)
+        self._pending = 0.0
+        self._t: float | None = None
+
+    @property
+    def price(self) -> float:
+        return self.controller.lam
+
+    def advance(self, t: float) -> None:
+        """The device's clock reached ``t`` s: account what the streams started since the last step."""
+        if self._t is None:
+            self._t = t
+        elif t > self._t:
+            self.controller.update(t - self._t, self._pending)
+            self._pending, self._t = 0.0, t
+
+    def member(self) -> _SharedMember:
+        """A stream's view of the shared price, in place of its own controller."""
+        return _SharedMember(self)
+
+
+@dataclass
+class _SharedMember:
+    shared: SharedBudget
+
+    def update(self, dt: float, ms_used: float) -> float:
+        """Charge ``ms_used`` to the shared budget; the price is the one the device's clock set."""
+        self.shared._pending += float(ms_used)
+        return self.shared.price

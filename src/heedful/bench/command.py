@@ -81,6 +81,8 @@ def run_bench(
     pose_outputs: str = "model",
     workers: int | None = None,
     exist_ok: bool = False,
+    streams: int | None = None,
+    budget: float | None = None,
 ) -> dict[str, Any]:
     """``objective``: the human's task (a profile, an objective file or a sentence), checked here and
     stored in the results as resolved (heedful.scene.objectives); heedful's relevance and the
@@ -89,7 +91,9 @@ def run_bench(
     ``pose_outputs``: ``model`` (the real pose model on each policy's crops, cached) or ``trace``
     (the trace's pose of the best-overlapping crop: cheaper, fresh poses perfect by construction);
     ``workers``: processes replaying policies side by side (default: one per core; the figures do
-    not depend on it, heedful.bench.pool)."""
+    not depend on it, heedful.bench.pool); ``streams``: mix the clips into that many streams on one
+    device and run the multi-stream comparison only (heedful.bench.multistream), with ``budget``
+    the share of the device all streams get together (default 0.5)."""
     from heedful.scene.objectives import resolve_objective
 
     if pose_outputs not in ("model", "trace"):
@@ -105,6 +109,13 @@ def run_bench(
     for src in sources:  # a folder or a missing file is refused before anything is traced
         if not Path(src).is_file() and "://" not in str(src) and not str(src).isdigit():
             raise ValueError(f"--source {src}: not a video file (a folder? a typo?)")
+    if streams is not None:
+        return _run_streams(
+            sources, out, streams, 0.5 if budget is None else budget, policies, cache, detector, pose, fps,
+            max_frames, models_dir, progress, task, str(objective), seeds, pose_outputs, profile, exist_ok,
+        )  # fmt: skip
+    if budget is not None:
+        raise ValueError("--budget is the streams' total budget: give --streams N with it")
     if policies:
         unknown = [p for p in policies if not _known_policy(p)]
         if unknown:
@@ -175,3 +186,79 @@ class _pose_factory:  # noqa: N801 (a picklable stand-in for a closure: sent to 
         if module is None:
             raise ValueError(f"pose module {self.pose_name!r} builds nothing")
         return module
+
+
+def _run_streams(
+    sources: list[str], out: str | Path, n: int, budget: float, policies: list[str] | None,
+    cache: str | Path | None, detector: str, pose: str, fps: float | None, max_frames: int | None,
+    models_dir: str | None, progress: bool, task: Any, objective: str, seeds: int, pose_outputs: str,
+    profile: Any, exist_ok: bool,
+) -> dict[str, Any]:  # fmt: skip
+    """``heedful bench --streams N``: the clips mixed into ``n`` streams on one device, every
+    streams policy replayed and scored (heedful.bench.multistream); results.json's ``streams``."""
+    from heedful.bench.crop_poses import CropPoseCache, ModelPose
+    from heedful.bench.multistream import STREAM_POLICIES, StreamMix, bench_streams, mix, streams_markdown
+
+    if n < 1:
+        raise ValueError(f"--streams must be >= 1, got {n}")
+    if not 0 < budget <= 1:
+        raise ValueError(f"--budget with --streams is a share of the device in (0, 100%], got {budget:g}")
+    chosen = tuple(policies) if policies else STREAM_POLICIES
+    unknown = [p for p in chosen if p not in STREAM_POLICIES]
+    if unknown:
+        raise ValueError(
+            f"--policies with --streams: unknown {', '.join(unknown)}; valid: {', '.join(STREAM_POLICIES)}"
+        )
+    out_dir = claim(out, "bench", exist_ok)
+    cache_dir = Path(cache) if cache else default_cache()
+    traces = {}
+    for src in sources:
+        traces[Path(src).stem] = cached_trace(
+            cache_dir, src, detector, pose, fps, max_frames, models_dir, progress
+        )
+    crops: dict[str, CropPoseCache] = {}
+    factory = _pose_factory(pose) if pose_outputs == "model" else None
+    built: list[PoseModule] = []  # the real pose model, built once on the first crop not cached
+
+    def model() -> PoseModule:
+        if not built:
+            assert factory is not None
+            built.append(factory())
+        return built[0]
+
+    def pose_for(stem: str) -> ModelPose | None:
+        """A stream's pose module: the real model on its own crops (cached per clip), or None
+        (the trace's poses)."""
+        trace = traces[stem]
+        if factory is None or trace.layout is None:
+            return None
+        if stem not in crops:
+            crops[stem] = CropPoseCache(cache_path(cache_dir, trace, pose), trace.layout.num_keypoints)
+        return ModelPose(trace, model, crops[stem], cost_ms=profile.pose)
+
+    mixed = StreamMix(mix(traces, n), traces, profile, budget, objective=task, pose_for=pose_for)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(chosen), unit="policy", desc=f"bench --streams {n}")
+    try:
+        section = bench_streams(mixed, chosen, seeds, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+        for c in crops.values():
+            c.close()
+        for m in built:
+            close = getattr(m, "close", None)
+            if close is not None:
+                close()
+    section["pose_outputs"] = "model" if factory is not None else "trace"
+    results: dict[str, Any] = {
+        "objective": {"spec": objective, **task.to_dict()},
+        "streams": section,
+        "measured": {"machine": machine()},
+    }
+    write_json_atomic(out_dir / "results.json", results)
+    write_bytes_atomic(out_dir / "results.md", streams_markdown(section).encode())
+    return results

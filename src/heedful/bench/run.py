@@ -44,6 +44,7 @@ from heedful.config import BudgetSpec, Config
 from heedful.io.sources import open_source
 from heedful.modules.base import PoseModule
 from heedful.pipeline import Pipeline
+from heedful.policy import Policy
 from heedful.runtime.replay import SimFrame, StreamSimulator
 from heedful.scene.objectives import Objective, resolve_objective
 from heedful.scene.relevance import RelevanceModel, TaskRelevance, UniformRelevance
@@ -197,13 +198,39 @@ def replay(
     pose_module: PoseModule | None = None,
     schedule: Schedule | None = None,
 ) -> list[SimFrame]:
-    """Run one policy over the trace on the simulated clock, with the relevance model of
+    """Run one policy over the trace on the simulated clock (:func:`simulator`'s arguments)."""
+    sim = simulator(
+        trace, policy, needs, base, device, costs, objective, charge_scheduler, seed, pose_module, schedule
+    )
+    return sim.run(frames_of(trace) if frames is None else frames)
+
+
+def simulator(
+    trace: Trace,
+    policy: str,
+    needs: Needs,
+    base: Config | None = None,
+    device: str = "shared",
+    costs: CostProfile | dict[str, float] | None = None,
+    objective: Objective | str | None = "generic",
+    charge_scheduler: bool = True,
+    seed: int | None = None,
+    pose_module: PoseModule | None = None,
+    schedule: Schedule | None = None,
+    decider: Policy | None = None,
+    lanes: dict[str, float] | None = None,
+    offset_s: float = 0.0,
+) -> StreamSimulator:
+    """One policy over the trace on the simulated clock, ready to step, with the relevance model of
     :func:`relevance_for`. ``costs``: the cost profile (module costs, loop cost, jitter; ``seed``
     draws the jitter, None: none); ``frames``: the trace's images when the clip is not on disk
     (default: :func:`frames_of`); ``charge_scheduler=False`` charges no loop time; ``pose_module``:
     the pose module to answer pose runs (a :class:`~heedful.bench.crop_poses.ModelPose`: the real
     model on the policy's crops; default the trace's poses, :class:`TracePose`); ``schedule``: run
-    that schedule instead of deciding (heedful.bench.oracle), with ``policy``'s configuration."""
+    that schedule instead of deciding (heedful.bench.oracle), with ``policy``'s configuration;
+    ``decider``: that policy object instead of ``policy``'s (a stream's share of an arbiter,
+    heedful.bench.multistream); ``lanes``, ``offset_s``: a device shared with other streams'
+    simulators (:class:`~heedful.runtime.replay.StreamSimulator`)."""
     profile = _profile(costs)
     det = TraceDetector(trace, cost_ms=profile.detector)
     name = policy.partition("@")[0]
@@ -217,7 +244,9 @@ def replay(
         pose,
         cfg,
         relevance=relevance_for(policy, objective),
-        policy=make_policy("always" if yardstick else name, needs.oracle_sets())
+        policy=decider
+        if decider is not None
+        else make_policy("always" if yardstick else name, needs.oracle_sets())
         if schedule is None
         else SchedulePolicy(schedule),
         clock=time.thread_time,  # measured, for the `measured` section only: the clock charges the profile
@@ -240,8 +269,10 @@ def replay(
         offline=name in OFFLINE,
         loop_ms=profile.loop,
         flow_ms=profile.flow,
+        lanes=lanes,
+        offset_s=offset_s,
     )
-    return sim.run(frames_of(trace) if frames is None else frames)
+    return sim
 
 
 def _is_number(v: Any) -> bool:

@@ -56,6 +56,8 @@ class SimFrame:
     record: FrameRecord
     pose_age_ms: dict[int, float] = field(default_factory=dict)  # per person
     loop_ms: float = 0.0  # the loop time the clock charged on this frame (modelled, or sched_ms)
+    # per run started on this frame: from the frame's arrival to its result (queue and run), ms
+    run_latency_ms: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -86,6 +88,8 @@ class StreamSimulator:
         offline: bool = False,
         loop_ms: float | None = None,
         flow_ms: float = 0.0,
+        lanes: dict[str, float] | None = None,
+        offset_s: float = 0.0,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
@@ -103,7 +107,14 @@ class StreamSimulator:
         self.flow_ms = flow_ms  # modelled, per box the optical flow worked on (with loop_ms)
         self._frame_loop_ms: float | None = loop_ms  # this frame's modelled loop cost
         self._flight: dict[str, _InFlight] = {}
-        self._free_at: dict[str, float] = {"device": -np.inf} | {name: -np.inf for name in pipeline.stages}
+        # when each lane (the device, or each module's worker) is free, on the clock of the
+        # lanes: a dict shared by several simulators puts several streams on one device
+        # (heedful.bench.multistream), their frame times moved onto that clock by ``offset_s``
+        self._free_at: dict[str, float] = {} if lanes is None else lanes
+        for name in ("device", *pipeline.stages):
+            self._free_at.setdefault(name, -np.inf)
+        self.offset_s = float(offset_s)
+        self._latency: dict[str, float] = {}
         self._last_t: dict[str, float] = {}
         self._t0: float | None = None
 
@@ -119,6 +130,7 @@ class StreamSimulator:
             self._frame_loop_ms = self.loop_ms + self.flow_ms * ctx.flow_boxes
         arrived = self._deliver(ctx, now)
         run_ms: dict[str, float] = {}
+        self._latency = {}
 
         def start(name: str, job: Job) -> None:
             nonlocal arrived
@@ -155,13 +167,13 @@ class StreamSimulator:
             charged = self._frame_loop_ms if self._frame_loop_ms is not None else sched_ms
         return SimFrame(
             frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
-            pose_age, charged,
+            pose_age, charged, self._latency,
         )  # fmt: skip
 
     # -- the clock ---------------------------------------------------------------------------
     def _start(self, module: str, job: Any, result: Any, ms: float, now: float, wall0: float) -> None:
         if self.offline:
-            finish = now
+            finish = now + self.offset_s
         else:
             if not self.charge_scheduler:
                 loop_s = 0.0
@@ -169,16 +181,18 @@ class StreamSimulator:
                 loop_s = self._frame_loop_ms / 1000.0  # modelled: the same whatever the host's load
             else:
                 loop_s = _loop_clock() - wall0
-            ready = now + loop_s
+            ready = now + self.offset_s + loop_s
             lane = "device" if self.device == "shared" else module
             start = max(ready, self._free_at[lane])
             finish = start + ms / 1000.0
             self._free_at[lane] = finish
+        self._latency[module] = (finish - now - self.offset_s) * 1000.0
         self._flight[module] = _InFlight(job, result, finish, module)
 
     def _deliver(self, ctx: Any, now: float) -> list[str]:
         """Fuse every result finished by ``now``, in the order they finished."""
-        done = sorted((f for f in self._flight.values() if f.finish <= now), key=lambda f: f.finish)
+        clock = now + self.offset_s
+        done = sorted((f for f in self._flight.values() if f.finish <= clock), key=lambda f: f.finish)
         for flight in done:
             del self._flight[flight.module]
             self.pipe.stages[flight.module].apply(ctx, flight.job, flight.result)
