@@ -69,14 +69,13 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from heedful.api import fix_costs, live_policy, make_pipeline, parse_costs
+    from heedful.api import live_policy, parse_costs
     from heedful.config import ConfigError, config_from_data
     from heedful.io.outdir import OutputFolderError, claim
     from heedful.io.sources import SourceError, open_source
-    from heedful.modules.registry import build_detector, build_pose
     from heedful.runtime.offline import display_problem, run_source
     from heedful.scene.objectives import resolve_objective
-    from heedful.stages.plugins import load_all, resolve_modules
+    from heedful.stages.plugins import resolve_modules
 
     problem = display_problem() if args.show else None
     if problem:
@@ -94,31 +93,24 @@ def cmd_run(args: argparse.Namespace) -> int:
         parse_costs(args.costs)
         live_policy(args.policy)
         objective = resolve_objective(args.objective)  # once: a sentence runs the semantic model
-        claim(args.out, "run", args.exist_ok, dry_run=True)
+        if len(args.source) == 1:  # several: the group's folder and each stream's, checked there
+            claim(args.out, "run", args.exist_ok, dry_run=True)
         recordings = _recordings(args)
     except (ValueError, FileNotFoundError, ImportError) as exc:  # OutputFolderError is a ValueError
         prefix = "--" if str(exc).startswith("costs:") else ""
         print(f"heedful: {prefix}{exc}", file=sys.stderr)
         return 2
-    spec: str | int = int(args.source) if args.source.isdigit() else args.source
+    if len(args.source) > 1:
+        return _run_streams(args, config, pose_spec, names, injections, objective, recordings)
+    spec: str | int = int(args.source[0]) if args.source[0].isdigit() else args.source[0]
     try:
         source = open_source(spec, fps=args.fps, realtime=args.realtime, topic=args.topic)
     except SourceError as exc:
         print(f"heedful: {exc}", file=sys.stderr)
         return 2
     try:
-        classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
-        detector = build_detector(
-            args.detector, args.models_dir, device=args.device, conf=args.conf, classes=classes
-        )
-        pose = build_pose(pose_spec, device=args.device)
-        stages = load_all(names)
-        fix_costs(args.costs, {"detector": detector, "pose": pose, **{s.name: s.module for s in stages}})
-        detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
-        # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
-        # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
-        pipeline, relevance, relevance_in = make_pipeline(
-            detector, pose, config, args.policy, objective, args.relevance_in, args.objectives_dir, stages
+        detector, pose, stages, pipeline, relevance, relevance_in = _build_loop(
+            args, config, pose_spec, names, injections, objective
         )
     except (FileNotFoundError, ValueError, ImportError) as exc:
         source.close()
@@ -176,6 +168,114 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"heedful: {summary['stopped_by']}; the frames before it are in {out}", file=sys.stderr)
         return 3
     return 0
+
+
+def _build_loop(
+    args: argparse.Namespace, config: Any, pose_spec: str, names: list[str], injections: list, objective: Any
+) -> tuple[Any, Any, list[Any], Any, Any, Any]:
+    """The modules and the scheduling loop of one stream of ``heedful run``: (detector, pose, the
+    declared stages, the pipeline, its relevance model, the relevance updates' reader or None)."""
+    from heedful.api import fix_costs, make_pipeline
+    from heedful.modules.registry import build_detector, build_pose
+    from heedful.stages.plugins import load_all
+
+    classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
+    detector = build_detector(
+        args.detector, args.models_dir, device=args.device, conf=args.conf, classes=classes
+    )
+    pose = build_pose(pose_spec, device=args.device)
+    stages = load_all(names)
+    fix_costs(args.costs, {"detector": detector, "pose": pose, **{s.name: s.module for s in stages}})
+    detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
+    # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
+    # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
+    pipeline, relevance, relevance_in = make_pipeline(
+        detector, pose, config, args.policy, objective, args.relevance_in, args.objectives_dir, stages
+    )
+    return detector, pose, stages, pipeline, relevance, relevance_in
+
+
+def _run_streams(
+    args: argparse.Namespace, config: Any, pose_spec: str, names: list[str], injections: list, objective: Any,
+    recordings: list[Any],
+) -> int:  # fmt: skip
+    """``heedful run --source A --source B ...``: every stream on one device, each written to
+    ``--out/<stream>/``, ``streams.json`` beside them (heedful.runtime.streams)."""
+    from heedful.io.outdir import OutputFolderError, claim
+    from heedful.io.sources import SourceError, open_source
+    from heedful.runtime.streams import Stream, run_streams, stream_names
+
+    refused = [flag for flag, on in (("--show", args.show), ("--relevance-in", args.relevance_in)) if on]
+    if recordings:
+        refused.append("--mcap/--rerun")
+    if refused:
+        print(
+            f"heedful: {', '.join(refused)} takes one source; run each stream on its own for it",
+            file=sys.stderr,
+        )
+        return 2
+    folders = stream_names(args.source)
+    try:
+        claim(args.out, "streams", args.exist_ok, dry_run=True, extra=tuple(folders))
+        for name in folders:
+            claim(Path(args.out) / name, "run", args.exist_ok, dry_run=True)
+    except OutputFolderError as exc:
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    sources: list[Any] = []
+    loops: list[Any] = []
+    try:
+        for spec in args.source:
+            sources.append(
+                open_source(
+                    int(spec) if spec.isdigit() else spec,
+                    fps=args.fps,
+                    realtime=args.realtime,
+                    topic=args.topic,
+                )
+            )
+        for name in folders:
+            loops.append(_build_loop(args, config, pose_spec, names, injections, objective))
+            if name == folders[0]:
+                print(
+                    f"heedful: {modules_note(*loops[0][:3])} (each of {len(folders)} streams)",
+                    file=sys.stderr,
+                )
+    except (SourceError, FileNotFoundError, ValueError, ImportError) as exc:
+        for source in sources:
+            source.close()
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    out = claim(args.out, "streams", args.exist_ok, extra=tuple(folders))
+    streams = []
+    for name, source, loop in zip(folders, sources, loops):
+        folder = claim(out / name, "run", args.exist_ok)
+        streams.append(Stream(name, loop[3], source, folder))
+    extra = {"relevance": {"objective": loops[0][4].objective.to_dict()}}
+    try:
+        summary = run_streams(
+            streams, out, device=args.device_model, arbiter=args.arbiter, video_out=args.video_out,
+            max_frames=args.max_frames, warmup=True, log=args.log, extra_summary=extra,
+        )  # fmt: skip
+    except ValueError as exc:  # a budget across streams under a baseline policy
+        print(f"heedful: {exc}", file=sys.stderr)
+        return 2
+    failed = 0
+    for name, figures in summary["streams"].items():
+        if figures["status"] == "failed" and "error" in figures:
+            failed += 1
+            print(f"heedful: stream {name}: {figures['error']}", file=sys.stderr)
+            continue
+        lat = figures.get("latency_ms_p95")
+        runs = ", ".join(f"{k} {v}" for k, v in figures["runs"].items())
+        print(
+            f"heedful: {name}: {figures['frames']} frames ({figures['stopped_by']}; {figures['frames_dropped']} "
+            f"dropped, latency p95 {lat:.0f} ms); ran {runs}"
+            if lat is not None
+            else f"heedful: {name}: no frames"
+        )
+    print(f"heedful: {len(streams)} streams; outputs in {out}/<stream>/, summary in {out}/streams.json")
+    return 3 if failed else 0
 
 
 def _recordings(args: argparse.Namespace) -> list[Any]:
@@ -458,7 +558,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="schedule perception modules over a video, camera or stream")
-    run.add_argument("--source", required=True, help="video file, camera index or stream URL")
+    run.add_argument(
+        "--source",
+        action="append",
+        required=True,
+        help="video file, bag, camera index or stream URL; repeat it for several streams on one device, "
+        "each written to --out/<stream>/ (docs/scale.md)",
+    )
+    run.add_argument(
+        "--arbiter",
+        choices=("shared", "independent"),
+        default="shared",
+        help="several sources under --budget: one price on device time for all streams (shared) or "
+        "the budget split equally (independent)",
+    )
     run.add_argument("--out", required=True, help="output folder")
     _add_common(run)
     run.add_argument("--config", default=None, help="YAML or TOML config file (docs/config.md)")

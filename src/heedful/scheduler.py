@@ -12,6 +12,8 @@ compute meets a target in ms of module time per second of video (docs/budget.md)
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -171,13 +173,19 @@ class SharedBudget:
     controller: ``update(dt, ms) -> price``) and reads the one price back, so that at any moment
     the runs chosen on every stream are those whose gain per device-ms beats the same price,
     whichever stream and module they belong to: device time goes where it buys the most
-    accuracy. The streams' frames interleave, so the controller steps on the device's own clock
-    (:meth:`advance`, called by the driver at each frame of any stream), not on each stream's."""
+    accuracy. The streams' frames interleave, so the controller steps on the device's own clock:
+    :meth:`advance`, called by a driver at each frame of any stream (the simulated clock), or,
+    given ``clock`` (live, each stream in its own thread), by every member's update at
+    ``clock()`` seconds."""
 
-    def __init__(self, target_ms_per_s: float, **controller: float) -> None:
+    def __init__(
+        self, target_ms_per_s: float, clock: Callable[[], float] | None = None, **controller: float
+    ) -> None:
         self.controller = BudgetController(target_ms_per_s=target_ms_per_s, lam=1.0, **controller)
+        self.clock = clock
         self._pending = 0.0
         self._t: float | None = None
+        self._lock = threading.Lock()  # members update from the streams' threads
 
     @property
     def price(self) -> float:
@@ -185,11 +193,23 @@ class SharedBudget:
 
     def advance(self, t: float) -> None:
         """The device's clock reached ``t`` s: account what the streams started since the last step."""
+        with self._lock:
+            self._advance(t)
+
+    def _advance(self, t: float) -> None:
         if self._t is None:
             self._t = t
         elif t > self._t:
             self.controller.update(t - self._t, self._pending)
             self._pending, self._t = 0.0, t
+
+    def charge(self, ms_used: float) -> float:
+        """A stream started ``ms_used`` of runs; the price, stepped first when live."""
+        with self._lock:
+            self._pending += float(ms_used)
+            if self.clock is not None:
+                self._advance(self.clock())
+            return self.controller.lam
 
     def member(self) -> _SharedMember:
         """A stream's view of the shared price, in place of its own controller."""
@@ -202,5 +222,4 @@ class _SharedMember:
 
     def update(self, dt: float, ms_used: float) -> float:
         """Charge ``ms_used`` to the shared budget; the price is the one the device's clock set."""
-        self.shared._pending += float(ms_used)
-        return self.shared.price
+        return self.shared.charge(ms_used)

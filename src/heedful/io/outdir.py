@@ -31,6 +31,9 @@ OUTPUTS: dict[str, tuple[str, ...]] = {
         # recordings (--mcap, --rerun) written into the run's folder, and their growing partial files
         "*.mcap", "*.rrd", ".*.mcap.partial", ".*.rrd.partial",
     ),
+    # several streams in one run (runtime/streams.py): the group's summary; each stream's folder
+    # (a "run" folder of its own) is named in the manifest when the group claims the folder
+    "streams": ("streams.json", ".streams.json.*", ".*.tmp"),
     "bench": (
         "results.json", "results.md", "curve_*.png", "timeline_*.png", "streams", "live.json", "live.md",
         "error.log", ".results.*", ".*.tmp",
@@ -56,11 +59,14 @@ def claim(
     exist_ok: bool = False,
     flag: str = "--out",
     dry_run: bool = False,
+    extra: tuple[str, ...] = (),
 ) -> Path:
     """Make ``out`` the output folder of ``command`` (see the module docstring); returns it.
-    ``dry_run``: only check (nothing is created or deleted), to refuse a bad folder before any work."""
+    ``dry_run``: only check (nothing is created or deleted), to refuse a bad folder before any work.
+    ``extra``: more names this run writes (the streams' folders of a ``streams`` run); an earlier
+    run's own extra names, from its manifest, are its files too."""
     folder = Path(out)
-    patterns = OUTPUTS[command]
+    patterns = OUTPUTS[command] + tuple(extra)
     if folder.exists() and not folder.is_dir():
         raise OutputFolderError(f"{flag} {folder} is a file, not a folder: give a new or empty folder")
     if folder.is_dir():
@@ -78,7 +84,8 @@ def claim(
                     f"{flag} {folder} holds the output of `heedful {manifest.get('command')}`, not of "
                     f"`heedful {command}`: give another folder"
                 )
-            foreign = [n for n in names if not _covered(n, patterns)]
+            earlier_files = tuple(f for f in manifest.get("files", ()) if isinstance(f, str))
+            foreign = [n for n in names if not _covered(n, patterns + earlier_files)]
             if foreign:
                 raise OutputFolderError(
                     f"{flag} {folder} holds files heedful did not write ({', '.join(foreign[:5])}) beside an "

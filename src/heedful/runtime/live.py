@@ -69,7 +69,8 @@ class LiveRunner:
     """Drives ``pipeline`` over a source against the real clock; see the module docstring.
 
     ``drop``: None decides from the source (live or realtime: drop; else never). ``synchronous``:
-    None decides from the policy (:func:`is_synchronous`). :meth:`frames` yields a
+    None decides from the policy (:func:`is_synchronous`); ``device_lock``: with ``device="shared"``,
+    the lock of a device other runners share (default: this runner's own). :meth:`frames` yields a
     :class:`LiveFrame` per processed frame; :attr:`stats` holds the run's live figures.
     """
 
@@ -81,6 +82,7 @@ class LiveRunner:
         drop: bool | None = None,
         synchronous: bool | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        device_lock: threading.Lock | None = None,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
@@ -91,7 +93,9 @@ class LiveRunner:
         self.workers: dict[str, ModuleWorker] = {}
         self._remote: list[RemoteModule] = []
         self._stop = threading.Event()
-        self._device_lock = threading.Lock() if device == "shared" else None
+        # the shared device: one lock the modules' runs take in turn; ``device_lock``, one shared
+        # with other streams' runners (runtime/streams.py: several streams on one device)
+        self._device_lock = (device_lock or threading.Lock()) if device == "shared" else None
         self._reader: threading.Thread | None = None
         self._reader_error: BaseException | None = None
         self.mailbox: Mailbox | None = None

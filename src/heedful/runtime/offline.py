@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -100,6 +101,8 @@ def run_source(
     log: str = "compact",
     show: bool = False,
     sinks: Sequence[FrameSink] = (),
+    device_lock: threading.Lock | None = None,
+    stop: threading.Event | None = None,
 ) -> dict:
     """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
     their own workers; a live or realtime source drops the frames it has no time for, a file read
@@ -110,10 +113,12 @@ def run_source(
     ``q`` or Esc in the window stops the run). ``sinks``: recordings and publishers (MCAP, Rerun, ROS 2:
     :mod:`heedful.interop`) given each frame's image and its record (at the sink's ``log`` level,
     default ``full``); each is closed at the end, a
-    failing one named in the summary's ``sink_errors`` while the run and the other sinks go on."""
+    failing one named in the summary's ``sink_errors`` while the run and the other sinks go on.
+    ``device_lock``: a device shared with other streams (:class:`LiveRunner`); ``stop``: an event
+    that ends the run as an interruption when set (several streams, runtime/streams.py)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    runner = LiveRunner(pipeline, device=device)
+    runner = LiveRunner(pipeline, device=device, device_lock=device_lock)
     if warmup and source.width and source.height:
         warm_up(pipeline, source.width, source.height)
     history: deque[list[str]] = deque(maxlen=120)
@@ -150,6 +155,9 @@ def run_source(
         with JsonlWriter(out) as lines:
             try:
                 for live in runner.frames(source, max_frames):
+                    if stop is not None and stop.is_set():
+                        runner.stopped_by = "interrupted (Ctrl-C)"
+                        break
                     data = frame_line(live, source, pipeline, log, first=written == 0)
                     writing[0] = True
                     lines.write(data)
