@@ -7,54 +7,20 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
+from stream_traces import PROFILE, SECONDS, two_traces
 
 import heedful.bench.command as command
-from heedful.bench.costs import CostProfile
 from heedful.bench.multistream import STREAM_POLICIES, StreamMix, mix
-from heedful.bench.trace import Trace, record_trace
+from heedful.bench.trace import Trace
 from heedful.cli import main
 from heedful.scheduler import BudgetController, SharedBudget
-from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
-
-SECONDS = 4.0
-PROFILE = CostProfile(detector=20.0, pose=40.0, loop=1.0, jitter=0.0, about="test", flow=0.0)
-
-
-def _busy() -> SyntheticScene:
-    """Two people crossing the view fast: boxes that a carried estimate loses quickly."""
-    return SyntheticScene(
-        fps=20.0,
-        actors=[
-            Actor("person", (20, 100), (80, 200), velocity=(140, 10), class_id=0, color=(60, 160, 220)),
-            Actor("person", (560, 220), (70, 180), velocity=(-120, -15), class_id=0, color=(220, 160, 60)),
-        ],
-    )
-
-
-def _still() -> SyntheticScene:
-    """One person standing still: a carried estimate stays right."""
-    return SyntheticScene(
-        fps=20.0, actors=[Actor("person", (300, 150), (80, 200), class_id=0, color=(90, 200, 90))]
-    )
-
-
-def _traced(scene: SyntheticScene, path: Path) -> Trace:
-    writer = cv2.VideoWriter(
-        str(path), cv2.VideoWriter_fourcc(*"MJPG"), scene.fps, (scene.width, scene.height)
-    )
-    for frame in scene.frames(SECONDS):
-        writer.write(cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
-    writer.release()
-    return record_trace(str(path), TruthDetector(scene), TruthPose(scene), progress=False)
 
 
 @pytest.fixture(scope="module")
 def traces(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Trace]:
-    folder = tmp_path_factory.mktemp("streams")
-    return {"busy": _traced(_busy(), folder / "busy.avi"), "still": _traced(_still(), folder / "still.avi")}
+    return two_traces(tmp_path_factory)
 
 
 def _intervals(frames: list, module: str | None = None) -> list[tuple[float, float]]:

@@ -223,32 +223,44 @@ class StreamMix:
         shared = SharedBudget(self.budget_ms_per_s) if policy == "shared" else None
         turns = RoundRobin(n, self.budget_ms_per_s, lanes) if policy == "round-robin" else None
         sims: list[StreamSimulator] = []
-        for j, stream in enumerate(self.streams):
-            trace = self.traces[stream.clip]
-            name, decider = self._stream_policy(policy, j, n, turns)
-            sim = simulator(
-                trace, name, self.needs[stream.clip], self.base, "shared", self.profile, self.objective,
-                seed=seed, pose_module=self.pose_for(stream.clip) if self.pose_for else None,
-                decider=decider, lanes=lanes, offset_s=-float(trace.t[stream.start]),
-            )  # fmt: skip
+        for j in range(n):
+            name, decider = self.stream_policy(policy, j, n, turns)
+            sim = self.simulator(j, name, seed, lanes, decider)
             if shared is not None:
                 assert isinstance(sim.pipe.policy, HeedfulPolicy)
                 sim.pipe.policy.share_device(shared.member())
             sims.append(sim)
+        frames = [self.frames(j) for j in range(n)]
         out: list[list[SimFrame]] = [[] for _ in self.streams]
-        for clock, j, frame in self._frames(sims):
+        for clock, j in self.schedule():
             if shared is not None:
                 shared.advance(clock)
             if turns is not None:
                 turns.now = clock
-            out[j].append(sims[j].step(frame))
+            out[j].append(sims[j].step(next(frames[j])))
             if turns is not None and len(out[j]) == self.streams[j].frames:
                 turns.finish(j)
         return out
 
-    def _stream_policy(
+    def simulator(
+        self, j: int, policy: str, seed: int | None, lanes: Any, decider: Policy | None = None
+    ) -> StreamSimulator:
+        """Stream ``j``'s simulated loop under the configuration of ``policy`` (a name of the
+        single-clip bench: ``heedful``, ``heedful-budget-P``, ...; :meth:`stream_policy`), deciding
+        by ``decider`` when given, on the device ``lanes``."""
+        stream = self.streams[j]
+        trace = self.traces[stream.clip]
+        return simulator(
+            trace, policy, self.needs[stream.clip], self.base, "shared", self.profile, self.objective,
+            seed=seed, pose_module=self.pose_for(stream.clip) if self.pose_for else None,
+            decider=decider, lanes=lanes, offset_s=-float(trace.t[stream.start]),
+        )  # fmt: skip
+
+    def stream_policy(
         self, policy: str, j: int, n: int, turns: RoundRobin | None
     ) -> tuple[str, Policy | None]:
+        """Stream ``j``'s single-clip policy name and decider (None: the name's) under the streams
+        policy ``policy`` of ``n`` streams (``turns``: round robin's)."""
         if policy == "shared":
             return "heedful", None
         if policy == "independent":
@@ -260,18 +272,22 @@ class StreamMix:
             return "parallel", ParallelPolicy()
         return f"interval-{self.interval}", IntervalPolicy(self.interval)
 
-    def _frames(self, sims: list[StreamSimulator]) -> Iterator[tuple[float, int, Frame]]:
-        """Every stream's frames in the order of the device's clock (ties: by stream)."""
+    def frames(self, j: int) -> Iterator[Frame]:
+        """Stream ``j``'s frames, decoded from its clip (its images never leave where it runs)."""
+        stream = self.streams[j]
+        return itertools.islice(frames_of(self.traces[stream.clip]), stream.start, stream.start + stream.frames)
 
-        def one(j: int) -> Iterator[tuple[float, int, Frame]]:
-            stream, sim = self.streams[j], sims[j]
-            frames = itertools.islice(
-                frames_of(self.traces[stream.clip]), stream.start, stream.start + stream.frames
-            )
-            for frame in frames:
-                yield frame.t + sim.offset_s, j, frame
+    def schedule(self) -> Iterator[tuple[float, int]]:
+        """``(clock, stream)`` for every frame of every stream, in the order of the device's clock
+        (ties: by stream): each stream's frame times from its trace, moved to start at 0."""
 
-        return heapq.merge(*(one(j) for j in range(len(sims))), key=lambda item: (item[0], item[1]))
+        def one(j: int) -> Iterator[tuple[float, int]]:
+            stream = self.streams[j]
+            t = self.traces[stream.clip].t[stream.start : stream.start + stream.frames]
+            for value in (t - t[0]).tolist():
+                yield value, j
+
+        return heapq.merge(*(one(j) for j in range(len(self.streams))))
 
     def score(self, frames: list[list[SimFrame]]) -> dict[str, Any]:
         """Each stream's figures (module docstring) and the mix's: means, worsts, total compute."""
