@@ -39,7 +39,9 @@ def _run(sources: list[str], out: Path, budget: str, frames: int, arbiter: str =
     if len(sources) == 1:
         summary = json.loads((out / "summary.json").read_text())
         runs = {k: v["runs"] for k, v in summary["modules"].items()}
-        return {"alone": {k: summary[k] for k in ("frames", "frames_dropped", "latency_ms_p95")} | {"runs": runs}}
+        return {
+            "alone": {k: summary[k] for k in ("frames", "frames_dropped", "latency_ms_p95")} | {"runs": runs}
+        }
     return json.loads((out / "streams.json").read_text())
 
 
@@ -58,11 +60,17 @@ def main() -> int:
     result: dict = {"budget": args.budget, "frames": args.frames, "alone": {}, "together": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name, clip in zip(names, clips):
-            result["alone"][name] = _run([clip], Path(tmp) / f"alone-{name}", args.budget, args.frames)["alone"]
+            result["alone"][name] = _run([clip], Path(tmp) / f"alone-{name}", args.budget, args.frames)[
+                "alone"
+            ]
         for arbiter in ("shared", "independent"):
             group = _run(clips, Path(tmp) / f"together-{arbiter}", args.budget, args.frames, arbiter)
             result["together"][arbiter] = group["streams"]
-    result["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()}
+    result["machine"] = {
+        "platform": platform.platform(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+    }
     lines = [
         f"# {len(clips)} live streams in one process against each alone (total budget {args.budget})",
         "",

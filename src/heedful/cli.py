@@ -786,6 +786,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ros2.set_defaults(func=cmd_ros2)
 
+    from heedful.scale.command import add_parser as add_serve
+
+    add_serve(sub, _add_common)
+
     trace = sub.add_parser("trace", help="run every module on every frame and store outputs and times")
     trace.add_argument("--source", required=True, help="video file (or camera index / stream URL)")
     trace.add_argument("--out", required=True, help="trace folder (meta.json + arrays.npz)")

@@ -30,7 +30,10 @@ def local_ray() -> object:
 
 
 def _decisions(frames: list) -> list[list[tuple]]:
-    return [[(f.index, tuple(f.started), tuple(f.pose_started), tuple(sorted(f.run_ms.items()))) for f in s] for s in frames]
+    return [
+        [(f.index, tuple(f.started), tuple(f.pose_started), tuple(sorted(f.run_ms.items()))) for f in s]
+        for s in frames
+    ]
 
 
 @pytest.mark.parametrize("policy", ["shared", "independent", "parallel"])

@@ -275,7 +275,9 @@ class StreamMix:
     def frames(self, j: int) -> Iterator[Frame]:
         """Stream ``j``'s frames, decoded from its clip (its images never leave where it runs)."""
         stream = self.streams[j]
-        return itertools.islice(frames_of(self.traces[stream.clip]), stream.start, stream.start + stream.frames)
+        return itertools.islice(
+            frames_of(self.traces[stream.clip]), stream.start, stream.start + stream.frames
+        )
 
     def schedule(self) -> Iterator[tuple[float, int]]:
         """``(clock, stream)`` for every frame of every stream, in the order of the device's clock

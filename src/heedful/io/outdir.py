@@ -128,6 +128,20 @@ def claim(
     return folder
 
 
+def add_outputs(folder: str | os.PathLike[str], names: list[str]) -> None:
+    """Name more entries of a claimed folder as heedful's (a serve's streams, added while running),
+    so that a later run with ``exist_ok`` may replace them."""
+    path = Path(folder)
+    manifest = _read_manifest(path)
+    if manifest is None:
+        raise OutputFolderError(f"{path} is not a folder heedful claimed")
+    files = [f for f in manifest.get("files", []) if isinstance(f, str)]
+    files += [n for n in names if n not in files]
+    from heedful.io.sinks import write_json_atomic
+
+    write_json_atomic(path / MANIFEST, {**manifest, "files": files})
+
+
 def _check_writable(folder: Path, flag: str) -> None:
     """The nearest existing folder on ``folder``'s path must be writable."""
     probe = folder

@@ -70,7 +70,8 @@ class LiveRunner:
 
     ``drop``: None decides from the source (live or realtime: drop; else never). ``synchronous``:
     None decides from the policy (:func:`is_synchronous`); ``device_lock``: with ``device="shared"``,
-    the lock of a device other runners share (default: this runner's own). :meth:`frames` yields a
+    the lock of a device other runners share (default: this runner's own); ``calls``: per stage, the
+    callable that makes its runs instead of its module (Ray's model actors). :meth:`frames` yields a
     :class:`LiveFrame` per processed frame; :attr:`stats` holds the run's live figures.
     """
 
@@ -83,6 +84,7 @@ class LiveRunner:
         synchronous: bool | None = None,
         clock: Callable[[], float] = time.perf_counter,
         device_lock: threading.Lock | None = None,
+        calls: dict[str, Callable[..., Any]] | None = None,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
@@ -96,6 +98,7 @@ class LiveRunner:
         # the shared device: one lock the modules' runs take in turn; ``device_lock``, one shared
         # with other streams' runners (runtime/streams.py: several streams on one device)
         self._device_lock = (device_lock or threading.Lock()) if device == "shared" else None
+        self._calls = dict(calls or {})  # a stage's runs made elsewhere (heedful.scale: Ray's model actors)
         self._reader: threading.Thread | None = None
         self._reader_error: BaseException | None = None
         self.mailbox: Mailbox | None = None
@@ -113,7 +116,9 @@ class LiveRunner:
         stage = self.pipe.stages[name]
         module = stage.module
         call: Callable[..., Any] = module
-        if not getattr(module, "releases_gil", True):
+        if name in self._calls:
+            call = self._calls[name]
+        elif not getattr(module, "releases_gil", True):
             if module.spawn_factory() is None:
                 logger.warning(
                     "%s holds the GIL but has no spawn_factory: it runs in a thread", module.backend

@@ -21,7 +21,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -103,6 +103,8 @@ def run_source(
     sinks: Sequence[FrameSink] = (),
     device_lock: threading.Lock | None = None,
     stop: threading.Event | None = None,
+    on_frame: Callable[[dict], None] | None = None,
+    calls: dict[str, Callable[..., Any]] | None = None,
 ) -> dict:
     """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
     their own workers; a live or realtime source drops the frames it has no time for, a file read
@@ -115,10 +117,12 @@ def run_source(
     default ``full``); each is closed at the end, a
     failing one named in the summary's ``sink_errors`` while the run and the other sinks go on.
     ``device_lock``: a device shared with other streams (:class:`LiveRunner`); ``stop``: an event
-    that ends the run as an interruption when set (several streams, runtime/streams.py)."""
+    that ends the run as an interruption when set (several streams, runtime/streams.py);
+    ``on_frame``: called with each frame's line once written (a stream's state, heedful.scale);
+    ``calls``: the stages' runs made elsewhere (:class:`LiveRunner`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    runner = LiveRunner(pipeline, device=device, device_lock=device_lock)
+    runner = LiveRunner(pipeline, device=device, device_lock=device_lock, calls=calls)
     if warmup and source.width and source.height:
         warm_up(pipeline, source.width, source.height)
     history: deque[list[str]] = deque(maxlen=120)
@@ -165,6 +169,8 @@ def run_source(
                     writing[0] = False
                     if pending[0] is not None:
                         raise _Stop(pending[0])
+                    if on_frame is not None:
+                        on_frame(data)
                     if sinks and live.image is not None:
                         first = written == 1
                         feed(

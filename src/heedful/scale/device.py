@@ -80,7 +80,9 @@ class RemoteLanes(MutableMapping[str, float]):
         self._ray.get(self.device.set_free.remote(lane, t))
 
     def setdefault(self, lane: str, default: float | None = None) -> float:
-        return float(self._ray.get(self.device.get_free.remote(lane, float("-inf") if default is None else default)))
+        return float(
+            self._ray.get(self.device.get_free.remote(lane, float("-inf") if default is None else default))
+        )
 
     def __delitem__(self, lane: str) -> None:
         raise TypeError("a device's lanes are never removed")

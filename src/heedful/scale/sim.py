@@ -35,7 +35,9 @@ class SimStream:
         return self.sim.step(next(self.frames))
 
 
-def replay_on_ray(mixed: StreamMix, policy: str, seed: int | None = None) -> tuple[list[list[SimFrame]], dict]:
+def replay_on_ray(
+    mixed: StreamMix, policy: str, seed: int | None = None
+) -> tuple[list[list[SimFrame]], dict]:
     """Every stream of ``mixed`` under ``policy`` by Ray actors: each stream's frames (as
     :meth:`StreamMix.replay` returns them) and the time taken (``wall_s``, ``frames``)."""
     from heedful.scale import ray
