@@ -45,38 +45,9 @@ def _run(sources: list[str], out: Path, budget: str, frames: int, arbiter: str =
     return json.loads((out / "streams.json").read_text())
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--clips", default=",".join(CLIPS), help="clips in the shared data's clips/ (or paths)")
-    ap.add_argument("--budget", default="50%")
-    ap.add_argument("--frames", type=int, default=240)
-    args = ap.parse_args()
-    root = data_root()
-    if root is None:
-        print("live_streams.py: the shared data folder is needed (set HEEDFUL_DATA)", file=sys.stderr)
-        return 2
-    clips = [c if Path(c).exists() else str(root / "clips" / c) for c in args.clips.split(",")]
-    names = [Path(c).stem for c in clips]
-    result: dict = {"budget": args.budget, "frames": args.frames, "alone": {}, "together": {}}
-    with tempfile.TemporaryDirectory() as tmp:
-        for name, clip in zip(names, clips):
-            result["alone"][name] = _run([clip], Path(tmp) / f"alone-{name}", args.budget, args.frames)[
-                "alone"
-            ]
-        for arbiter in ("shared", "independent"):
-            group = _run(clips, Path(tmp) / f"together-{arbiter}", args.budget, args.frames, arbiter)
-            result["together"][arbiter] = group["streams"]
-    result["machine"] = {
-        "platform": platform.platform(),
-        "cpus": os.cpu_count(),
-        "python": platform.python_version(),
-    }
+def _table(result: dict, names: list[str], budget: str, frames: int) -> tuple[list[str], dict]:
     lines = [
-        f"# {len(clips)} live streams in one process against each alone (total budget {args.budget})",
-        "",
-        "`python benchmarks/live_streams.py` (real models on this machine's CPU, files played at their own",
-        f"rate, the first {args.frames} frames; one device: runs queue behind each other). p95: end-to-end",
-        "latency per processed frame (ms); ratio: the stream's p95 in the group over its p95 alone.",
+        f"## Total budget {budget}",
         "",
         "| stream | alone p95 | alone dropped | alone runs | shared p95 | ratio | dropped | runs "
         "| independent p95 | ratio | dropped | runs |",
@@ -86,7 +57,7 @@ def main() -> int:
     def runs(r: dict) -> str:
         return ", ".join(f"{k} {v}" for k, v in r["runs"].items())
 
-    worst = {}
+    worst: dict[str, float] = {}
     for name in names:
         a = result["alone"][name]
         cells = [f"{a['latency_ms_p95']:.0f}", str(a["frames_dropped"]), runs(a)]
@@ -96,10 +67,52 @@ def main() -> int:
             worst[arbiter] = max(worst.get(arbiter, 0.0), ratio)
             cells += [f"{g['latency_ms_p95']:.0f}", f"{ratio:.2f}", str(g["frames_dropped"]), runs(g)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    result["worst_ratio"] = worst
     lines += ["", "Worst ratio: " + ", ".join(f"{k} {v:.2f}" for k, v in worst.items()), ""]
+    return lines, worst
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--clips", default=",".join(CLIPS), help="clips in the shared data's clips/ (or paths)")
+    ap.add_argument("--budget", default="25%,50%", help="total budgets, comma-separated")
+    ap.add_argument("--frames", type=int, default=240)
+    args = ap.parse_args()
+    root = data_root()
+    if root is None:
+        print("live_streams.py: the shared data folder is needed (set HEEDFUL_DATA)", file=sys.stderr)
+        return 2
+    clips = [c if Path(c).exists() else str(root / "clips" / c) for c in args.clips.split(",")]
+    names = [Path(c).stem for c in clips]
+    out: dict = {"frames": args.frames, "budgets": {}}
+    lines = [
+        f"# {len(clips)} live streams in one process against each alone, at the same total budget",
+        "",
+        "`python benchmarks/live_streams.py` (real models on this machine's CPU, files played at their",
+        f"own rate with `--realtime`, the first {args.frames} frames, `--device-model shared`: one device,",
+        "runs queue behind each other). p95: end-to-end latency per processed frame (ms); ratio: the",
+        "stream's p95 in the group over its p95 alone with the whole budget; runs: module runs.",
+        "",
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        for budget in args.budget.split(","):
+            result: dict = {"alone": {}, "together": {}}
+            for name, clip in zip(names, clips):
+                folder = Path(tmp) / f"alone-{name}-{budget.rstrip('%')}"
+                result["alone"][name] = _run([clip], folder, budget, args.frames)["alone"]
+            for arbiter in ("shared", "independent"):
+                folder = Path(tmp) / f"together-{arbiter}-{budget.rstrip('%')}"
+                result["together"][arbiter] = _run(clips, folder, budget, args.frames, arbiter)["streams"]
+            table, worst = _table(result, names, budget, args.frames)
+            result["worst_ratio"] = worst
+            out["budgets"][budget] = result
+            lines += table
+    out["machine"] = {
+        "platform": platform.platform(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+    }
     (ROOT / "docs" / "results").mkdir(parents=True, exist_ok=True)
-    (ROOT / "docs" / "results" / "live_streams.json").write_text(json.dumps(result, indent=2) + "\n")
+    (ROOT / "docs" / "results" / "live_streams.json").write_text(json.dumps(out, indent=2) + "\n")
     (ROOT / "docs" / "live_streams.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0

@@ -214,6 +214,10 @@ def _run_streams(
             file=sys.stderr,
         )
         return 2
+    if config.max_overdue is None:  # several streams: a floor per stream (docs/scale.md)
+        from heedful.config import STREAM_MAX_OVERDUE
+
+        config = config.replace(max_overdue=STREAM_MAX_OVERDUE)
     folders = stream_names(args.source)
     try:
         claim(args.out, "streams", args.exist_ok, dry_run=True, extra=tuple(folders))

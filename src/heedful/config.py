@@ -194,6 +194,11 @@ class BudgetSpec:
             raise ConfigError(f"BudgetSpec.share must be in (0, 1], got {self.share!r}")
 
 
+# the floor of several streams on one device (Config.max_overdue, docs/scale.md): past 4 times its
+# maximum age a module runs whatever the price of device time (the detector at least every 8 s
+# while a stream has a track, a pose every 4 s); a stated operating point, not fitted
+STREAM_MAX_OVERDUE = 4.0
+
 VARIANTS = ("heedful", "paper")
 # default worth per module and unit (docs/rewards.md): nats for the information gains (per
 # keypoint for pose), object-frames of box-AP credit for the detector valued in accuracy; pose

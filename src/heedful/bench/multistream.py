@@ -45,7 +45,7 @@ from heedful.bench.policies import IntervalPolicy, ParallelPolicy, _AllPeople, _
 from heedful.bench.run import aggregate, frames_of, simulator
 from heedful.bench.scoring import stream_scores
 from heedful.bench.trace import Trace
-from heedful.config import Config
+from heedful.config import STREAM_MAX_OVERDUE, Config
 from heedful.modules.base import PoseModule
 from heedful.policy import HeedfulPolicy, Policy
 from heedful.runtime.replay import SimFrame, StreamSimulator
@@ -54,10 +54,6 @@ from heedful.scheduler import SharedBudget
 from heedful.types import Frame
 
 STREAM_POLICIES = ("shared", "independent", "round-robin", "parallel", "interval")
-# the per-stream floor of heedful's streams (shared and independent alike): past 4 times its
-# maximum age a module runs whatever the price of device time (Config.max_overdue): the
-# detector at least every 8 s while a stream has a track, each person's pose every 4 s
-STREAM_MAX_OVERDUE = 4.0
 COMPARABLE_WITHIN = 0.05  # policies compared at equal total compute: within 5 % of shared's
 
 

@@ -135,10 +135,15 @@ def _serve(args: argparse.Namespace) -> int:
 
         spec = _budget(args.budget, "--budget")
         budget = spec.get("ms_per_s") or 1000.0 * spec["share"]
+    from heedful.config import STREAM_MAX_OVERDUE
+
     out = claim(args.out, "streams", args.exist_ok)
+    config: dict = {"max_overdue": STREAM_MAX_OVERDUE}  # a floor per stream (docs/scale.md)
+    if budget is not None:
+        config["budget"] = {"device": {"ms_per_s": budget}}
     defaults = StreamSpec(
         source="", out=str(out), detector=args.detector, pose=args.pose, models_dir=args.models_dir,
-        device=args.device, policy=args.policy, objective=args.objective, realtime=args.realtime,
+        device=args.device, policy=args.policy, config=config, objective=args.objective, realtime=args.realtime,
         fps=args.fps, device_model=args.device_model, max_frames=args.max_frames, log=args.log,
     )  # fmt: skip
     init(args.address, args.num_cpus)
