@@ -184,3 +184,31 @@ def test_track_feeds_recordings_every_frame(shared_data: Path, tmp_path: Path) -
         reader = make_reader(f)
         times = [m.log_time for _, c, m in reader.iter_messages(topics=[IMAGE_TOPIC])]
     assert times == [round(r.t * 1e9) for r in results]  # one image per result, at its source time
+
+
+def test_track_many_yields_every_streams_results(truth_clip, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """``heedful.track_many``: several streams on one device, ``(stream, result)`` as each frame is
+    processed; every frame of each stream in order, one price on device time under a budget; the
+    iterator closed early stops every stream; an unknown option is refused before any work."""
+    import threading
+
+    from heedful.synthetic import Actor, SyntheticScene
+
+    scene = SyntheticScene(
+        fps=20.0, actors=[Actor("person", (40, 100), (80, 200), velocity=(100, 0), class_id=0, color=(60, 160, 220))]
+    )
+    clip = truth_clip(scene, 1.0)
+    got: dict[str, list[float]] = {}
+    for name, result in heedful.track_many([str(clip), str(clip)], budget="40%", keep_images=False):
+        got.setdefault(name, []).append(result.t)
+        assert result.image is None and "detector" in result.decisions
+    assert set(got) == {"scene", "scene-2"}
+    assert all(len(ts) == 20 and ts == sorted(ts) for ts in got.values())
+    stream = heedful.track_many([str(clip), str(clip), str(clip)])
+    first = [next(stream) for _ in range(3)]
+    stream.close()
+    assert len(first) == 3
+    streams = [t.name for t in threading.enumerate() if t.name.startswith("heedful-stream-")]
+    assert not streams, streams  # every stream's thread ended with the iterator
+    with pytest.raises(TypeError, match="unknown option 'colour'"):
+        next(heedful.track_many([str(clip)], colour="red"))

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import warnings
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Generator, Iterator, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -178,27 +178,156 @@ def track(
     (no :meth:`~heedful.results.Result.plot`); ``log``: what each result's record holds,
     "compact" or "full" (docs/output.md; ``heedful run --log``); ``topic``: a bag's image topic
     (``heedful run --topic``; default the bag's only one; an error for a source that is not a bag)."""
+    if log not in LOG_LEVELS:
+        raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
+    pipeline, stream, reader = _open(
+        source, _config(config), detector=detector, pose=pose, modules=modules, models_dir=models_dir,
+        device=device, conf=conf, classes=classes, objective=objective, policy=policy, costs=costs,
+        realtime=realtime, fps=fps, relevance_in=relevance_in, objectives_dir=objectives_dir, topic=topic,
+    )  # fmt: skip
+    return _results(pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log, sinks)
+
+
+def _open(source: str | int | Path, cfg: Config, **opts: Any) -> tuple[Pipeline, FrameSource, Any]:
+    """One stream of :func:`track` (its options by name): the loop, the source opened, the
+    relevance updates' reader (None without)."""
     from heedful.modules.registry import build_detector, build_pose
     from heedful.stages.plugins import load_all, resolve_modules
 
-    if log not in LOG_LEVELS:
-        raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
-    pose, names = resolve_modules(modules, pose)
-    cfg = _config(config)
+    pose, names = resolve_modules(opts["modules"], opts["pose"])
     spec: str | int | Path = int(source) if isinstance(source, str) and source.isdigit() else source
-    stream = open_source(spec, fps=fps, realtime=realtime, topic=topic)
+    stream = open_source(spec, fps=opts["fps"], realtime=opts["realtime"], topic=opts["topic"])
     try:
-        det = build_detector(detector, models_dir, device=device, conf=conf, classes=classes)
-        pose_module = build_pose(pose, device=device)
-        stages = load_all(names)
-        fix_costs(costs, {"detector": det, "pose": pose_module, **{s.name: s.module for s in stages}})
-        pipeline, _, reader = make_pipeline(
-            det, pose_module, cfg, policy, objective, relevance_in, objectives_dir, stages
+        det = build_detector(
+            opts["detector"],
+            opts["models_dir"],
+            device=opts["device"],
+            conf=opts["conf"],
+            classes=opts["classes"],
         )
+        pose_module = build_pose(pose, device=opts["device"])
+        stages = load_all(names)
+        fix_costs(opts["costs"], {"detector": det, "pose": pose_module, **{s.name: s.module for s in stages}})
+        pipeline, _, reader = make_pipeline(
+            det, pose_module, cfg, opts["policy"], opts["objective"], opts["relevance_in"], opts["objectives_dir"],
+            stages,
+        )  # fmt: skip
     except BaseException:
         stream.close()
         raise
-    return _results(pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log, sinks)
+    return pipeline, stream, reader
+
+
+def track_many(
+    sources: Sequence[str | int | Path],
+    *,
+    budget: str | float | None = None,
+    arbiter: str = "shared",
+    device_model: str = "shared",
+    config: Config | dict[str, Any] | str | Path | None = None,
+    max_frames: int | None = None,
+    warmup: bool = True,
+    keep_images: bool = True,
+    log: str = "compact",
+    **options: Any,
+) -> Iterator[tuple[str, Result]]:
+    """Several streams on one device (docs/scale.md), as ``heedful run --source A --source B``:
+    yields ``(stream, result)`` as each stream's frames are processed, ``stream`` the name of its
+    source (:func:`~heedful.runtime.streams.stream_names`). ``budget``: the device's total for all
+    streams (ms per s, or a share: ``"50%"``, ``0.5``); ``arbiter``: ``shared`` (one price on device
+    time for every stream) or ``independent`` (the budget split equally); ``options``: any of
+    :func:`track`'s (detector, pose, policy, objective, realtime, ...), the same for every stream.
+    A floor per stream (``Config.max_overdue``, 4 unless the configuration sets one). The streams
+    stop when the iterator is closed or exhausted."""
+    import queue
+    import threading
+
+    from heedful.config import STREAM_MAX_OVERDUE, BudgetSpec
+    from heedful.runtime.streams import arbitrate, stream_names
+
+    if log not in LOG_LEVELS:
+        raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
+    if not sources:
+        raise ValueError("track_many needs at least one source")
+    unknown = sorted(set(options) - set(_TRACK_OPTIONS))
+    if unknown:
+        raise TypeError(f"track_many: unknown option {unknown[0]!r}; options: {', '.join(_TRACK_OPTIONS)}")
+    cfg = _config(config)
+    if cfg.max_overdue is None:
+        cfg = cfg.replace(max_overdue=STREAM_MAX_OVERDUE)
+    if budget is not None:
+        text = str(budget)
+        share = float(text[:-1]) / 100.0 if text.endswith("%") else float(text)
+        spec = BudgetSpec(share=share) if share <= 1 else BudgetSpec(ms_per_s=share)
+        cfg = cfg.replace(budget={**cfg.budget, "device": spec})
+    names = stream_names([str(s) for s in sources])
+    opened: list[tuple[Pipeline, FrameSource, Any]] = []
+    try:
+        for source in sources:
+            opened.append(_open(source, cfg, **{**_TRACK_OPTIONS, **options}))
+    except BaseException:
+        for _, stream, reader in opened:
+            stream.close()
+            if reader is not None:
+                reader.stop()
+        raise
+    arbitrate([p for p, _, _ in opened], arbiter)
+    lock = threading.Lock() if device_model == "shared" else None
+    out: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=4 * len(opened))
+    stop = threading.Event()
+    done = object()
+
+    def one(name: str, pipeline: Pipeline, stream: FrameSource, reader: Any) -> None:
+        results = _results(
+            pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log, device_lock=lock
+        )
+        try:
+            for result in results:
+                while not stop.is_set():
+                    try:
+                        out.put((name, result), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+        except Exception as exc:  # handed to the caller, the others stopped
+            out.put((name, exc))
+        finally:
+            results.close()
+            out.put((name, done))
+
+    threads = [
+        threading.Thread(target=one, args=(name, *o), name=f"heedful-stream-{name}", daemon=True)
+        for name, o in zip(names, opened)
+    ]
+    for thread in threads:
+        thread.start()
+    running = len(threads)
+    try:
+        while running:
+            name, item = out.get()
+            if item is done:
+                running -= 1
+            elif isinstance(item, Exception):
+                raise item
+            else:
+                yield name, item
+    finally:
+        stop.set()
+        while any(t.is_alive() for t in threads):  # drain so that no stream blocks on a full queue
+            try:
+                out.get(timeout=0.1)
+            except queue.Empty:
+                pass
+
+
+# track's per-stream options and their defaults (track_many takes them by name)
+_TRACK_OPTIONS: dict[str, Any] = {
+    "detector": "auto", "pose": "wholebody", "modules": None, "models_dir": None, "device": "cpu",
+    "conf": None, "classes": None, "objective": "generic", "policy": "heedful", "costs": None,
+    "realtime": False, "fps": None, "relevance_in": None, "objectives_dir": None, "topic": None,
+}  # fmt: skip
 
 
 def _results(
@@ -211,12 +340,13 @@ def _results(
     keep_images: bool,
     log: str,
     sinks: Sequence[Any] = (),
-) -> Iterator[Result]:
+    device_lock: Any = None,
+) -> Generator[Result, None, None]:
     from heedful.interop.sink import close_all, feed
     from heedful.runtime.live import LiveRunner, warm_up
     from heedful.runtime.offline import frame_line
 
-    runner = LiveRunner(pipeline, device=device_model)
+    runner = LiveRunner(pipeline, device=device_model, device_lock=device_lock)
     modules = list(pipeline.stages)
     history: deque[list[str]] = deque(maxlen=120)
     sink_errors: dict[str, str] = {}
