@@ -195,7 +195,8 @@ def test_track_many_yields_every_streams_results(truth_clip, tmp_path: Path) -> 
     from heedful.synthetic import Actor, SyntheticScene
 
     scene = SyntheticScene(
-        fps=20.0, actors=[Actor("person", (40, 100), (80, 200), velocity=(100, 0), class_id=0, color=(60, 160, 220))]
+        fps=20.0,
+        actors=[Actor("person", (40, 100), (80, 200), velocity=(100, 0), class_id=0, color=(60, 160, 220))],
     )
     clip = truth_clip(scene, 1.0)
     got: dict[str, list[float]] = {}
