@@ -130,3 +130,21 @@ def test_drop_outside_forgets_tracks_aside_too() -> None:
     tr.update(dets([[0, 0, 10, 20]], [0.9]), 0.0)
     tr.update(dets([[100, 0, 110, 20]], [0.7]), DT)
     assert tr.drop_outside((50, 50)) == [] and len(tr.tentative_ids) == 0 and tr.lost_ids.tolist() == [1]
+
+
+def test_a_track_missed_after_half_a_second_unseen_is_set_aside_at_once() -> None:
+    """``miss_s``: with the detector running every frame a track needs ``max_misses`` (3) missed
+    runs to be set aside; under a sparse schedule (a run a second) one miss does it, since the
+    track has gone unobserved for longer than 0.5 s: a person who left is no longer reported for
+    three detector periods (a ghost). Without the rule (None) it is."""
+    dense = Tracker(TrackerParams())
+    dense.update(dets([[0, 0, 10, 20]], [0.9]), 0.0)
+    assert [dense.update(Detections.empty(), k * DT).died for k in (1, 2, 3)] == [[], [], [1]]
+    for miss_s, gone in ((0.5, [[1], [], []]), (None, [[], [], [1]])):
+        sparse = Tracker(TrackerParams(miss_s=miss_s))
+        sparse.update(dets([[0, 0, 10, 20]], [0.9]), 0.0)
+        assert [sparse.update(Detections.empty(), float(k)).died for k in (1, 2, 3)] == gone
+    # a run 0.4 s after the last observation is a miss, not yet a loss
+    tr = Tracker(TrackerParams())
+    tr.update(dets([[0, 0, 10, 20]], [0.9]), 0.0)
+    assert tr.update(Detections.empty(), 0.4).died == [] and tr.update(Detections.empty(), 0.6).died == [1]

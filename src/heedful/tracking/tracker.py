@@ -12,8 +12,8 @@ Lifecycle rules (docs/tracking.md):
   frame's image, colour signatures veto unlike pairs and find lost tracks again (appearance.py);
 - a track's class is voted over its life by its detections' scores (:func:`_vote`);
 - a track is *reported* (in the arrays ``ids``, ``xyxy``, ... that every consumer reads) while it
-  is confirmed and missed by fewer than ``max_misses`` consecutive detector runs; a track missed
-  more often is *lost*: kept aside (:attr:`Tracker.lost_ids`), predicted, and given back its id
+  is confirmed and missed by fewer than ``max_misses`` consecutive detector runs, and not missed
+  after going unobserved for ``miss_s`` seconds; a track missed more often, or that long, is *lost*: kept aside (:attr:`Tracker.lost_ids`), predicted, and given back its id
   when a confident detection matches it again, until ``lost_s`` seconds after it was last seen;
 - unmatched confident detections with ``score >= new_track_score`` start tracks: reported at once
   on the first detector run (nothing to confirm against) or when ``score >= confirm_score``,
@@ -42,7 +42,8 @@ class TrackerParams:
     frame; docs/tracking.md): ByteTrack's thresholds (high 0.5, birth 0.6, second stage at IoU 0.5),
     a track born below score 0.8 after the first run confirmed by a second run (0.8 to 1 scored
     the same there; 0.8 lets a clear newcomer be reported without waiting a detector period under
-    a schedule), a track set aside after 3 missed runs and kept for 1 s to be found again."""
+    a schedule), a track set aside after 3 missed runs, or after 1 once unobserved for 0.5 s (since
+    2026-12-24: docs/tracking.md, "Ghost tracks"), and kept for 1 s to be found again."""
 
     match_iou: float = 0.3
     low_match_iou: float = 0.3
@@ -50,6 +51,10 @@ class TrackerParams:
     new_track_score: float = 0.45
     confirm_score: float = 0.0
     max_misses: int = 3
+    # ... or missed once it has gone unobserved for this long (s; None: by run count only): the
+    # detector's period is the schedule's, a second or more under a sparse one, and 3 missed runs
+    # kept a person who had left reported for seconds (a ghost: a false positive every frame)
+    miss_s: float | None = 0.5
     lost_s: float = 1.0
     appearance: bool = True  # colour signatures (tracking/appearance.py) when update gets the image
     appearance_veto: float = 0.6  # a pair this far apart in appearance never matches
@@ -77,6 +82,10 @@ class TrackerParams:
         if not (np.isfinite(self.reid_gate) and self.reid_gate >= 0):
             raise ValueError(
                 f"TrackerParams.reid_gate must be a finite number of box heights >= 0, got {self.reid_gate}"
+            )
+        if self.miss_s is not None and not (np.isfinite(self.miss_s) and self.miss_s > 0):
+            raise ValueError(
+                f"TrackerParams.miss_s must be a number of seconds > 0 (or None), got {self.miss_s}"
             )
         if not (np.isfinite(self.lost_s) and self.lost_s >= 0):
             raise ValueError(
@@ -397,7 +406,10 @@ class Tracker:
             keep &= ~_outside(xywh_center_to_xyxy(rows["mean"][:, :4]), image_size)
         new_state = state.copy()
         new_state[~free_track] = _REPORTED  # matched: found again, confirmed or continued
-        new_state[was_reported & (rows["misses"] >= p.max_misses)] = _LOST
+        gone = rows["misses"] >= p.max_misses
+        if p.miss_s is not None:  # missed, and unobserved for longer than miss_s (class docstring)
+            gone |= (rows["misses"] >= 1) & (t - rows["last_update_t"] > p.miss_s)
+        new_state[was_reported & gone] = _LOST
         died = rows["ids"][was_reported & ((new_state != _REPORTED) | ~keep)].tolist()
         born = rows["ids"][~was_reported & (new_state == _REPORTED) & keep].tolist()
         rows["state"] = new_state
