@@ -108,6 +108,36 @@ def test_serve_runs_streams_adds_and_removes_them(
     assert claim(out, "streams", exist_ok=True) == out and not (out / "short").exists()
 
 
+def test_model_actors_make_every_streams_runs(
+    local_ray: object, tmp_path: Path, truth_clip: Callable[..., Path]
+) -> None:
+    """``model_actors``: one worker actor per module, shared by the streams: every run of both
+    streams is made there (its count is the streams' runs together)."""
+    from heedful.io.outdir import claim
+    from heedful.scale.serve import StreamSpec, start, stop
+
+    scene = _scene()
+    clip = truth_clip(scene, 1.0, "clip.avi")
+    out = claim(tmp_path / "out", "streams")
+    defaults = StreamSpec(
+        source="", out=str(out), detector_factory=functools.partial(TruthDetector, scene, prior_ms=10.0),
+        pose_factory=functools.partial(TruthPose, scene, prior_ms=20.0),
+    )  # fmt: skip
+    registry = start(defaults, [str(clip), str(clip)], port=_free_port(), model_actors=True, num_cpus=0.5)
+    try:
+        import ray
+
+        _wait(lambda: ray.get(registry.all_done.remote()))
+        state = ray.get(registry.state.remote())
+    finally:
+        stop(registry)
+    streams = state["streams"]
+    assert [s["status"] for s in streams.values()] == ["finished", "finished"]
+    for module in ("detector", "pose"):
+        made = sum(s["runs"].get(module, 0) for s in streams.values())
+        assert made > 0 and state["workers"][module]["runs"] == made, (module, made, state["workers"])
+
+
 def test_serve_client_without_a_serve_says_so(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["serve", "--status", "--url", f"http://127.0.0.1:{_free_port()}/heedful"]) == 2
     assert "no heedful serve answers" in capsys.readouterr().err

@@ -73,11 +73,16 @@ class ModelWorker:
 
     def __init__(self, factory: Any) -> None:
         self.module = factory()
+        self.runs = 0
 
     def run(self, *args: Any) -> tuple[Any, list[float]]:
+        self.runs += 1
         out = self.module(*args)
         ms = [self.module.last_ms] if self.module.kind == "detector" else list(self.module.last_crop_ms)
         return out, ms
+
+    def state(self) -> dict[str, Any]:
+        return {"backend": getattr(self.module, "backend", type(self.module).__name__), "runs": self.runs}
 
 
 class _ActorCall:
@@ -240,7 +245,12 @@ class Registry:
 
         rt = ray()
         live = dict(zip(self.streams, rt.get([h.state.remote() for h in self.streams.values()])))
-        return {"streams": {**self.ended, **live}, "device": rt.get(self.device.state.remote())}
+        workers = dict(zip(self.workers, rt.get([w.state.remote() for w in self.workers.values()])))
+        return {
+            "streams": {**self.ended, **live},
+            "device": rt.get(self.device.state.remote()),
+            "workers": workers,
+        }
 
     def all_done(self) -> bool:
         from heedful.scale import ray
