@@ -188,30 +188,48 @@ def track(
     return _results(pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log, sinks)
 
 
-def _open(source: str | int | Path, cfg: Config, **opts: Any) -> tuple[Pipeline, FrameSource, Any]:
-    """One stream of :func:`track` (its options by name): the loop, the source opened, the
-    relevance updates' reader (None without)."""
+def build_loop(
+    config: Config,
+    *,
+    detector: str = "auto",
+    pose: str = "wholebody",
+    modules: str | None = None,
+    models_dir: str | Path | None = None,
+    device: str = "cpu",
+    conf: float | None = None,
+    classes: list[str] | None = None,
+    costs: str | dict[str, float] | None = None,
+    policy: str = "heedful",
+    objective: Any = "generic",
+    relevance_in: str | None = None,
+    objectives_dir: str | None = None,
+    wrap: Any = None,
+) -> tuple[Pipeline, Any, Any]:
+    """The modules and the scheduling loop of one stream, as ``heedful run``, :func:`track`,
+    :func:`track_many`, ``heedful ros2`` and ``heedful serve`` build them: the detector, the pose
+    module and the declared ``modules`` from the registry, ``costs`` fixed (:func:`fix_costs`),
+    ``wrap(detector, pose) -> (detector, pose)`` around them when given (``--inject-fault``), and
+    :func:`make_pipeline`'s loop. Returns (pipeline, relevance model, relevance updates' reader)."""
     from heedful.modules.registry import build_detector, build_pose
     from heedful.stages.plugins import load_all, resolve_modules
 
-    pose, names = resolve_modules(opts["modules"], opts["pose"])
+    pose_spec, names = resolve_modules(modules, pose)
+    det = build_detector(detector, models_dir, device=device, conf=conf, classes=classes)
+    pose_module = build_pose(pose_spec, device=device)
+    stages = load_all(names)
+    fix_costs(costs, {"detector": det, "pose": pose_module, **{s.name: s.module for s in stages}})
+    if wrap is not None:
+        det, pose_module = wrap(det, pose_module)
+    return make_pipeline(det, pose_module, config, policy, objective, relevance_in, objectives_dir, stages)
+
+
+def _open(source: str | int | Path, cfg: Config, **opts: Any) -> tuple[Pipeline, FrameSource, Any]:
+    """One stream of :func:`track` (its options by name): the loop, the source opened, the
+    relevance updates' reader (None without)."""
     spec: str | int | Path = int(source) if isinstance(source, str) and source.isdigit() else source
-    stream = open_source(spec, fps=opts["fps"], realtime=opts["realtime"], topic=opts["topic"])
+    stream = open_source(spec, fps=opts.pop("fps"), realtime=opts.pop("realtime"), topic=opts.pop("topic"))
     try:
-        det = build_detector(
-            opts["detector"],
-            opts["models_dir"],
-            device=opts["device"],
-            conf=opts["conf"],
-            classes=opts["classes"],
-        )
-        pose_module = build_pose(pose, device=opts["device"])
-        stages = load_all(names)
-        fix_costs(opts["costs"], {"detector": det, "pose": pose_module, **{s.name: s.module for s in stages}})
-        pipeline, _, reader = make_pipeline(
-            det, pose_module, cfg, opts["policy"], opts["objective"], opts["relevance_in"], opts["objectives_dir"],
-            stages,
-        )  # fmt: skip
+        pipeline, _, reader = build_loop(cfg, **opts)
     except BaseException:
         stream.close()
         raise

@@ -88,7 +88,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"heedful: bad configuration: {exc}", file=sys.stderr)
         return 2
     try:
-        pose_spec, names = resolve_modules(args.modules, args.pose)
+        resolve_modules(args.modules, args.pose)  # checked before anything is built
         injections = _fault_specs(args.inject_fault)
         parse_costs(args.costs)
         live_policy(args.policy)
@@ -101,7 +101,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"heedful: {prefix}{exc}", file=sys.stderr)
         return 2
     if len(args.source) > 1:
-        return _run_streams(args, config, pose_spec, names, injections, objective, recordings)
+        return _run_streams(args, config, injections, objective, recordings)
     spec: str | int = int(args.source[0]) if args.source[0].isdigit() else args.source[0]
     try:
         source = open_source(spec, fps=args.fps, realtime=args.realtime, topic=args.topic)
@@ -110,7 +110,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 2
     try:
         detector, pose, stages, pipeline, relevance, relevance_in = _build_loop(
-            args, config, pose_spec, names, injections, objective
+            args, config, injections, objective
         )
     except (FileNotFoundError, ValueError, ImportError) as exc:
         source.close()
@@ -171,34 +171,26 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _build_loop(
-    args: argparse.Namespace, config: Any, pose_spec: str, names: list[str], injections: list, objective: Any
+    args: argparse.Namespace, config: Any, injections: list, objective: Any
 ) -> tuple[Any, Any, list[Any], Any, Any, Any]:
-    """The modules and the scheduling loop of one stream of ``heedful run``: (detector, pose, the
-    declared stages, the pipeline, its relevance model, the relevance updates' reader or None)."""
-    from heedful.api import fix_costs, make_pipeline
-    from heedful.modules.registry import build_detector, build_pose
-    from heedful.stages.plugins import load_all
+    """The modules and the scheduling loop of one stream of ``heedful run`` (heedful.api.build_loop):
+    (detector, pose, the declared stages, the pipeline, its relevance model, the relevance updates'
+    reader or None)."""
+    from heedful.api import build_loop
 
     classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
-    detector = build_detector(
-        args.detector, args.models_dir, device=args.device, conf=args.conf, classes=classes
-    )
-    pose = build_pose(pose_spec, device=args.device)
-    stages = load_all(names)
-    fix_costs(args.costs, {"detector": detector, "pose": pose, **{s.name: s.module for s in stages}})
-    detector, pose = _inject_faults(injections, args.fault_seed, detector, pose)
-    # the benchmark's variants mean the same here: heedful-paper / heedful-frame / heedful@W
-    # set the config, heedful-uniform runs with r = 1 (the objective is still recorded)
-    pipeline, relevance, relevance_in = make_pipeline(
-        detector, pose, config, args.policy, objective, args.relevance_in, args.objectives_dir, stages
-    )
-    return detector, pose, stages, pipeline, relevance, relevance_in
+    pipeline, relevance, relevance_in = build_loop(
+        config, detector=args.detector, pose=args.pose, modules=args.modules, models_dir=args.models_dir, device=args.device, conf=args.conf, classes=classes,
+        costs=args.costs, policy=args.policy, objective=objective, relevance_in=args.relevance_in,
+        objectives_dir=args.objectives_dir, wrap=lambda det, pose: _inject_faults(injections, args.fault_seed, det, pose),
+    )  # fmt: skip
+    stages = [stage for stage in pipeline.stages.values() if not stage.builtin]
+    return pipeline.detector, pipeline.pose, stages, pipeline, relevance, relevance_in
 
 
 def _run_streams(
-    args: argparse.Namespace, config: Any, pose_spec: str, names: list[str], injections: list, objective: Any,
-    recordings: list[Any],
-) -> int:  # fmt: skip
+    args: argparse.Namespace, config: Any, injections: list, objective: Any, recordings: list[Any]
+) -> int:
     """``heedful run --source A --source B ...``: every stream on one device, each written to
     ``--out/<stream>/``, ``streams.json`` beside them (heedful.runtime.streams)."""
     from heedful.io.outdir import OutputFolderError, claim
@@ -239,7 +231,7 @@ def _run_streams(
                 )
             )
         for name in folders:
-            loops.append(_build_loop(args, config, pose_spec, names, injections, objective))
+            loops.append(_build_loop(args, config, injections, objective))
             if name == folders[0]:
                 print(
                     f"heedful: {modules_note(*loops[0][:3])} (each of {len(folders)} streams)",

@@ -380,12 +380,11 @@ def _build(params: dict[str, Any]) -> tuple[Any, Any, Callable[[], None]]:
     """The pipeline and the claimed output folder from the node's parameters (as ``heedful run``)."""
     from pathlib import Path
 
-    from heedful.api import live_policy, make_pipeline
+    from heedful.api import build_loop, live_policy
     from heedful.config import config_from_data
     from heedful.io.outdir import claim
-    from heedful.modules.registry import build_detector, build_pose
     from heedful.scene.objectives import resolve_objective
-    from heedful.stages.plugins import load_all, resolve_modules
+    from heedful.stages.plugins import resolve_modules
 
     if not params["out"]:
         raise ValueError("the parameter out is required: --ros-args -p out:=FOLDER (frames.jsonl goes there)")
@@ -401,16 +400,15 @@ def _build(params: dict[str, Any]) -> tuple[Any, Any, Callable[[], None]]:
 
         data = load_config_file(params["config"])
     config = config_from_data(data)
-    pose_spec, names = resolve_modules(params["modules"] or None, params["pose"])
+    resolve_modules(params["modules"] or None, params["pose"])  # checked before anything is built
     live_policy(params["policy"])
     objective = resolve_objective(params["objective"])
     claim(params["out"], "run", bool(params["exist_ok"]), dry_run=True)
-    detector = build_detector(params["detector"], params["models_dir"] or None, device=params["device"])
-    pose = build_pose(pose_spec, device=params["device"])
-    stages = load_all(names)
-    pipeline, _relevance, reader = make_pipeline(
-        detector, pose, config, params["policy"], objective, None, None, stages
-    )
+    pipeline, _relevance, reader = build_loop(
+        config, detector=params["detector"], pose=params["pose"], modules=params["modules"] or None,
+        models_dir=params["models_dir"] or None, device=params["device"], policy=params["policy"],
+        objective=objective,
+    )  # fmt: skip
     out = claim(Path(params["out"]), "run", bool(params["exist_ok"]))
     return pipeline, out, (reader.stop if reader is not None else lambda: None)
 
