@@ -142,3 +142,17 @@ def test_serve_client_without_a_serve_says_so(capsys: pytest.CaptureFixture[str]
     assert main(["serve", "--status", "--url", f"http://127.0.0.1:{_free_port()}/heedful"]) == 2
     assert "no heedful serve answers" in capsys.readouterr().err
     assert main(["serve", "--source", "x.mp4"]) == 2  # no --out
+
+
+def test_serve_with_a_source_that_does_not_open_says_so(
+    local_ray: object, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The command, as a user runs it: a missing file is named and the serve exits 2 (last in the
+    module: the command shuts its Ray down on the way out)."""
+    out = tmp_path / "out"
+    code = main(
+        ["serve", "--source", str(tmp_path / "missing.mp4"), "--out", str(out), "--port", str(_free_port())]
+    )
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "serve did not start" in err and "missing.mp4" in err

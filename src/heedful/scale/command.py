@@ -120,9 +120,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     from heedful.io.outdir import claim
     from heedful.io.sinks import write_json_atomic
-    from heedful.scale import init
+    from heedful.scale import init, ray
     from heedful.scale.serve import StreamSpec, start, stop
 
+    ray()  # the extra installed, before anything is written
     if not args.out:
         print(
             "heedful: serve needs --out DIR (a folder per stream), or --status / --add / --remove",
@@ -146,16 +147,22 @@ def _serve(args: argparse.Namespace) -> int:
         device=args.device, policy=args.policy, config=config, objective=args.objective, realtime=args.realtime,
         fps=args.fps, device_model=args.device_model, max_frames=args.max_frames, log=args.log,
     )  # fmt: skip
-    init(args.address, args.num_cpus)
-    registry = start(
-        defaults, args.source, budget_ms_per_s=budget, port=args.port, host=args.host,
-        model_actors=args.model_actors, num_gpus=args.num_gpus,
-    )  # fmt: skip
-    import ray
+    rt = init(args.address, args.num_cpus)
+    try:
+        registry = start(
+            defaults, args.source, budget_ms_per_s=budget, port=args.port, host=args.host,
+            model_actors=args.model_actors, num_gpus=args.num_gpus,
+        )  # fmt: skip
+    except Exception as exc:  # a source that does not open, a module that does not build, a port taken
+        print(f"heedful: serve did not start: {_cause(exc)}", file=sys.stderr)
+        from ray import serve
 
+        serve.shutdown()
+        rt.shutdown()
+        return 2
     print(f"heedful: serving {len(args.source)} streams; state at {_url(args)} (heedful serve --status)")
     try:
-        while args.keep_serving or not ray.get(registry.all_done.remote()):
+        while args.keep_serving or not rt.get(registry.all_done.remote()):
             time.sleep(0.5)
     except KeyboardInterrupt:
         print("heedful: stopping every stream", file=sys.stderr)
@@ -163,3 +170,10 @@ def _serve(args: argparse.Namespace) -> int:
     write_json_atomic(Path(out) / "streams.json", state)
     print_state(state)
     return 0
+
+
+def _cause(exc: BaseException) -> str:
+    """The user's error inside a Ray error (a task's or an actor's): its last line."""
+    cause = getattr(exc, "cause", None) or exc
+    lines = [line for line in str(cause).strip().splitlines() if line.strip()]
+    return lines[-1] if lines else type(cause).__name__
