@@ -134,9 +134,12 @@ def test_one_run_in_flight_per_module_and_modules_overlap() -> None:
     _restarts_when_free(frames, "pose")
     runs = runner.stats.summary(["detector", "pose"])["modules"]
     assert runs["detector"]["runs"] == sum("detector" in f.started for f in frames)
-    # a 100 ms detector every 4 frame periods at best: at most 2 s / 133 ms = 15 runs (a sleep is
-    # never shorter than asked, so this bound holds on any machine), and each ran >= 100 ms
-    assert runs["detector"]["runs"] <= 16 and runs["pose"]["runs"] <= 31
+    # one run at a time, each sleeping its 100 ms (60 ms for pose): at most one run per 100 ms of
+    # the run's wall time, plus the one in flight at its end (a sleep is never shorter than asked,
+    # so this holds on any machine; a bound from the clip's 2 s did not: on a loaded machine the
+    # realtime reader falls behind and the run lasts longer than its clip)
+    wall = runner.stats.wall_s
+    assert runs["detector"]["runs"] <= wall / 0.1 + 1 and runs["pose"]["runs"] <= wall / 0.06 + 1
     assert runs["detector"]["inference_ms_mean"] >= 100.0
     busy = runner.stats.modules["detector"].busy_s
     assert runs["detector"]["busy_share"] == pytest.approx(busy / runner.stats.wall_s)
