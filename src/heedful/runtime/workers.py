@@ -203,6 +203,22 @@ class Mailbox:
             raise TimeoutError
 
 
+def run_times(module: Any) -> list[float]:
+    """The module's measured times of its last run (ms): the detector's one, the pose module's per crop."""
+    return [module.last_ms] if module.kind == "detector" else list(module.last_crop_ms)
+
+
+def record_times(module: Any, ms: list[float]) -> None:
+    """Times measured by a twin of ``module`` elsewhere (a child process, a Ray actor), fed to its
+    cost estimate and set as its last run's, so that the scheduler sees them."""
+    for value in ms:
+        module.cost.observe(value)
+    if module.kind == "detector":
+        module.last_ms = ms[0] if ms else float("nan")
+    else:
+        module.last_crop_ms = list(ms)
+
+
 def _serve(factory: Callable[[], Any], conn: Any) -> None:  # pragma: no cover - child process
     module = factory()
     while True:
@@ -211,8 +227,7 @@ def _serve(factory: Callable[[], Any], conn: Any) -> None:  # pragma: no cover -
             return
         try:
             out = module(*args)
-            ms = [module.last_ms] if module.kind == "detector" else list(module.last_crop_ms)
-            conn.send((True, out, ms))
+            conn.send((True, out, run_times(module)))
         except Exception:
             conn.send((False, traceback.format_exc(), []))
 
@@ -241,12 +256,7 @@ class RemoteModule:
             ok, out, ms = self._conn.recv()
         if not ok:
             raise RuntimeError(f"{self.module.backend} failed in its worker process:\n{out}")
-        for value in ms:
-            self.module.cost.observe(value)
-        if self.module.kind == "detector":
-            self.module.last_ms = ms[0] if ms else float("nan")
-        else:
-            self.module.last_crop_ms = list(ms)
+        record_times(self.module, ms)
         return out
 
     def close(self) -> None:

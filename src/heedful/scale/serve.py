@@ -76,10 +76,11 @@ class ModelWorker:
         self.runs = 0
 
     def run(self, *args: Any) -> tuple[Any, list[float]]:
+        from heedful.runtime.workers import run_times
+
         self.runs += 1
         out = self.module(*args)
-        ms = [self.module.last_ms] if self.module.kind == "detector" else list(self.module.last_crop_ms)
-        return out, ms
+        return out, run_times(self.module)
 
     def state(self) -> dict[str, Any]:
         return {"backend": getattr(self.module, "backend", type(self.module).__name__), "runs": self.runs}
@@ -94,13 +95,10 @@ class _ActorCall:
         self.worker, self.module, self._ray = worker, module, ray()
 
     def __call__(self, *args: Any) -> Any:
+        from heedful.runtime.workers import record_times
+
         out, ms = self._ray.get(self.worker.run.remote(*args))
-        for value in ms:
-            self.module.cost.observe(value)
-        if self.module.kind == "detector":
-            self.module.last_ms = ms[0] if ms else float("nan")
-        else:
-            self.module.last_crop_ms = list(ms)
+        record_times(self.module, ms)
         return out
 
 
