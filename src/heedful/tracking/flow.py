@@ -36,6 +36,7 @@ second so that a 30 FPS stream's steps are not drowned by a 7 FPS one's.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -111,6 +112,17 @@ class FlowMeasurement:
         return np.concatenate([centre, size], axis=1), var
 
 
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a 1-D array, the same value, without its generic machinery (a flow step
+    takes some 30 medians of a few hundred values: numpy's overhead was most of their cost)."""
+    n = a.size
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    part = np.partition(a, (k - 1, k))
+    return float((part[k - 1] + part[k]) / 2.0)
+
+
 def _gray(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
@@ -136,18 +148,19 @@ def box_flow(
     floor = float(dt)  # the floor's variance grows with the step
     height, width = image.shape[:2]
     tried = 0
-    for i in np.flatnonzero(measure):
-        x1, y1, x2, y2 = boxes[i]
+    rows = boxes.tolist()  # Python floats: the per-box arithmetic below is scalar
+    for i in np.flatnonzero(measure).tolist():
+        x1, y1, x2, y2 = rows[i]
         bw, bh = x2 - x1, y2 - y1
         if not (bw >= 2 and bh >= 2):
             continue
         # the crop: the box and a margin, inside the frame
         cx1, cy1 = (
-            int(max(np.floor(x1 - params.margin * bw), 0)),
-            int(max(np.floor(y1 - params.margin * bh), 0)),
+            max(math.floor(x1 - params.margin * bw), 0),
+            max(math.floor(y1 - params.margin * bh), 0),
         )
-        cx2 = int(min(np.ceil(x2 + params.margin * bw), width))
-        cy2 = int(min(np.ceil(y2 + params.margin * bh), height))
+        cx2 = min(math.ceil(x2 + params.margin * bw), width)
+        cy2 = min(math.ceil(y2 + params.margin * bh), height)
         if cx2 - cx1 < 8 or cy2 - cy1 < 8:
             continue
         tried += 1
@@ -157,8 +170,8 @@ def box_flow(
         b = _gray(cv2.resize(image[cy1:cy2, cx1:cx2], size, interpolation=cv2.INTER_LINEAR))
         sx, sy = size[0] / (cx2 - cx1), size[1] / (cy2 - cy1)
         mask = np.zeros_like(a)
-        mx1, mx2 = int((x1 + 0.15 * bw - cx1) * sx), int(np.ceil((x2 - 0.15 * bw - cx1) * sx))
-        my1, my2 = int((y1 + 0.1 * bh - cy1) * sy), int(np.ceil((y2 - 0.1 * bh - cy1) * sy))
+        mx1, mx2 = int((x1 + 0.15 * bw - cx1) * sx), math.ceil((x2 - 0.15 * bw - cx1) * sx)
+        my1, my2 = int((y1 + 0.1 * bh - cy1) * sy), math.ceil((y2 - 0.1 * bh - cy1) * sy)
         mask[max(my1, 0) : my2, max(mx1, 0) : mx2] = 255
         points = cv2.goodFeaturesToTrack(a, params.max_points, 0.01, 3, mask=mask)
         if points is None or len(points) < params.min_points:
@@ -188,13 +201,13 @@ def box_flow(
             far = np.abs(sep0[:, axis]) > 0.1 * extent  # pairs too close give ratios of noise
             if far.sum() >= params.min_points:
                 ratio = np.log(np.maximum(np.abs(sep1[far, axis]), 1e-6) / np.abs(sep0[far, axis]))
-                mid = float(np.median(ratio))
+                mid = _median(ratio)
                 scale[i, axis] = float(np.exp(mid))
-                scale_var[i, axis] += (1.4826 * float(np.median(np.abs(ratio - mid)))) ** 2
+                scale_var[i, axis] += (1.4826 * _median(np.abs(ratio - mid))) ** 2
         # the centre's move: what is left of each point's once the box's scaling is taken out
         d = p1 - scale[i] * p0  # (per axis)
-        med = np.median(d, axis=0)
-        spread = 1.4826 * float(np.median(np.abs(d - med)))
+        med = np.array([_median(d[:, 0]), _median(d[:, 1])])
+        spread = 1.4826 * _median(np.abs(d - med).ravel())
         shift[i] = med
         var[i] = spread**2 + floor * (params.noise_floor * bh) ** 2
         ok[i] = True
