@@ -6,8 +6,11 @@ under each arbiter (``shared``: one price on device time; ``independent``: B spl
 stream: the p95 end-to-end latency, frames dropped, runs, and the ratio of its p95 latency in the
 group to its own alone (the many-cameras issue's target: at most 2). Real models on this machine's
 CPU, files played at their own rate (``--realtime``: frames the loop has no time for are dropped).
+On two shared cores one run's p95 moves by a factor of two from run to run, so every run is made
+``--repeats`` times, in turns (alone, shared, independent, then again), and a stream's p95 is the
+median over the repeats (the worst ratio of each repeat is reported too).
 
-    python benchmarks/live_streams.py [--clips a.mp4,b.mp4,...] [--budget 50%] [--frames 240]
+    python benchmarks/live_streams.py [--clips a.mp4,b.mp4,...] [--budget 50%] [--frames 240] [--repeats 3]
 
 Writes docs/results/live_streams.json and docs/live_streams.md.
 """
@@ -24,9 +27,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from heedful.paths import data_root
 
 ROOT = Path(__file__).resolve().parents[1]
+ARBITERS = ("shared", "independent")
 CLIPS = ("bottles-hand.mp4", "one-by-one-person.mp4", "seated-webcam.mp4", "pets09-walking.avi")
 
 
@@ -45,6 +51,28 @@ def _run(sources: list[str], out: Path, budget: str, frames: int, arbiter: str =
     return json.loads((out / "streams.json").read_text())
 
 
+def _median_runs(runs: list[dict]) -> dict:
+    """One stream's repeats as one: the median p95 and frames dropped, the median runs per module."""
+    out = {k: float(np.median([r[k] for r in runs])) for k in ("latency_ms_p95", "frames_dropped")}
+    modules = sorted({m for r in runs for m in r["runs"]})
+    out["runs"] = {m: int(np.median([r["runs"].get(m, 0) for r in runs])) for m in modules}
+    out["repeats"] = runs
+    return out
+
+
+def _repeat_worst(result: dict, names: list[str], arbiter: str) -> list[float]:
+    """Per repeat, the worst stream's p95 ratio to its own alone in that repeat."""
+    alone, together = result["alone"], result["together"][arbiter]
+    count = len(alone[names[0]]["repeats"])
+    return [
+        max(
+            together[n]["repeats"][k]["latency_ms_p95"] / alone[n]["repeats"][k]["latency_ms_p95"]
+            for n in names
+        )
+        for k in range(count)
+    ]
+
+
 def _table(result: dict, names: list[str], budget: str, frames: int) -> tuple[list[str], dict]:
     lines = [
         f"## Total budget {budget}",
@@ -60,14 +88,18 @@ def _table(result: dict, names: list[str], budget: str, frames: int) -> tuple[li
     worst: dict[str, float] = {}
     for name in names:
         a = result["alone"][name]
-        cells = [f"{a['latency_ms_p95']:.0f}", str(a["frames_dropped"]), runs(a)]
+        cells = [f"{a['latency_ms_p95']:.0f}", f"{a['frames_dropped']:.0f}", runs(a)]
         for arbiter in ("shared", "independent"):
             g = result["together"][arbiter][name]
             ratio = g["latency_ms_p95"] / a["latency_ms_p95"]
             worst[arbiter] = max(worst.get(arbiter, 0.0), ratio)
-            cells += [f"{g['latency_ms_p95']:.0f}", f"{ratio:.2f}", str(g["frames_dropped"]), runs(g)]
+            cells += [f"{g['latency_ms_p95']:.0f}", f"{ratio:.2f}", f"{g['frames_dropped']:.0f}", runs(g)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    lines += ["", "Worst ratio: " + ", ".join(f"{k} {v:.2f}" for k, v in worst.items()), ""]
+    lines += ["", "Worst ratio (median p95s): " + ", ".join(f"{k} {v:.2f}" for k, v in worst.items())]
+    for arbiter in ("shared", "independent"):
+        each = ", ".join(f"{v:.2f}" for v in _repeat_worst(result, names, arbiter))
+        lines.append(f"- {arbiter}, the worst ratio in each repeat: {each}")
+    lines.append("")
     return lines, worst
 
 
@@ -76,6 +108,7 @@ def main() -> int:
     ap.add_argument("--clips", default=",".join(CLIPS), help="clips in the shared data's clips/ (or paths)")
     ap.add_argument("--budget", default="25%,50%", help="total budgets, comma-separated")
     ap.add_argument("--frames", type=int, default=240)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     root = data_root()
     if root is None:
@@ -83,7 +116,7 @@ def main() -> int:
         return 2
     clips = [c if Path(c).exists() else str(root / "clips" / c) for c in args.clips.split(",")]
     names = [Path(c).stem for c in clips]
-    out: dict = {"frames": args.frames, "budgets": {}}
+    out: dict = {"frames": args.frames, "repeats": args.repeats, "budgets": {}}
     lines = [
         f"# {len(clips)} live streams in one process against each alone, at the same total budget",
         "",
@@ -91,19 +124,29 @@ def main() -> int:
         f"own rate with `--realtime`, the first {args.frames} frames, `--device-model shared`: one device,",
         "runs queue behind each other). p95: end-to-end latency per processed frame (ms); ratio: the",
         "stream's p95 in the group over its p95 alone with the whole budget; runs: module runs.",
+        f"Each run made {args.repeats} times in turns; the figures are the medians over the repeats.",
         "",
     ]
     with tempfile.TemporaryDirectory() as tmp:
         for budget in args.budget.split(","):
-            result: dict = {"alone": {}, "together": {}}
-            for name, clip in zip(names, clips):
-                folder = Path(tmp) / f"alone-{name}-{budget.rstrip('%')}"
-                result["alone"][name] = _run([clip], folder, budget, args.frames)["alone"]
-            for arbiter in ("shared", "independent"):
-                folder = Path(tmp) / f"together-{arbiter}-{budget.rstrip('%')}"
-                result["together"][arbiter] = _run(clips, folder, budget, args.frames, arbiter)["streams"]
+            alone: dict[str, list[dict]] = {name: [] for name in names}
+            together: dict[str, dict[str, list[dict]]] = {a: {n: [] for n in names} for a in ARBITERS}
+            for k in range(args.repeats):
+                for name, clip in zip(names, clips):
+                    folder = Path(tmp) / f"alone-{name}-{budget.rstrip('%')}-{k}"
+                    alone[name].append(_run([clip], folder, budget, args.frames)["alone"])
+                for arbiter in ARBITERS:
+                    folder = Path(tmp) / f"together-{arbiter}-{budget.rstrip('%')}-{k}"
+                    streams = _run(clips, folder, budget, args.frames, arbiter)["streams"]
+                    for name in names:
+                        together[arbiter][name].append(streams[name])
+            result: dict = {
+                "alone": {n: _median_runs(r) for n, r in alone.items()},
+                "together": {a: {n: _median_runs(r) for n, r in t.items()} for a, t in together.items()},
+            }
             table, worst = _table(result, names, budget, args.frames)
             result["worst_ratio"] = worst
+            result["worst_ratio_each_repeat"] = {a: _repeat_worst(result, names, a) for a in ARBITERS}
             out["budgets"][budget] = result
             lines += table
     out["machine"] = {

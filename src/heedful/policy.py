@@ -25,7 +25,15 @@ from heedful.rewards import detection as det_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.rewards.common import reward
 from heedful.rewards.learned import ArrivalScale, DriftScale, KeypointDriftScale, RunGap
-from heedful.scheduler import BudgetController, Decision, DevicePrice, cap_targets, decide, decide_targets
+from heedful.scheduler import (
+    SHARED_REFERENCE_PERIOD_S,
+    BudgetController,
+    Decision,
+    DevicePrice,
+    cap_targets,
+    decide,
+    decide_targets,
+)
 from heedful.tracking import kalman
 
 if TYPE_CHECKING:
@@ -124,6 +132,7 @@ class HeedfulPolicy(Policy):
         # one price on device time (docs/budget.md): a multiplier on every module's lambda, set
         # by a controller on the compute of all modules together; 1 without a device budget
         self.device_price = 1.0
+        self._shared = False  # priced by a price shared with other streams (share_device)
         spec = cfg.budget.get("device")
         self.device_budget: BudgetController | DevicePrice | None = (
             None
@@ -158,8 +167,21 @@ class HeedfulPolicy(Policy):
     def share_device(self, price: DevicePrice) -> None:
         """Price device time by ``price`` (a :class:`~heedful.scheduler.SharedBudget`'s member:
         one price for every stream on the device) instead of this stream's own controller; the
-        age triggers are priced as under a device budget (docs/scale.md)."""
+        age triggers are priced as under a device budget, and the gains are weighted by the
+        stream's frame period (:meth:`_value_scale`; docs/scale.md)."""
         self.device_budget = price
+        self._shared = True
+
+    def _value_scale(self) -> float:
+        """What one frame of this stream's accuracy is worth against another stream's on a shared
+        device: its frame period over ``SHARED_REFERENCE_PERIOD_S`` (1 alone). The gains are in
+        frames of accuracy (a held estimate's expected loss times the frames it is held), and a
+        stream's accuracy is a mean over its frames: a frame of a 10 FPS stream stands for 0.1 s
+        of the world, one of a 30 FPS stream for a third of that, so without the weight one price
+        across streams buys the fast streams three times the accuracy per second it should."""
+        if not self._shared:
+            return 1.0
+        return self.pipe.timebase.mean_dt / SHARED_REFERENCE_PERIOD_S
 
     # -- declared stages ----------------------------------------------------------------------
     def other(self, stage: Stage, ctx: FrameContext) -> tuple[Decision, list[int]]:
@@ -172,7 +194,7 @@ class HeedfulPolicy(Policy):
                 f"heedful's policy prices declared stages on the whole frame; {stage.name!r} runs on people"
             )
         value = stage.value(ctx)
-        gain = max(float(value.gain), 0.0)
+        gain = max(float(value.gain), 0.0) * self._value_scale()
         cost = float(stage.module.cost_ms)
         lam = self._lams[stage.name] * self.device_price
         rho = reward(gain, lam, cost)
@@ -201,6 +223,9 @@ class HeedfulPolicy(Policy):
             else:
                 terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
                 terms["discovery"] = self._discovery_gain(ctx) * self.arrivals.scale
+        if self._shared:
+            scale = self._value_scale()
+            terms = {name: value * scale for name, value in terms.items()}
         gain = max(sum(terms.values()), 0.0)
         cost = pipe.detector.cost_ms
         lam = self._lams["detector"] * self.device_price
@@ -358,7 +383,7 @@ class HeedfulPolicy(Policy):
         slots = memory.slots(id_list)  # -1: never posed
         age = self._pose_age(ctx, slots, stage)
         horizon = self._pose_horizon(age, stage)
-        gains = self.pose_gains(ctx, idx, slots, horizon, stage)
+        gains = self.pose_gains(ctx, idx, slots, horizon, stage) * self._value_scale()
         pending = stage.pending
         running = (
             np.array([tid in pending for tid in id_list], dtype=bool) if pending else np.zeros(len(ids), bool)

@@ -165,6 +165,13 @@ class DevicePrice(Protocol):
     def update(self, dt: float, ms_used: float) -> float: ...
 
 
+# the unit of value on a shared device: a frame of accuracy of a 30 FPS stream (the gains of each
+# stream are weighted by its frame period over this, policy.HeedfulPolicy._value_scale); any
+# constant would do, as the shared controller sets the price: this one keeps a 30 FPS stream's
+# gains as they are alone
+SHARED_REFERENCE_PERIOD_S = 1.0 / 30.0
+
+
 class SharedBudget:
     """One price on device time for several streams that share one device (docs/scale.md).
 

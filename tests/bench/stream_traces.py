@@ -15,10 +15,10 @@ SECONDS = 4.0
 PROFILE = CostProfile(detector=20.0, pose=40.0, loop=1.0, jitter=0.0, about="test", flow=0.0)
 
 
-def _busy() -> SyntheticScene:
+def _busy(fps: float = 20.0) -> SyntheticScene:
     """Two people crossing the view fast: boxes that a carried estimate loses quickly."""
     return SyntheticScene(
-        fps=20.0,
+        fps=fps,
         actors=[
             Actor("person", (20, 100), (80, 200), velocity=(140, 10), class_id=0, color=(60, 160, 220)),
             Actor("person", (560, 220), (70, 180), velocity=(-120, -15), class_id=0, color=(220, 160, 60)),
@@ -47,3 +47,9 @@ def two_traces(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Trace]:
     """The busy and the still clip, written and traced."""
     folder = tmp_path_factory.mktemp("streams")
     return {"busy": _traced(_busy(), folder / "busy.avi"), "still": _traced(_still(), folder / "still.avi")}
+
+
+def one_world_two_rates(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Trace]:
+    """The busy scene filmed at 30 and at 10 FPS: the same world, three frames against one."""
+    folder = tmp_path_factory.mktemp("rates")
+    return {f"busy{fps}": _traced(_busy(float(fps)), folder / f"busy{fps}.avi") for fps in (30, 10)}

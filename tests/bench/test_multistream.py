@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from stream_traces import PROFILE, SECONDS, two_traces
+from stream_traces import PROFILE, SECONDS, one_world_two_rates, two_traces
 
 import heedful.bench.command as command
 from heedful.bench.multistream import STREAM_POLICIES, StreamMix, mix
@@ -93,6 +93,21 @@ def test_the_shared_price_gives_device_time_to_the_stream_that_needs_it(traces: 
     assert busy_share(shared) > busy_share(independent) + 0.05, (busy_share(shared), busy_share(independent))
     assert shared["compute_ms_per_s"] == pytest.approx(independent["compute_ms_per_s"], rel=0.10)
     assert shared["stream_ap_mean"] >= independent["stream_ap_mean"] - 0.01
+
+
+def test_the_shared_price_values_a_stream_per_second_not_per_frame(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """The same world filmed at 30 and at 10 FPS on one device: a stream's accuracy is a mean over
+    its frames, so a frame of the 10 FPS stream holds three of the other's. Weighted by their
+    frame periods (policy.HeedfulPolicy._value_scale) the two get about the same device time and
+    the same accuracy; valued per frame, the 30 FPS stream took most of the device."""
+    traces = one_world_two_rates(tmp_path_factory)
+    result = StreamMix(mix(traces, 2), traces, PROFILE, 0.3).run("shared")
+    fast, slow = result["per_stream"]["busy30"], result["per_stream"]["busy10"]
+    share = fast["compute_ms_per_s"] / (fast["compute_ms_per_s"] + slow["compute_ms_per_s"])
+    assert 0.35 < share < 0.65, (fast["compute_ms_per_s"], slow["compute_ms_per_s"])
+    assert abs(fast["stream_ap"] - slow["stream_ap"]) < 0.1, (fast["stream_ap"], slow["stream_ap"])
 
 
 def test_round_robin_takes_turns(traces: dict[str, Trace]) -> None:
