@@ -8,6 +8,7 @@ recent positive steps (1/30 s before any is known), and the repair is recorded i
 
 from __future__ import annotations
 
+import statistics
 from collections import deque
 
 import numpy as np
@@ -24,7 +25,8 @@ class TimeBase:
 
     @property
     def mean_dt(self) -> float:
-        return float(np.median(self._steps)) if self._steps else self.fallback_dt
+        # statistics.median: np.median's value, without converting the deque (called every frame)
+        return float(statistics.median(self._steps)) if self._steps else self.fallback_dt
 
     def advance(self, t: float, index: int = -1) -> tuple[float, float | None]:
         """The repaired time of this frame and the step from the previous one (None on the first)."""

@@ -14,6 +14,7 @@ process instead (:class:`heedful.runtime.workers.RemoteModule`).
 
 from __future__ import annotations
 
+import statistics
 import time
 from abc import ABC, abstractmethod
 from collections import deque
@@ -75,7 +76,8 @@ class CostEstimate:
     def ms(self) -> float:
         if self.fixed or not self._recent:
             return self.prior_ms
-        return float(np.median(tuple(self._recent)))  # a snapshot: a worker thread may append
+        # a snapshot (a worker thread may append); statistics.median: np.median's value, cheaper
+        return float(statistics.median(tuple(self._recent)))
 
     def observe(self, ms: float) -> None:
         self.seen += 1
