@@ -204,17 +204,20 @@ def build_loop(
     relevance_in: str | None = None,
     objectives_dir: str | None = None,
     wrap: Any = None,
+    threads: int | None = None,
 ) -> tuple[Pipeline, Any, Any]:
     """The modules and the scheduling loop of one stream, as ``heedful run``, :func:`track`,
     :func:`track_many`, ``heedful ros2`` and ``heedful serve`` build them: the detector, the pose
     module and the declared ``modules`` from the registry, ``costs`` fixed (:func:`fix_costs`),
     ``wrap(detector, pose) -> (detector, pose)`` around them when given (``--inject-fault``), and
-    :func:`make_pipeline`'s loop. Returns (pipeline, relevance model, relevance updates' reader)."""
+    :func:`make_pipeline`'s loop; ``threads``: the ONNX detector's CPU threads (several streams
+    in one process: heedful.runtime.streams.model_threads). Returns (pipeline, relevance model,
+    relevance updates' reader)."""
     from heedful.modules.registry import build_detector, build_pose
     from heedful.stages.plugins import load_all, resolve_modules
 
     pose_spec, names = resolve_modules(modules, pose)
-    det = build_detector(detector, models_dir, device=device, conf=conf, classes=classes)
+    det = build_detector(detector, models_dir, device=device, conf=conf, classes=classes, threads=threads)
     pose_module = build_pose(pose_spec, device=device)
     stages = load_all(names)
     fix_costs(costs, {"detector": det, "pose": pose_module, **{s.name: s.module for s in stages}})
@@ -261,7 +264,7 @@ def track_many(
     import threading
 
     from heedful.config import STREAM_MAX_OVERDUE, BudgetSpec
-    from heedful.runtime.streams import arbitrate, stream_names
+    from heedful.runtime.streams import arbitrate, model_threads, stream_names
 
     if log not in LOG_LEVELS:
         raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
@@ -280,9 +283,11 @@ def track_many(
         cfg = cfg.replace(budget={**cfg.budget, "device": spec})
     names = stream_names([str(s) for s in sources])
     opened: list[tuple[Pipeline, FrameSource, Any]] = []
+    opts = {**_TRACK_OPTIONS, **options}
+    opts["threads"] = model_threads(len(sources), str(opts["device"]))
     try:
         for source in sources:
-            opened.append(_open(source, cfg, **{**_TRACK_OPTIONS, **options}))
+            opened.append(_open(source, cfg, **opts))
     except BaseException:
         for _, stream, reader in opened:
             stream.close()

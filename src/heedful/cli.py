@@ -171,7 +171,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _build_loop(
-    args: argparse.Namespace, config: Any, injections: list, objective: Any
+    args: argparse.Namespace, config: Any, injections: list, objective: Any, threads: int | None = None
 ) -> tuple[Any, Any, list[Any], Any, Any, Any]:
     """The modules and the scheduling loop of one stream of ``heedful run`` (heedful.api.build_loop):
     (detector, pose, the declared stages, the pipeline, its relevance model, the relevance updates'
@@ -183,6 +183,7 @@ def _build_loop(
         config, detector=args.detector, pose=args.pose, modules=args.modules, models_dir=args.models_dir, device=args.device, conf=args.conf, classes=classes,
         costs=args.costs, policy=args.policy, objective=objective, relevance_in=args.relevance_in,
         objectives_dir=args.objectives_dir, wrap=lambda det, pose: _inject_faults(injections, args.fault_seed, det, pose),
+        threads=threads,
     )  # fmt: skip
     stages = [stage for stage in pipeline.stages.values() if not stage.builtin]
     return pipeline.detector, pipeline.pose, stages, pipeline, relevance, relevance_in
@@ -195,7 +196,7 @@ def _run_streams(
     ``--out/<stream>/``, ``streams.json`` beside them (heedful.runtime.streams)."""
     from heedful.io.outdir import OutputFolderError, claim
     from heedful.io.sources import SourceError, open_source
-    from heedful.runtime.streams import Stream, run_streams, stream_names
+    from heedful.runtime.streams import Stream, model_threads, run_streams, stream_names
 
     refused = [flag for flag, on in (("--show", args.show), ("--relevance-in", args.relevance_in)) if on]
     if recordings:
@@ -220,6 +221,7 @@ def _run_streams(
         return 2
     sources: list[Any] = []
     loops: list[Any] = []
+    threads = model_threads(len(args.source), args.device)  # the cores the loops leave
     try:
         for spec in args.source:
             sources.append(
@@ -231,12 +233,12 @@ def _run_streams(
                 )
             )
         for name in folders:
-            loops.append(_build_loop(args, config, injections, objective))
+            loops.append(_build_loop(args, config, injections, objective, threads))
             if name == folders[0]:
-                print(
-                    f"heedful: {modules_note(*loops[0][:3])} (each of {len(folders)} streams)",
-                    file=sys.stderr,
-                )
+                each = f"each of {len(folders)} streams"
+                if threads is not None:
+                    each += f"; ONNX models on {threads} CPU thread{'s' if threads > 1 else ''} each"
+                print(f"heedful: {modules_note(*loops[0][:3])} ({each})", file=sys.stderr)
     except (SourceError, FileNotFoundError, ValueError, ImportError) as exc:
         for source in sources:
             source.close()

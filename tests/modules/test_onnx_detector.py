@@ -194,6 +194,17 @@ def test_cost_estimate_updates(shared_data: Path, frames: dict[str, np.ndarray])
     assert det.cost_ms != 123.0 and det.last_ms > 0
 
 
+def test_registry_sets_the_onnx_threads(shared_data: Path) -> None:
+    """``build_detector(threads=)`` (several streams in one process) reaches the ONNX session."""
+    from heedful.modules.registry import build_detector
+
+    models = shared_data / "models"
+    assert build_detector("auto", models, threads=1).session.get_session_options().intra_op_num_threads == 1
+    assert build_detector("auto", models).session.get_session_options().intra_op_num_threads == 2
+    with pytest.raises(ValueError, match="threads must be"):
+        build_detector("auto", models, threads=0)
+
+
 def test_find_default_model(shared_data: Path, tmp_path: Path) -> None:
     assert find_default_model(shared_data / "models") == shared_data / "models" / "yolox_nano.onnx"
     assert find_default_model(tmp_path) is None

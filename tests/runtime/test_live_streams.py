@@ -15,7 +15,7 @@ from heedful.config import BudgetSpec, Config
 from heedful.io.sources import open_source
 from heedful.pipeline import Pipeline
 from heedful.policy import HeedfulPolicy
-from heedful.runtime.streams import Stream, arbitrate, run_streams, stream_names
+from heedful.runtime.streams import Stream, arbitrate, model_threads, run_streams, stream_names
 from heedful.scheduler import BudgetController, SharedBudget
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 
@@ -33,6 +33,17 @@ def _scene() -> SyntheticScene:
 def test_stream_names_are_unique_folder_names() -> None:
     names = stream_names(["a/cam.mp4", "b/cam.mp4", "0", "rtsp://host/live/front?x=1", "x/cam.mp4"])
     assert names == ["cam", "cam-2", "camera0", "front", "cam-3"]
+
+
+def test_model_threads_leave_a_core_to_each_loop() -> None:
+    """Several streams on the CPU: each ONNX model gets the cores the loops leave, at least one;
+    the modules' own default where cores are plenty, for one stream, and on an accelerator."""
+    assert model_threads(4, "cpu", cpus=2) == 1
+    assert model_threads(2, "cpu", cpus=2) == 1
+    assert model_threads(2, "cpu", cpus=3) == 1
+    assert model_threads(4, "cpu", cpus=16) is None
+    assert model_threads(1, "cpu", cpus=1) is None
+    assert model_threads(4, "cuda:0", cpus=2) is None
 
 
 def _pipelines(scene: SyntheticScene, n: int, config: Config) -> list[Pipeline]:

@@ -35,11 +35,14 @@ def build_detector(
     device: str = "cpu",
     conf: float | None = None,
     classes: Sequence[str] | None = None,
+    threads: int | None = None,
 ) -> DetectorModule:
     """The detector module called ``name`` (see the module docstring), on ``device`` (cpu,
     cuda[:N], tensorrt[:N], openvino: heedful.modules.accel), keeping detections of score >=
     ``conf`` (default: the model's own threshold) and of the class names ``classes`` (default
-    all)."""
+    all); ``threads``: an ONNX model's intra-op CPU threads (default the module's own, 2)."""
+    if threads is not None and not (isinstance(threads, int) and threads >= 1):
+        raise ValueError(f"threads must be a whole number >= 1, got {threads!r}")
     if conf is not None and not 0.0 <= conf <= 1.0:
         raise ValueError(f"conf must be within [0, 1], got {conf}")
     kind, index = parse_device(device)  # checked before any model loads
@@ -49,7 +52,7 @@ def build_detector(
 
         found = find_default_model(folder) if folder else None
         if found is not None:
-            return _onnx(found, device, conf, classes)
+            return _onnx(found, device, conf, classes, threads)
         fallback = build_detector("mediapipe", device=device, conf=conf, classes=classes)
         where = f"in {folder}" if folder else "(no models directory: --models-dir or HEEDFUL_MODELS)"
         fallback.choice_note = (
@@ -62,9 +65,9 @@ def build_detector(
                 f"detector {name!r} needs {ONNX_FILES[name]} but no models directory was found: "
                 "pass --models-dir DIR or set HEEDFUL_MODELS"
             )
-        return _onnx(folder / ONNX_FILES[name], device, conf, classes)
+        return _onnx(folder / ONNX_FILES[name], device, conf, classes, threads)
     if name.startswith("onnx:"):
-        return _onnx(Path(name[5:]), device, conf, classes)
+        return _onnx(Path(name[5:]), device, conf, classes, threads)
     if name == "mediapipe":
         from heedful.modules.mediapipe_person import MediaPipePersonDetector
 
@@ -95,10 +98,14 @@ def build_detector(
     raise ValueError(f"unknown detector {name!r}; valid: {', '.join(DETECTORS)}")
 
 
-def _onnx(path: Path, device: str, conf: float | None, classes: Sequence[str] | None) -> DetectorModule:
+def _onnx(
+    path: Path, device: str, conf: float | None, classes: Sequence[str] | None, threads: int | None = None
+) -> DetectorModule:
     from heedful.modules.onnx_detector import OnnxDetector
 
-    return OnnxDetector(path, conf_threshold=conf, classes=classes, device=device)
+    if threads is None:
+        return OnnxDetector(path, conf_threshold=conf, classes=classes, device=device)
+    return OnnxDetector(path, conf_threshold=conf, classes=classes, device=device, num_threads=threads)
 
 
 def build_pose(name: str, *, device: str = "cpu") -> PoseModule | None:

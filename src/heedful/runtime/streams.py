@@ -14,6 +14,10 @@ the arbiter (:func:`arbitrate`):
   ``Config.max_overdue`` floors them per stream;
 - ``independent``: each stream its own controller at an equal share of the total.
 
+On the CPU, each stream's models get the cores its loops leave (:func:`model_threads`): on this
+2-core machine with 4 streams, an ONNX detector on 2 threads took both cores whenever it ran and
+every loop waited for it (docs/live_streams.md).
+
 Each stream runs in its own thread; Ctrl-C (or SIGTERM) stops every stream, each writing its
 summary as a single run does; a stream that fails is reported in ``streams.json`` while the others
 go on.
@@ -21,6 +25,7 @@ go on.
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import threading
@@ -37,6 +42,19 @@ from heedful.runtime.offline import run_source
 from heedful.scheduler import BudgetController, SharedBudget
 
 ARBITERS = ("shared", "independent")
+
+
+def model_threads(streams: int, device: str = "cpu", cpus: int | None = None) -> int | None:
+    """The intra-op CPU threads each ONNX model of ``streams`` streams in one process gets on
+    ``device``: the cores left once every stream's loop has one, at least 1; None (the modules'
+    own, 2) for one stream, on an accelerator, or where at least 2 cores are left. The loop's
+    step is the stream's latency, and a model run on the CPU holding every core delays every
+    loop by its whole length: 4 streams on 2 cores, detector on 2 threads against 1 (the same
+    runs), worst p95 over alone 2.09 and 2.33 against 1.33 and 1.62."""
+    if streams < 2 or device != "cpu":
+        return None
+    left = (cpus or os.cpu_count() or 1) - streams
+    return None if left >= 2 else max(left, 1)
 
 
 @dataclass
