@@ -74,18 +74,25 @@ def _targets(runs: list[tuple[Path, dict[str, Any]]]) -> None:
     """The scheduler issue's targets, per clip and rate: the budget points' settled compute
     against their targets, the worth sweep's monotonicity, the compute the oracle needs for
     heedful's accuracy, and on the labelled clips MOTA / IDF1 against ``always``."""
-    print("\n| clip | rate | budget 25 / 50 / 75 %: settled ms/s (error) | sweep drops beyond tolerance "
+    print("\n| clip | rate | budget 25 / 50 / 75 %: settled ms/s (error; a budget above ``always``'s compute against it) | sweep drops beyond tolerance "
           "| heedful / oracle compute at heedful's box AP, pose AP | detector frames | MOTA, IDF1 (always) |")  # fmt: skip
     print("|---|---|---|---|---|---|---|")
     for path, res in runs:
         rate = _rate(res, path)
         for stem, clip in res["clips"].items():
             cells = []
+            # no schedule can start more than every module on every frame (``always``'s compute):
+            # a budget above it is judged against it (city-empty at 75 %: a detector on every
+            # frame is 529 ms/s, and no person to pose)
+            cap = clip["policies"].get("always", {}).get("compute_ms_per_s")
             for share in BUDGETS:
                 m = _sweep_point(clip, f"heedful-budget-{share}")
                 got = None if m is None else m.get("compute_ms_per_s_settled")
                 target = 10.0 * share
-                cells.append("-" if got is None else f"{got:.0f} ({100 * (got / target - 1):+.0f} %)")
+                capped = cap is not None and cap < target
+                target = min(target, cap) if capped else target
+                note = f", of a cap of {target:.0f}" if capped else ""
+                cells.append("-" if got is None else f"{got:.0f} ({100 * (got / target - 1):+.0f} %{note})")
             sweep = sorted(clip.get("curves", {}).get("heedful", []), key=lambda c: c["total_ms_per_s"])
             drops = []
             for axis, key in AXES.items():
