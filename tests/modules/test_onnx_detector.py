@@ -203,6 +203,10 @@ def test_registry_sets_the_onnx_threads(shared_data: Path) -> None:
     assert build_detector("auto", models).session.get_session_options().intra_op_num_threads == 2
     with pytest.raises(ValueError, match="threads must be"):
         build_detector("auto", models, threads=0)
+    from heedful.scale.serve import StreamSpec  # heedful serve's stream actors build theirs so
+
+    make_det, _ = StreamSpec("clip.mp4", "out", models_dir=str(models), threads=1).factories()
+    assert make_det().session.get_session_options().intra_op_num_threads == 1
 
 
 def test_find_default_model(shared_data: Path, tmp_path: Path) -> None:

@@ -142,10 +142,16 @@ def _serve(args: argparse.Namespace) -> int:
     config: dict = {"max_overdue": STREAM_MAX_OVERDUE}  # a floor per stream (docs/scale.md)
     if budget is not None:
         config["budget"] = {"device": {"ms_per_s": budget}}
+    # on a local Ray every stream's actor shares this machine's cores: the models get what the
+    # streams' loops leave (docs/scale.md); on a cluster the placement is Ray's, the threads the
+    # modules' own
+    from heedful.runtime.streams import model_threads
+
+    threads = model_threads(len(args.source), args.device) if args.address is None else None
     defaults = StreamSpec(
         source="", out=str(out), detector=args.detector, pose=args.pose, models_dir=args.models_dir,
         device=args.device, policy=args.policy, config=config, objective=args.objective, realtime=args.realtime,
-        fps=args.fps, device_model=args.device_model, max_frames=args.max_frames, log=args.log,
+        fps=args.fps, device_model=args.device_model, max_frames=args.max_frames, log=args.log, threads=threads,
     )  # fmt: skip
     rt = init(args.address, args.num_cpus)
     try:

@@ -54,6 +54,7 @@ class StreamSpec:
     device_model: str = "shared"
     max_frames: int | None = None
     log: str = "compact"
+    threads: int | None = None  # an ONNX detector's CPU threads (runtime.streams.model_threads)
     detector_factory: Any = None
     pose_factory: Any = None
 
@@ -61,7 +62,7 @@ class StreamSpec:
         from heedful.modules.registry import build_detector, build_pose
 
         det = self.detector_factory or functools.partial(
-            build_detector, self.detector, self.models_dir, device=self.device
+            build_detector, self.detector, self.models_dir, device=self.device, threads=self.threads
         )
         pose = self.pose_factory or functools.partial(build_pose, self.pose, device=self.device)
         return det, pose
