@@ -89,14 +89,14 @@ def _table(result: dict, names: list[str], budget: str, frames: int) -> tuple[li
     for name in names:
         a = result["alone"][name]
         cells = [f"{a['latency_ms_p95']:.0f}", f"{a['frames_dropped']:.0f}", runs(a)]
-        for arbiter in ("shared", "independent"):
+        for arbiter in ARBITERS:
             g = result["together"][arbiter][name]
             ratio = g["latency_ms_p95"] / a["latency_ms_p95"]
             worst[arbiter] = max(worst.get(arbiter, 0.0), ratio)
             cells += [f"{g['latency_ms_p95']:.0f}", f"{ratio:.2f}", f"{g['frames_dropped']:.0f}", runs(g)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "Worst ratio (median p95s): " + ", ".join(f"{k} {v:.2f}" for k, v in worst.items())]
-    for arbiter in ("shared", "independent"):
+    for arbiter in ARBITERS:
         each = ", ".join(f"{v:.2f}" for v in _repeat_worst(result, names, arbiter))
         lines.append(f"- {arbiter}, the worst ratio in each repeat: {each}")
     lines.append("")

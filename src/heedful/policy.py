@@ -223,9 +223,8 @@ class HeedfulPolicy(Policy):
             else:
                 terms["tracks"] = float(det_rewards.gain_mutual_information(hph, r, rel * tr.score).sum())
                 terms["discovery"] = self._discovery_gain(ctx) * self.arrivals.scale
-        if self._shared:
-            scale = self._value_scale()
-            terms = {name: value * scale for name, value in terms.items()}
+        scale = self._value_scale()  # 1 alone
+        terms = {name: value * scale for name, value in terms.items()}
         gain = max(sum(terms.values()), 0.0)
         cost = pipe.detector.cost_ms
         lam = self._lams["detector"] * self.device_price
