@@ -8,9 +8,9 @@ runs the default modules (YOLOX-Nano and MediaPipe Holistic) over every frame of
 (21 ms a detector run, 76 ms a pose crop: the decisions do not depend on this machine's speed),
 and the person tracks of each frame's result are scored with TrackEval (heedful.bench.mot)
 against the labels: MOTA, IDF1, HOTA, ID switches, and the share of frames the detector ran on.
-``pets09-walking`` is the development split, ``tud-campus`` held out. The live runtime runs the
-modules in worker threads, so a policy that decides from when results land (heedful) decides
-differently on a loaded machine; ``always`` and ``interval-N`` pick the same frames anyway. Writes
+``pets09-walking`` is the development split, ``tud-campus`` held out. With the costs fixed, a
+file read as fast as possible is paced by its own clock (docs/streaming.md): each result lands on
+the frame its cost says, so every run of a policy gives the same figures on any machine. Writes
 ``<out>/run_mot.json`` and ``<out>/run_mot.md``.
 """
 

@@ -15,13 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from heedful.bench.policies import AlwaysPolicy, ParallelPolicy
+from heedful.bench.policies import AlwaysPolicy, IntervalPolicy, ParallelPolicy
 from heedful.config import Config
 from heedful.io.frame_source import ArraySource
 from heedful.pipeline import Pipeline
 from heedful.policy import HeedfulPolicy, Policy
 from heedful.runtime.live import LiveFrame, LiveRunner
 from heedful.runtime.offline import run_source
+from heedful.runtime.replay import StreamSimulator
 from heedful.runtime.workers import Mailbox
 from heedful.synthetic import Actor, SlowTruthDetector, SlowTruthPose, SyntheticScene
 
@@ -238,6 +239,46 @@ def test_fast_file_mode_never_drops_and_still_overlaps_modules() -> None:
     assert [f.index for f in frames] == list(range(30))
     assert runner.stats.dropped == 0 and counting.overlap > 3
     assert counting.most == {"detector": 1, "pose": 1}
+
+
+def test_a_file_read_fast_lands_each_result_on_the_frame_it_would_live() -> None:
+    # a 2 FPS file whose frames the loop could take in a millisecond each, the detector on every
+    # fourth: a 30 ms detection is back long before the next frame would arrive live (500 ms), so
+    # it is fused on the next frame, not on the one the loop has raced to by then (the fourth,
+    # where the policy wants the detector again and waits for it)
+    scene = _scene()
+    images = [scene.render(i / 2.0) for i in range(24)]
+    pipe = Pipeline(SlowTruthDetector(scene, 30), None, Config(), policy=IntervalPolicy(4))
+    frames = list(LiveRunner(pipe).frames(ArraySource(images, source_fps=2.0, realtime=False)))
+    lateness = [f.index - f.arrived_from["detector"] for f in frames if "detector" in f.arrived]
+    assert len(frames) == 24 and len(lateness) == 6
+    assert set(lateness) == {1}, lateness
+
+
+def test_a_file_read_fast_with_fixed_costs_follows_the_simulated_clock() -> None:
+    # every cost fixed (``heedful run --costs``): a result lands at its frame's time plus its
+    # cost, as on the benchmark's clock, whether the module came back sooner (a 2 ms sleep, held)
+    # or later; so the file's run makes the decisions the simulator makes, on any machine
+    scene = _scene(speed=120.0)
+    images = [scene.render(i / FPS) for i in range(45)]
+
+    def modules(delay_ms: float) -> tuple[SlowTruthDetector, SlowTruthPose]:
+        det, pose = SlowTruthDetector(scene, delay_ms), SlowTruthPose(scene, delay_ms)
+        for module, ms in ((det, 50.0), (pose, 45.0)):
+            module.cost.prior_ms, module.cost.fixed = ms, True
+        return det, pose
+
+    live_pipe = Pipeline(*modules(2.0), Config(), policy=HeedfulPolicy())
+    live = list(LiveRunner(live_pipe).frames(ArraySource(images, source_fps=FPS, realtime=False)))
+    sim_pipe = Pipeline(*modules(0.0), Config(), policy=HeedfulPolicy())
+    sim = StreamSimulator(
+        sim_pipe, lambda i: 50.0, lambda i, boxes: 45.0 * len(boxes), device="separate", loop_ms=0.0
+    ).run(ArraySource(images, source_fps=FPS, realtime=False))
+    assert [f.started for f in live] == [f.started for f in sim]
+    assert [sorted(f.arrived) for f in live] == [sorted(f.arrived) for f in sim]
+    assert [f.pose_started for f in live] == [f.pose_started for f in sim]
+    late = [f.index - f.arrived_from["detector"] for f in live if "detector" in f.arrived]
+    assert late and set(late) == {2}  # 50 ms at 30 FPS: two frames on, though back in 2 ms
 
 
 def test_a_module_holding_the_gil_runs_in_a_process() -> None:

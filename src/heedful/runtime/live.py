@@ -5,7 +5,13 @@ Live (a camera, a URL, or a file played with ``realtime``) the mailbox holds the
 the loop always decides on the newest frame and a frame it had no time for is dropped, counted.
 Read as fast as possible (a file without ``realtime``) nothing is dropped: every decoded frame is
 processed, and a module the policy wants while it is busy is waited for (a file has no deadline,
-so no decision is lost), while the modules still run concurrently with each other and the loop.
+so no decision is lost), while the modules still run concurrently with each other and the loop;
+a run a camera at the file's rate would have back by a frame is waited for before that frame is
+decided (``_await_due``). With every module's cost fixed (``costs``: a profile) and the modules
+on separate devices, a file read as fast as possible is *paced* by the source's clock instead: a
+run lands on the first frame at or after its frame's time plus its cost, held if it came back
+sooner and waited for if later, and a module is busy until then, as on the benchmark's simulated
+clock (runtime/replay.py); so the decisions do not depend on the machine's speed or load.
 
 Per frame, as :class:`~heedful.runtime.replay.StreamSimulator` does against simulated time:
 ``begin`` -> fuse every finished result (``Pipeline.apply_attempt``: the stage's ``apply`` at the
@@ -56,6 +62,9 @@ def warm_up(pipeline: Pipeline, width: int, height: int) -> None:
     frame = Frame(0, 0.0, np.full((height, width, 3), 114, np.uint8), "warm-up")
     for name, stage in pipeline.stages.items():
         pipeline.guards[name].warm_up(frame, *stage.warm_up_args(width, height))
+
+
+_EPS_S = 1e-9  # a paced result due within this of a frame's time lands on that frame
 
 
 def is_synchronous(policy: Any) -> bool:
@@ -109,6 +118,11 @@ class LiveRunner:
         self.scheduler_ms = Sample()  # the loop's own time per processed frame
         self.pose_crops = 0
         self._jobs: dict[str, Any] = {}  # module -> the job of its run in flight
+        self._submitted: dict[str, float] = {}  # module -> clock() when its run in flight was submitted
+        # read as fast as possible with every module's cost fixed, results land on the source's
+        # clock (``_paced``): a result back before its frame time plus its cost waits in ``_held``
+        self._paced = False
+        self._held: dict[str, RunResult] = {}
         self._abandoned: set[str] = set()  # modules whose run in flight is past its deadline
 
     # -- workers --------------------------------------------------------------------------------
@@ -133,8 +147,8 @@ class LiveRunner:
         """Whether ``name`` can start now (a result that came in since the last look is fused first)."""
         result = self.workers[name].poll()
         if result is not None:
-            self._fuse(ctx, result, arrived)
-        return not self.workers[name].busy
+            self._land(ctx, result, arrived)
+        return not self.workers[name].busy and name not in self._held
 
     # -- the stream -----------------------------------------------------------------------------
     def frames(self, source: FrameSource, max_frames: int | None = None) -> Iterator[LiveFrame]:
@@ -142,6 +156,12 @@ class LiveRunner:
         drop = (source.realtime or source.live) if self.drop is None else self.drop
         self.mailbox = box = Mailbox(drop)
         self.stats.mode = "realtime" if drop else "fast"
+        self._paced = (
+            not drop
+            and not self.synchronous
+            and self.device == "separate"
+            and all(stage.module.cost.fixed for stage in self.pipe.stages.values())
+        )
         if not self.synchronous:
             self.workers = {name: self._worker(name) for name in self.pipe.stages}
         self.stats.start()
@@ -187,6 +207,9 @@ class LiveRunner:
             worker.close(0.0 if hung else 10.0)
             while (res := worker.poll()) is not None:
                 self.stats.ran(res.module, res.inference_ms, res.end - res.start, res.job.items)
+        for res in self._held.values():  # paced results the source ended before
+            self.stats.ran(res.module, res.inference_ms, res.end - res.start, res.job.items)
+        self._held = {}
         for remote in self._remote:
             remote.close()
         self._remote = []
@@ -218,6 +241,7 @@ class LiveRunner:
         run_ms: dict[str, float] = {}  # filled in by the runs started here when they finish
         self._watch(ctx)
         waited = self._collect(ctx, arrived)
+        waited += self._await_due(ctx, arrived)
 
         def may_start(name: str) -> bool:
             nonlocal waited
@@ -243,14 +267,47 @@ class LiveRunner:
     ) -> None:
         self._arrival_at[ctx.t] = arrival
         self._jobs[name] = job
+        self._submitted[name] = self.clock()
         self.workers[name].submit(job, *args, tag=(arrival, run_ms))
         self.stats.started(name)
+
+    def _await_due(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
+        """Read as fast as possible: wait for each run in flight that a camera at the source's rate
+        would have back by this frame, that is while its wall time since submission is under the
+        source time since the frame it was started on (``ctx.t - job.t``), up to its deadline; so
+        that a file's results land on the frames they would live, however fast the loop outruns
+        the modules (without this, a loop with nothing else to do fuses a 20 ms detection several
+        frames late: docs/streaming.md). Paced (every cost fixed), a run is due when its frame's
+        time plus its cost has passed, and is waited for then however long it takes. Seconds
+        waited."""
+        if self.mailbox is None or self.mailbox.drop:
+            return 0.0
+        start = self.clock()
+        if self._paced:
+            self._land_held(ctx, arrived)
+        for name, worker in self.workers.items():
+            job, since = self._jobs.get(name), self._submitted.get(name)
+            if job is None or since is None or name in self._abandoned:
+                continue
+            if self._paced:  # due by the source's clock: wait as long as it takes (its deadline)
+                due = np.inf if self._due_t(name, job) <= ctx.t + _EPS_S else -np.inf
+            else:
+                due = since + max(ctx.t - job.t, 0.0)  # clock() by which, live, this frame arrives
+            while worker.busy and (left := due - self.clock()) > 0:
+                result = worker.wait(min(left, 0.05))
+                if result is not None:
+                    self._land(ctx, result, arrived)
+                    break
+                self._watch(ctx)
+                if name in self._abandoned or (self._device_lock is not None and self._abandoned):
+                    break  # hung, or queued behind a hung run on the shared device
+        return self.clock() - start
 
     def _make_free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
         """Read as fast as possible: wait for the run keeping ``name`` from starting, up to its
         deadline (a hung run is abandoned, not waited for); seconds waited."""
-        if self.mailbox is None or self.mailbox.drop:
-            return 0.0
+        if self.mailbox is None or self.mailbox.drop or self._paced:
+            return 0.0  # paced: a run not due by the source's clock keeps its module busy, as live
         if name in self._abandoned or not self.pipe.guards[name].ready(ctx.t):
             return 0.0
         start = self.clock()
@@ -258,7 +315,7 @@ class LiveRunner:
         while worker.busy:
             result = worker.wait(0.05)
             if result is not None:
-                self._fuse(ctx, result, arrived)
+                self._land(ctx, result, arrived)
                 break
             self._watch(ctx)
             if name in self._abandoned or (self._device_lock is not None and self._abandoned):
@@ -284,13 +341,36 @@ class LiveRunner:
         start = self.clock()
         done = [r for w in self.workers.values() if (r := w.poll()) is not None]
         for result in sorted(done, key=lambda r: r.end):
-            self._fuse(ctx, result, arrived)
+            self._land(ctx, result, arrived)
+        if self._paced:
+            self._land_held(ctx, arrived)
         return self.clock() - start if done else 0.0
+
+    def _due_t(self, name: str, job: Any) -> float:
+        """Paced: the source time a run of ``name`` on ``job`` lands at (its frame's time plus its
+        fixed cost, as on the simulated clock, runtime/replay.py)."""
+        return float(job.t) + self.pipe.stages[name].charge_ms(job) / 1000.0
+
+    def _land(self, ctx: FrameContext, result: RunResult, arrived: dict[str, RunResult]) -> None:
+        """A finished run: fused now, or paced and not yet due, held until its time."""
+        if self._paced and result.module not in self._abandoned:
+            if self._due_t(result.module, result.job) > ctx.t + _EPS_S:
+                self._held[result.module] = result
+                return
+        self._fuse(ctx, result, arrived)
+
+    def _land_held(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> None:
+        """Paced: fuse the held results due by this frame, in the order they fall due."""
+        due = [r for r in self._held.values() if self._due_t(r.module, r.job) <= ctx.t + _EPS_S]
+        for result in sorted(due, key=lambda r: self._due_t(r.module, r.job)):
+            del self._held[result.module]
+            self._fuse(ctx, result, arrived)
 
     def _fuse(self, ctx: FrameContext, result: RunResult, arrived: dict[str, RunResult]) -> None:
         """Judge a finished run at its guard and fuse what it accepts (an abandoned run's result
         is discarded)."""
         self._jobs.pop(result.module, None)
+        self._submitted.pop(result.module, None)
         arrival, run_ms = result.tag
         run_ms[result.module] = result.inference_ms
         self.stats.ran(result.module, result.inference_ms, result.end - result.start, result.job.items)
