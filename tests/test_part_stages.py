@@ -72,10 +72,14 @@ def test_each_part_is_scheduled_on_its_own_and_merged(shared_data: Path) -> None
     assert found, "a hand of the squatting person"
     # each part learned its own carry scale from its runs (the whole body's drift constants
     # do not hold for a face carried with its head, or hands moving on their own)
+    # (per keypoint group: the body stage's body, the face's face, each hand on its own)
     learned = {name: pipe.policy._parts[name].drift for name in PARTS}  # type: ignore[attr-defined]
-    assert (
-        all(d.runs > 0 for d in learned.values()) and len({round(d.scale, 6) for d in learned.values()}) == 3
-    )
+    scales = {
+        "body": learned["body"].scale_of("body"),
+        "face": learned["face"].scale_of("face"),
+        "hand": max(learned["hands"].scales, key=lambda d: d.runs).scale,  # the side seen most
+    }
+    assert all(d.runs > 0 for d in learned.values()) and len({round(v, 6) for v in scales.values()}) == 3
     line = last.to_dict()
     assert line["poses"][0]["layout"] == "coco_wholebody133" and set(line["decisions"]) == {
         "detector",

@@ -245,5 +245,5 @@ def test_pose_learn_drift_scales_the_carry_by_what_the_runs_show() -> None:
         learned.step(frame)
         default.step(frame)
     drift = learned.policy._parts["pose"].drift  # type: ignore[attr-defined]
-    assert drift.runs > 0 and drift.scale < 0.5
+    assert drift.runs > 0 and drift.scale_of("body") < 0.5
     assert default.policy._parts["pose"].drift.runs == 0  # type: ignore[attr-defined]

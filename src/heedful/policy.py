@@ -24,7 +24,7 @@ from heedful.rewards import accuracy as acc_rewards
 from heedful.rewards import detection as det_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.rewards.common import reward
-from heedful.rewards.learned import ArrivalScale, DriftScale, KeypointDriftScale, RunGap
+from heedful.rewards.learned import ArrivalScale, DriftScale, GroupDriftScales, RunGap
 from heedful.scheduler import (
     SHARED_REFERENCE_PERIOD_S,
     BudgetController,
@@ -89,8 +89,8 @@ class _Part:
 
     kp_ref: float | None
     lam_pending: bool
+    drift: GroupDriftScales  # its carry scale per keypoint group, learned from its runs
     gap: RunGap = field(default_factory=RunGap)
-    drift: KeypointDriftScale = field(default_factory=KeypointDriftScale)  # learned from its runs
     persons_at_last: set[int] = field(default_factory=set)
     last_start: float | None = None  # when a run of it last started (on anyone)
 
@@ -119,7 +119,8 @@ class HeedfulPolicy(Policy):
                 # to these (docs/rewards.md). Valued in accuracy a run is priced per person (its
                 # crop); a configured lambda is kept as it is
                 fixed = name in cfg.lambdas or not per_keypoint
-                self._parts[name] = _Part(None if fixed else float(count), not fixed)
+                drift = GroupDriftScales.for_layout(module.layout)
+                self._parts[name] = _Part(None if fixed else float(count), not fixed, drift)
             elif not stage.builtin:  # declared stages: the detector's price per ms
                 self._lams[name] = cfg.lam(
                     name, stage.module.cost.prior_ms, detector_ms=pipe.detector.cost.prior_ms
@@ -573,7 +574,7 @@ class HeedfulPolicy(Policy):
             s_hat = np.full((n, k), pp.prior_confidence)
             held_var = np.full((n, k), np.inf)
             own_var = np.full((n, k), np.inf)  # valued in accuracy: an unknown pose has no credit
-            carry = np.zeros(n)
+            carry = np.zeros((n, k))
         # expected gain = P(the run finds the person) x information (docs/rewards.md)
         success = np.where(known, table.success_rate[slots], 1.0) if table is not None else np.ones(n)
         if len(rows):
@@ -595,9 +596,12 @@ class HeedfulPolicy(Policy):
                 pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
             )
             if cfg.variant == "heedful" and (stage.learns_drift or pp.learn_drift):
-                grow = grow * self._parts[stage.name].drift.scale  # as its own runs show it
+                # as its own runs show it, per keypoint group: (rows, K)
+                grow = grow[:, None] * self._parts[stage.name].drift.per_keypoint()[None, :]
+            else:
+                grow = np.broadcast_to(grow[:, None], (len(rows), k))
             own = table.sigma_last[s] ** 2
-            held = own + grow[:, None]
+            held = own + grow
             conf = memory.confidence_at(s, t, pp.confidence_eps, cfg.horizon_s)
             if len(rows) == n:  # everyone known (the usual frame): the batches are the arrays
                 produced, s_hat, held_var, own_var, carry = table.produced[s], conf, held, own, grow
@@ -647,12 +651,17 @@ class HeedfulPolicy(Policy):
                 self._parts[stage.name].gap.observe(int(round(gap)))
 
     def keypoints_residuals(
-        self, stage: PoseStage, squared: np.ndarray, drift_var: np.ndarray, other_var: np.ndarray
+        self,
+        stage: PoseStage,
+        squared: np.ndarray,
+        drift_var: np.ndarray,
+        other_var: np.ndarray,
+        keypoint: np.ndarray,
     ) -> None:
         """A run of keypoint ``stage`` on people run on before: its carried keypoints' residuals,
         what the stage's carry scale learns from (used when ``stage.learns_drift`` or
         ``pose.learn_drift``)."""
-        self._parts[stage.name].drift.observe(squared, drift_var, other_var)
+        self._parts[stage.name].drift.observe(squared, drift_var, other_var, keypoint)
 
     def keypoints_completed(self, stage: PoseStage, produced: float) -> None:
         """A run of keypoint ``stage`` came back; ``produced`` is the summed keypoint confidence of

@@ -16,14 +16,16 @@ COCO_SIGMAS = np.array(
 )  # fmt: skip
 
 
-def _sampled_credit(own: np.ndarray, shared: float, w: float, h: float, seed: int = 0) -> float:
+def _sampled_credit(own: np.ndarray, shared: float | np.ndarray, w: float, h: float, seed: int = 0) -> float:
     """The share of COCO's OKS thresholds passed, over many sampled poses: each keypoint moved by
-    its own Gaussian error plus one displacement shared by the whole body (COCO's OKS formula)."""
+    its own Gaussian error plus one displacement shared by the whole body, scaled per keypoint
+    where ``shared`` is an array of variances (COCO's OKS formula)."""
     rng = np.random.default_rng(seed)
     n = 20000
     area = w * h
     own_err = rng.standard_normal((n, len(own), 2)) * np.sqrt(own)[None, :, None]
-    shared_err = rng.standard_normal((n, 1, 2)) * np.sqrt(shared)
+    shared_sd = np.sqrt(np.broadcast_to(np.asarray(shared, float), (len(own),)))
+    shared_err = rng.standard_normal((n, 1, 2)) * shared_sd[None, :, None]
     d2 = ((own_err + shared_err) ** 2).sum(axis=-1)
     oks = np.exp(-d2 / (2 * area * (2 * COCO_SIGMAS) ** 2)).mean(axis=1)
     return float((oks[:, None] >= COCO_IOU_THRESHOLDS).mean())
@@ -49,6 +51,20 @@ def test_keypoint_credit_matches_the_oks_of_sampled_poses(own_px: float, shared_
     got = keypoint_credit(own[None], np.array([shared_px**2]), base, np.ones((1, 17)))[0]
     # the own errors enter by their expectation (OKS averages 17 of them), the shared one exactly
     assert got == pytest.approx(want, abs=0.06)
+
+
+def test_a_carry_scaled_per_keypoint_matches_the_oks_of_sampled_poses() -> None:
+    """The carry as one displacement scaled per keypoint (a group's learned carry scale: the
+    head carried well, the limbs not): (n, D) shared variances against sampled poses, and equal
+    to the (n,) form where every keypoint has the same."""
+    w, h = 60.0, 160.0
+    own = np.full(17, 1.0)
+    shared = np.where(np.arange(17) < 5, 1.0, 49.0)  # head 1 px, the rest 7 px
+    base = sigma_base(COCO_SIGMAS, np.array([w]), np.array([h]))
+    got = keypoint_credit(own[None], shared[None], base, np.ones((1, 17)))[0]
+    assert got == pytest.approx(_sampled_credit(own, shared, w, h), abs=0.06)
+    uniform = keypoint_credit(own[None], np.full((1, 17), 16.0), base, np.ones((1, 17)))[0]
+    assert uniform == keypoint_credit(own[None], np.array([16.0]), base, np.ones((1, 17)))[0]
 
 
 def test_credit_falls_as_the_carry_grows_and_a_bigger_person_tolerates_more() -> None:

@@ -95,3 +95,31 @@ def test_a_keypoint_stage_learns_how_much_its_carry_errs() -> None:
     drift = KeypointDriftScale()
     drift.observe(np.zeros(0), np.zeros(0), np.zeros(0))  # nothing seen twice: nothing learned
     assert drift.scale == 1.0 and drift.runs == 0
+
+
+def test_each_keypoint_group_learns_its_own_carry_scale() -> None:
+    """GroupDriftScales: one scale per layout group; a face carried well (residuals 0.05 of the
+    expected carry) and hands moving on their own (6x) learn apart, the body keeps 1, and the
+    per-keypoint scales follow each keypoint's group."""
+    from heedful.layouts import COCO_WHOLEBODY133
+    from heedful.rewards.learned import GroupDriftScales
+
+    drift = GroupDriftScales.for_layout(COCO_WHOLEBODY133)
+    assert drift.names == ("body", "foot", "face", "left_hand", "right_hand")
+    truth = np.ones(COCO_WHOLEBODY133.num_keypoints)
+    truth[23:91] = 0.05
+    truth[91:133] = 6.0
+    rng = np.random.default_rng(1)
+    keypoint = np.arange(COCO_WHOLEBODY133.num_keypoints)
+    carry, own = np.full(keypoint.size, 100.0), np.full(keypoint.size, 4.0)
+    for _ in range(80):
+        squared = rng.normal(0.0, np.sqrt(truth * carry + own)) ** 2
+        drift.observe(squared, carry, own, keypoint)
+    assert 0.6 < drift.scale_of("body") < 1.6
+    assert 0.02 < drift.scale_of("face") < 0.12
+    assert 4.0 < drift.scale_of("left_hand") < 9.0 and 4.0 < drift.scale_of("right_hand") < 9.0
+    per = drift.per_keypoint()
+    assert per[30] == drift.scale_of("face") and per[100] == drift.scale_of("left_hand")
+    assert drift.runs == 80
+    drift.observe(np.zeros(1), np.ones(1), np.ones(1), np.array([0]))  # only the body seen
+    assert drift.scales[0].runs == 81 and drift.scales[2].runs == 80

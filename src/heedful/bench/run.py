@@ -119,7 +119,8 @@ def default_policies() -> tuple[str, ...]:
 def config_for(policy: str, base: Config) -> Config:
     """heedful's variants: ``heedful-paper`` (the paper's rewards), ``heedful-frame`` (whole-frame
     pose decisions), ``heedful-information`` (the detector valued in nats, not accuracy),
-    ``heedful-drift`` (its box drift learned online), ``heedful-mot`` (boxes credited at IoU 0.5
+    ``heedful-drift`` (its box drift learned online), ``heedful-pose-drift`` (the whole-body pose's
+    drift constants scaled by what its runs show, ``pose.learn_drift``), ``heedful-mot`` (boxes credited at IoU 0.5
     only, a tracking user's test), ``heedful-targets`` (each target-frame of credit counted as 1,
     not as its share of the frame's AP), ``heedful-pose-information`` (the pose gain in nats), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
     takes it, e.g. ``heedful-uniform@W``), ``heedful-budget-P`` (P % of the device's time for all
@@ -146,6 +147,8 @@ def config_for(policy: str, base: Config) -> Config:
         cfg = cfg.replace(pose=dataclasses.replace(cfg.pose, value="information"))
     elif name == "heedful-drift":  # the detector's drift learned from its residuals
         cfg = cfg.replace(detection=dataclasses.replace(cfg.detection, learn_drift=True))
+    elif name == "heedful-pose-drift":  # the whole-body pose's drift scaled by what its runs show
+        cfg = cfg.replace(pose=dataclasses.replace(cfg.pose, learn_drift=True))
     elif name.startswith("heedful") and name not in ("heedful", "heedful-uniform"):
         raise ValueError(
             f"unknown heedful variant {name!r}: heedful, heedful-uniform, heedful-paper, heedful-frame, "

@@ -122,7 +122,8 @@ def keypoint_credit(
     = 2 k_d sqrt(area) (rewards/pose.py: sigma_base). A keypoint's error has two parts, both
     Gaussian per coordinate: the run's own (``own_var`` (n, D), independent from keypoint to
     keypoint: the model's jitter, from its confidence) and what the carry added since the run
-    (``shared_var`` (n,) px^2: box motion, drift, reshape), which moves the whole body together. Given the shared displacement ``c``, a keypoint's expected term is
+    (``shared_var`` (n,) px^2: box motion, drift, reshape), which moves the whole body together
+    (or (n, D): the same displacement scaled per keypoint, a group's learned carry scale). Given the shared displacement ``c``, a keypoint's expected term is
     ``b^2 / (b^2 + own) exp(-|c|^2 / (2 (b^2 + own)))``; ``|c|^2 / shared`` is chi-square with 2
     degrees of freedom, taken at fixed quantiles (deterministic). ``weight`` (n, D): how likely the
     reference holds each keypoint (its expected confidence, 0 where the model produces none);
@@ -135,9 +136,9 @@ def keypoint_credit(
     total = w.sum(axis=-1)
     spread = b2 + own  # (n, D)
     scale = np.where(total[:, None] > 0, w * (b2 / spread), 0.0) / np.maximum(total, 1e-12)[:, None]
-    shared = np.maximum(np.asarray(shared_var, float).reshape(-1), 0.0)
+    shared = np.maximum(np.asarray(shared_var, float).reshape(len(own), -1), 0.0)  # (n, 1 or D)
     # (n, S, D): each keypoint's term at each quantile of the shared displacement
-    expo = np.exp(-(shared[:, None, None] * _U[None, :, None]) / (2.0 * spread[:, None, :]))
+    expo = np.exp(-(shared[:, None, :] * _U[None, :, None]) / (2.0 * spread[:, None, :]))
     oks = np.einsum("nsd,nd->ns", expo, scale)
     passed = oks[..., None] >= np.asarray(thresholds, float)
     return passed.mean(axis=(1, 2))

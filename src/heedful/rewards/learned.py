@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from heedful.layouts import KeypointLayout
 from heedful.tracking.tracker import Residuals
 
 MEASURED_DIMS = 4  # cx, cy, w, h: the expected normalised innovation squared of a consistent filter
@@ -165,3 +166,51 @@ class KeypointDriftScale:
         lo, hi = self.bounds
         self.scale = float(np.clip(self.scale * np.exp(step), lo, hi))
         self.runs += 1
+
+
+@dataclass
+class GroupDriftScales:
+    """A keypoint stage's carry scales, one :class:`KeypointDriftScale` per group of its layout
+    (``KeypointLayout.groups``; keypoints in no group form one more): the whole-body pose's face,
+    hands and body are carried with one box but err very differently (on ``seated-webcam`` the
+    parts stages learned body 0.31, face 0.08), and one scale over all 133 points would be the
+    face's, whose 68 points outnumber the rest (docs/rewards.md, "Carry scale")."""
+
+    names: tuple[str, ...]
+    group_of: np.ndarray  # (K,) each keypoint's group
+    scales: list[KeypointDriftScale]
+
+    @classmethod
+    def for_layout(cls, layout: KeypointLayout) -> GroupDriftScales:
+        k = layout.num_keypoints
+        names = [name for name, _ in layout.groups]
+        group_of = np.full(k, len(names), dtype=np.int64)
+        for g, (_, idx) in enumerate(layout.groups):
+            group_of[list(idx)] = g
+        if (group_of == len(names)).any():
+            names.append("other")
+        return cls(tuple(names), group_of, [KeypointDriftScale() for _ in names])
+
+    @property
+    def runs(self) -> int:
+        """The runs that taught any group."""
+        return max((scale.runs for scale in self.scales), default=0)
+
+    def scale_of(self, group: str) -> float:
+        return self.scales[self.names.index(group)].scale
+
+    def per_keypoint(self) -> np.ndarray:
+        """(K,) the scale of each keypoint's group."""
+        return np.array([scale.scale for scale in self.scales])[self.group_of]
+
+    def observe(
+        self, squared: np.ndarray, carry_var: np.ndarray, own_var: np.ndarray, keypoint: np.ndarray
+    ) -> None:
+        """One run's residuals (as :meth:`KeypointDriftScale.observe`), ``keypoint`` (m,) the
+        keypoint each residual is of: each group steps on its own residuals."""
+        group = self.group_of[np.asarray(keypoint, dtype=np.int64)]
+        for g in np.unique(group).tolist():
+            rows = group == g
+            self.scales[g].observe(
+                np.asarray(squared)[rows], np.asarray(carry_var)[rows], np.asarray(own_var)[rows]
+            )
