@@ -113,8 +113,20 @@ def test_clip_through_the_node_gives_one_result_per_processed_frame(
                     executor.spin_once(timeout_sec=0.01)
         _wait(lambda: node_proc.poll() is not None, "the node to stop on its idle timeout",
               spin=lambda: executor.spin_once(timeout_sec=0.05))  # fmt: skip
-        for _ in range(40):  # the last results in flight
-            executor.spin_once(timeout_sec=0.05)
+        # the last messages in flight: the node waited for them to be acknowledged before it went
+        # (RosPublisher.close), so they are in this node's readers; take them all
+        published = json.loads((out / "summary.json").read_text())["ros2"]["published"]
+        wanted = [results, decisions] + ([detections] if Detection2DArray is not None else [])
+        try:
+            _wait(lambda: all(len(got) >= published for got in wanted), "the last messages", 30.0,
+                  spin=lambda: executor.spin_once(timeout_sec=0.05))  # fmt: skip
+        except AssertionError as exc:
+            got_idx = [r["record"]["index"] for r in results]
+            det_ns = [d.header.stamp.sec * 10**9 + d.header.stamp.nanosec for d in detections]
+            raise AssertionError(
+                f"{exc}: {published} published, got {[len(g) for g in wanted]}; result indices {got_idx}; "
+                f"detections missing at {[i for i, st in enumerate(stamps) if st not in det_ns]}"
+            ) from None
     finally:
         if node_proc.poll() is None:
             node_proc.terminate()

@@ -75,6 +75,12 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
 }
 
 _QUEUE = 4  # images waiting for the runtime's reader; the runtime itself keeps only the newest
+# the small messages (results, decisions, detections) kept for a reliable subscriber that lags:
+# with 10, a subscriber starved of CPU lost one now and then (KEEP_LAST drops the oldest sample
+# not yet acknowledged); images keep 5
+RESULTS_DEPTH = 100
+# on close, at most this long per topic for reliable subscribers to acknowledge the last messages
+FLUSH_S = 2.0
 
 
 class RosImageSource(FrameSource):
@@ -174,12 +180,14 @@ class RosPublisher:
         self._string, self._image = String, Image
         self.log = log
         self._source = source
-        self._results = node.create_publisher(String, "~/results", 10)
-        self._decisions = node.create_publisher(String, "~/decisions", 10)
+        self._results = node.create_publisher(String, "~/results", RESULTS_DEPTH)
+        self._decisions = node.create_publisher(String, "~/decisions", RESULTS_DEPTH)
         self._annotated = node.create_publisher(Image, "~/annotated", 5) if annotated else None
         self._vision = _vision_msgs()
         self._detections = (
-            node.create_publisher(self._vision.Detection2DArray, "~/detections", 10) if self._vision else None
+            node.create_publisher(self._vision.Detection2DArray, "~/detections", RESULTS_DEPTH)
+            if self._vision
+            else None
         )
         self._history: deque[list[str]] = deque(maxlen=120)
         self._modules: list[str] = []
@@ -229,6 +237,13 @@ class RosPublisher:
         return msg
 
     def close(self) -> None:
+        from rclpy.duration import Duration
+
+        # a reliable subscriber gets the last frames' messages before the node goes: what DDS has
+        # not yet delivered is lost with the process (a test under load saw 39 of 40 detections)
+        for pub in (self._results, self._decisions, self._detections, self._annotated):
+            if pub is not None:
+                pub.wait_for_all_acked(Duration(seconds=FLUSH_S))
         source = self._source
         self._stats.update(
             received=source.received,
