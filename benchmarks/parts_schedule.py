@@ -1,6 +1,6 @@
 """The whole body as three scheduled parts against the whole-body module (docs/parts_schedule.md)
 
-    python benchmarks/parts_schedule.py [--frames 200] [--out docs]
+    python benchmarks/parts_schedule.py [--frames 300] [--out docs]
 
 Issue 18's scheduling targets, each module set scored against its own every-frame output (so that
 neither is judged by the other's model):
@@ -138,7 +138,7 @@ def _motion(records: list[FrameRecord]) -> dict[str, float | None]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--frames", type=int, default=300)  # docs/parts_schedule.md is measured on 300
     ap.add_argument("--out", type=Path, default=Path("docs"))
     args = ap.parse_args()
     root = data_root()

@@ -90,8 +90,15 @@ def test_clip_through_the_node_gives_one_result_per_processed_frame(
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
     try:
-        _wait(lambda: pub.get_subscription_count() > 0 and node.count_publishers("/heedful/results") > 0,
-              "the heedful node", spin=lambda: executor.spin_once(timeout_sec=0.05))  # fmt: skip
+
+        def node_up() -> bool:
+            if node_proc.poll() is not None:  # it stopped at start-up: say why now, not after a wait
+                raise AssertionError(
+                    f"the heedful node exited {node_proc.returncode}: {node_proc.communicate()[1]}"
+                )
+            return pub.get_subscription_count() > 0 and node.count_publishers("/heedful/results") > 0
+
+        _wait(node_up, "the heedful node", spin=lambda: executor.spin_once(timeout_sec=0.05))
         time.sleep(1.0)  # the node's models load after it subscribes; its first frames may be dropped anyway
         stamps: list[int] = []
         base = 1_700_000_000 * 10**9 + 123_456_789  # a stamp far from the node's clock: taken from the header
