@@ -282,25 +282,18 @@ class LiveRunner:
         waited."""
         if self.mailbox is None or self.mailbox.drop:
             return 0.0
-        start = self.clock()
-        if self._paced:
-            self._land_held(ctx, arrived)
-        for name, worker in self.workers.items():
+        start = self.clock()  # (the held results due by now were landed by _collect, just before)
+        for name in self.workers:
             job, since = self._jobs.get(name), self._submitted.get(name)
             if job is None or since is None or name in self._abandoned:
                 continue
             if self._paced:  # due by the source's clock: wait as long as it takes (its deadline)
-                due = np.inf if self._due_t(name, job) <= ctx.t + _EPS_S else -np.inf
+                if not self._is_due(name, job, ctx.t):
+                    continue
+                until = np.inf
             else:
-                due = since + max(ctx.t - job.t, 0.0)  # clock() by which, live, this frame arrives
-            while worker.busy and (left := due - self.clock()) > 0:
-                result = worker.wait(min(left, 0.05))
-                if result is not None:
-                    self._land(ctx, result, arrived)
-                    break
-                self._watch(ctx)
-                if name in self._abandoned or (self._device_lock is not None and self._abandoned):
-                    break  # hung, or queued behind a hung run on the shared device
+                until = since + max(ctx.t - job.t, 0.0)  # clock() by which, live, this frame arrives
+            self._wait_for(name, ctx, arrived, until)
         return self.clock() - start
 
     def _make_free(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
@@ -311,16 +304,24 @@ class LiveRunner:
         if name in self._abandoned or not self.pipe.guards[name].ready(ctx.t):
             return 0.0
         start = self.clock()
+        self._wait_for(name, ctx, arrived)
+        return self.clock() - start
+
+    def _wait_for(
+        self, name: str, ctx: FrameContext, arrived: dict[str, RunResult], until: float = np.inf
+    ) -> None:
+        """Wait for ``name``'s run in flight, until ``clock()`` reaches ``until`` at most, and land
+        its result; stops early when the run is abandoned past its deadline, or queued behind one
+        that was on the shared device."""
         worker = self.workers[name]
-        while worker.busy:
-            result = worker.wait(0.05)
+        while worker.busy and (left := until - self.clock()) > 0:
+            result = worker.wait(min(left, 0.05))
             if result is not None:
                 self._land(ctx, result, arrived)
-                break
+                return
             self._watch(ctx)
             if name in self._abandoned or (self._device_lock is not None and self._abandoned):
-                break  # hung, or queued behind a hung run on the shared device
-        return self.clock() - start
+                return  # hung, or queued behind a hung run on the shared device
 
     def _watch(self, ctx: FrameContext) -> None:
         """Abandon every run past its deadline (its fault is recorded on this frame)."""
@@ -351,17 +352,21 @@ class LiveRunner:
         fixed cost, as on the simulated clock, runtime/replay.py)."""
         return float(job.t) + self.pipe.stages[name].charge_ms(job) / 1000.0
 
+    def _is_due(self, name: str, job: Any, t: float) -> bool:
+        """Paced: whether a run of ``name`` on ``job`` lands by source time ``t``."""
+        return self._due_t(name, job) <= t + _EPS_S
+
     def _land(self, ctx: FrameContext, result: RunResult, arrived: dict[str, RunResult]) -> None:
         """A finished run: fused now, or paced and not yet due, held until its time."""
         if self._paced and result.module not in self._abandoned:
-            if self._due_t(result.module, result.job) > ctx.t + _EPS_S:
+            if not self._is_due(result.module, result.job, ctx.t):
                 self._held[result.module] = result
                 return
         self._fuse(ctx, result, arrived)
 
     def _land_held(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> None:
         """Paced: fuse the held results due by this frame, in the order they fall due."""
-        due = [r for r in self._held.values() if self._due_t(r.module, r.job) <= ctx.t + _EPS_S]
+        due = [r for r in self._held.values() if self._is_due(r.module, r.job, ctx.t)]
         for result in sorted(due, key=lambda r: self._due_t(r.module, r.job)):
             del self._held[result.module]
             self._fuse(ctx, result, arrived)

@@ -174,7 +174,7 @@ class PoseStage(Stage):
         )
         own = table.sigma_last[s] ** 2 + sigmas[r] ** 2
         err2 = np.sum((carried - output.xy[r]) ** 2, axis=2) / 2.0  # per coordinate
-        keypoint = np.broadcast_to(np.arange(seen.shape[1])[None, :], seen.shape)[seen]
+        keypoint = np.nonzero(seen)[1]  # each residual's keypoint, in the order seen selects them
         hook(self, err2[seen], np.broadcast_to(carry[:, None], seen.shape)[seen], own[seen], keypoint)
 
     def _fresh(self, ctx: FrameContext) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
