@@ -24,7 +24,7 @@ from typing import Any
 
 from heedful.bench.command import _pose_factory, default_cache
 from heedful.bench.crop_poses import cache_path
-from heedful.bench.frontier import frontier_row, verdict
+from heedful.bench.frontier import frontier_row, sweep_drops, verdict
 from heedful.bench.mot import load_mot_sequence
 from heedful.bench.pool import default_workers
 from heedful.bench.run import bench_trace
@@ -75,7 +75,18 @@ def run_clip(
     )  # fmt: skip
     merged = copy.deepcopy(stored)
     merged["policies"].update(clip["policies"])
-    return stored_rows(merged, policies)
+    return stored_rows(merged, policies), sweeps_of(merged, policies)
+
+
+def sweeps_of(clip: dict[str, Any], policies: list[str]) -> dict[str, list[str]]:
+    """Per knob family among ``policies`` (``heedful@0.25``, ``heedful@1``, ...: the name before
+    the ``@``, two points or more), where its sweep drops beyond tolerance (frontier.sweep_drops)."""
+    families: dict[str, list[dict[str, Any]]] = {}
+    for p in policies:
+        name, at, _ = p.partition("@")
+        if at and p in clip["policies"]:
+            families.setdefault(name, []).append({"policy": p, **clip["policies"][p]})
+    return {name: sweep_drops(points) for name, points in families.items() if len(points) > 1}
 
 
 def _row(clip: dict[str, Any], policy: str) -> dict[str, Any]:
@@ -122,14 +133,18 @@ def main(argv: list[str] | None = None) -> int:
     results = json.loads(Path(args.results).read_text())
     cache = Path(args.cache) if args.cache else default_cache()
     out: dict[str, Any] = {}
+    drops: dict[str, dict[str, list[str]]] = {}
     policies = args.policies.split(",")
     rename = dict(item.split("=", 1) for item in args.rename.split(",") if item)
     for stem in _clips(results, args.split, args.clips):
         stored = results["clips"][stem]
         if args.stored:
             out[stem] = rows = stored_rows(stored, policies, rename)
+            sweeps = sweeps_of(stored, policies)
         else:
-            out[stem] = rows = run_clip(stem, stored, policies, cache, args.workers, args.max_frames)
+            rows, sweeps = run_clip(stem, stored, policies, cache, args.workers, args.max_frames)
+            out[stem] = rows
+        drops[stem] = sweeps
         for policy, row in rows.items():
             cells = [
                 f"{axis} {r['heedful']:.3f} {r['delta']:+.3f} {v.upper() if v == 'below' else v}"
@@ -141,8 +156,10 @@ def main(argv: list[str] | None = None) -> int:
                 f"{stem:18s} {policy:22s} {row['total_ms_per_s']:7.0f} ms/s | " + " | ".join(cells),
                 flush=True,
             )
+        for name, found in sweeps.items():
+            print(f"{stem:18s} {name + '@W':22s} sweep drops beyond tolerance: {'; '.join(found) or 'none'}")
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+        Path(args.json).write_text(json.dumps({**out, "sweep_drops": drops}, indent=1))
     return 0
 
 

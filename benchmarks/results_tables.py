@@ -20,7 +20,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from heedful.bench.frontier import AXES, compute_to_reach, envelope_at, verdict
+from heedful.bench.frontier import AXES, compute_to_reach, envelope_at, sweep_drops, verdict
 from heedful.bench.report import FRONTIER_AXES, _f, plot_curves, yardstick_cells
 
 MAIN = ("heedful", "heedful-paper", "parallel", "interval-3", "diff-0.02", "detect-when-lost", "oracle")
@@ -93,16 +93,7 @@ def _targets(runs: list[tuple[Path, dict[str, Any]]]) -> None:
                 target = min(target, cap) if capped else target
                 note = f", of a cap of {target:.0f}" if capped else ""
                 cells.append("-" if got is None else f"{got:.0f} ({100 * (got / target - 1):+.0f} %{note})")
-            sweep = sorted(clip.get("curves", {}).get("heedful", []), key=lambda c: c["total_ms_per_s"])
-            drops = []
-            for axis, key in AXES.items():
-                for lo, hi in zip(sweep, sweep[1:]):
-                    a, b = lo.get(key), hi.get(key)
-                    if a is None or b is None:
-                        continue
-                    tol = max(lo.get("ci95", {}).get(key, 0.0), hi.get("ci95", {}).get(key, 0.0))
-                    if b < a - tol:
-                        drops.append(f"{axis} {lo['policy']}->{hi['policy']} {b - a:+.3f}")
+            drops = sweep_drops(clip.get("curves", {}).get("heedful", []))
             h = clip["policies"]["heedful"]
             ratios = []
             oracle = clip.get("curves", {}).get("oracle-frontier", [])

@@ -467,6 +467,38 @@ def test_under_a_dear_device_a_stale_detector_waits_until_it_is_that_overdue() -
     assert 2.5 <= times[1] <= 2.5 + 2.0 / FPS, times
 
 
+def test_a_fixed_device_price_defers_every_age_trigger_by_that_price() -> None:
+    """``Config.device_price``: a fixed price on device time (no budget) prices the age triggers
+    as a budget does, so at device time three times dearer a still scene's detector re-runs once
+    it is three maximum ages old and a still person's pose once it is three maximum ages old;
+    at the default price of 1 the same configuration keeps the hard triggers at one maximum age."""
+    scene = SyntheticScene(actors=[Actor("person", (60, 120), (90, 220), class_id=0)])
+    base = Config(
+        worth={"detector": 1e6, "pose": 1e6},  # only the age triggers make a run worth it
+        detection=DetectionRewardParams(max_age_s=0.5),
+        pose=PoseRewardParams(max_age_s=0.5),
+    )
+    for price, reasons in ((1.0, {"detector stale", "pose stale"}), (3.0, {""})):
+        _, records = run(scene, base.replace(device_price=price), seconds=5.0, pose=True)
+        for module in ("detector", "pose"):
+            times = [r.t for r in records if module in r.ran]
+            gaps = np.diff(times)
+            limit = price * 0.5
+            assert len(times) >= 3 and np.all(gaps >= limit - 1e-9), (module, times)
+            assert np.all(gaps < limit + 2.5 / FPS), (module, times)
+            assert {r.decisions[module].g1_reason for r in records[1:] if module in r.ran} <= reasons
+    # a person entering is still posed at once (unlike under a budget, where that is priced too)
+    walker = _walker_enters(1.0)
+    _, records = run(walker, base.replace(device_price=3.0), seconds=3.0, pose=True)
+    seen = next(r.t for r in records if track_ids(r, "person"))
+    posed = next(r for r in records if "pose" in r.ran)
+    assert posed.t == seen and posed.decisions["pose"].g1_reason == "person entered"
+    with pytest.raises(ValueError, match="device_price"):
+        Config(device_price=0.0)
+    with pytest.raises(ValueError, match="a device budget sets the price"):
+        Config(device_price=2.0, budget={"device": BudgetSpec(share=0.5)})
+
+
 def _pinned(price: float, config: Config, scene: SyntheticScene, seconds: float) -> list[FrameRecord]:
     """``scene`` through heedful under ``config``, device time priced at ``price`` from frame 1."""
     from heedful.scheduler import BudgetController

@@ -241,8 +241,22 @@ class Config:
     # age passes ``max_overdue`` times its maximum age runs whatever the price: the floor no
     # stream of several on one device falls below (docs/scale.md). None: priced at every age
     max_overdue: float | None = None
+    # heedful: a fixed price on device time, the multiplier on every module's lambda that a device
+    # budget's controller sets when there is one (docs/budget.md, "A fixed price"): above 1 every
+    # run must buy more, below 1 less, and the age triggers are priced by it as under a budget (a
+    # stale module runs once its age passes the price times its maximum age), so that one number
+    # moves the whole schedule's compute; 1, the default, keeps the age triggers hard
+    device_price: float = 1.0
 
     def __post_init__(self) -> None:
+        price = self.device_price
+        if not (isinstance(price, int | float) and np.isfinite(price) and price > 0):
+            raise ConfigError(f"Config.device_price must be a finite number > 0, got {_short(price)}")
+        if price != 1.0 and "device" in self.budget:
+            raise ConfigError(
+                "Config.device_price and Config.budget.device are both set: a device budget sets the "
+                "price of device time itself; drop one of them"
+            )
         if self.max_overdue is not None and not (
             isinstance(self.max_overdue, int | float) and 1 <= self.max_overdue < float("inf")
         ):

@@ -131,8 +131,8 @@ class HeedfulPolicy(Policy):
             if name in self._lams
         }
         # one price on device time (docs/budget.md): a multiplier on every module's lambda, set
-        # by a controller on the compute of all modules together; 1 without a device budget
-        self.device_price = 1.0
+        # by a controller on the compute of all modules together, else fixed (Config.device_price)
+        self.device_price = cfg.device_price
         self._shared = False  # priced by a price shared with other streams (share_device)
         spec = cfg.budget.get("device")
         self.device_budget: BudgetController | DevicePrice | None = (
@@ -172,6 +172,15 @@ class HeedfulPolicy(Policy):
         stream's frame period (:meth:`_value_scale`; docs/scale.md)."""
         self.device_budget = price
         self._shared = True
+
+    @property
+    def priced_ages(self) -> bool:
+        """Whether the age triggers are priced (heedful's variant): under a device budget (shared
+        with other streams or this stream's own) and at a fixed device price other than 1, where
+        a stale module's value floor is its base price times its age over its maximum age, so
+        that the price of device time defers it too (:meth:`_age_floor`; docs/budget.md)."""
+        cfg = self.pipe.config
+        return cfg.variant == "heedful" and (self.device_budget is not None or cfg.device_price != 1.0)
 
     def _value_scale(self) -> float:
         """What one frame of this stream's accuracy is worth against another stream's on a shared
@@ -230,8 +239,8 @@ class HeedfulPolicy(Policy):
         cost = pipe.detector.cost_ms
         lam = self._lams["detector"] * self.device_price
         limit, started = cfg.detection.max_age_s, self._detector_started
-        if self.device_budget is not None and not paper and limit is not None and started is not None:
-            # under a device budget the age trigger is priced, at every age: the run's value is
+        if self.priced_ages and limit is not None and started is not None:
+            # under a device budget (or a fixed price) the age trigger is priced, at every age: the run's value is
             # at least the base price times its age over its maximum age, so that a stale
             # detector runs unless the budget has raised the price of device time, and a budget
             # the scene's value cannot spend is spent by age (docs/budget.md)
@@ -396,19 +405,23 @@ class HeedfulPolicy(Policy):
         run_cost = cost * self._price_scale(slots, stage)  # (n,) ms each person's run is priced at
         price = lam * run_cost  # (n,) nats each person's run must beat
         limit = cfg.pose.max_age_s
-        if self.device_budget is not None and cfg.variant == "heedful" and limit is not None:
-            # under a device budget the staleness trigger is priced at every age (as the
-            # detector's): a person posed before is worth at least the base price times its
-            # pose's age over the maximum age, unless its run is in flight
+        if self.priced_ages and limit is not None:
+            # under a device budget (or a fixed price) the staleness trigger is priced at every
+            # age (as the detector's): a person posed before is worth at least the base price
+            # times its pose's age over the maximum age, unless its run is in flight
             floor = self._age_floor(stage.name, run_cost, age, limit)
             gains = np.where((slots >= 0) & ~running, np.maximum(gains, floor), gains)
-            # a person never posed is priced too, as due as a stale pose when first tracked and
-            # more so with every second it waits: the trigger may only raise a run's value, so
-            # that a crowd walking in cannot spend the budget by force (docs/budget.md)
             waited = np.maximum(ctx.t - tr.born_t[idx], 0.0)
-            entered = self._age_floor(stage.name, run_cost, waited + limit, limit)
-            gains = np.where(new, np.maximum(gains, entered), gains)
+            entering = new
             stale, new = self._floor_target(ctx, part, slots, running, age, waited + limit, limit)
+            if self.device_budget is None:  # a fixed price: a person entering is posed at once
+                new = entering  # (a short track would never be posed at a dear price: docs/budget.md)
+            else:
+                # under a budget a person never posed is priced too, as due as a stale pose when
+                # first tracked and more so with every second it waits: the trigger may only raise
+                # a run's value, so that a crowd walking in cannot spend the budget by force
+                entered = self._age_floor(stage.name, run_cost, waited + limit, limit)
+                gains = np.where(entering, np.maximum(gains, entered), gains)
         any_new, any_stale = bool(new.any()), bool(stale.any())
         if cfg.pose_mode == "frame":
             g1 = any_new or left or any_stale

@@ -14,6 +14,7 @@ from heedful.bench.frontier import (
     frontier_row,
     frontier_table,
     pareto,
+    sweep_drops,
     verdict,
 )
 
@@ -179,3 +180,15 @@ def test_verdict_is_on_within_the_tolerance_else_the_deltas_sign() -> None:
     assert verdict({"delta": -0.06, "tolerance": 0.05}) == "below"
     assert verdict({"delta": 0.01, "tolerance": None}) == "above"  # no interval: the sign decides
     assert verdict({"delta": None, "tolerance": 0.05}) == "-"
+
+
+def test_sweep_drops_name_each_dearer_point_less_accurate_beyond_the_intervals() -> None:
+    """By increasing compute whatever the order given; a drop within the larger 95 % interval of
+    the pair is not one; an axis a point lacks is skipped."""
+    points = [
+        {"policy": "k@2", "total_ms_per_s": 300.0, "stream_ap": 0.50, "ci95": {"stream_ap": 0.01}},
+        {"policy": "k@1", "total_ms_per_s": 200.0, "stream_ap": 0.60, "stream_pose_ap": 0.3, "ci95": {}},
+        {"policy": "k@4", "total_ms_per_s": 400.0, "stream_ap": 0.49, "ci95": {"stream_ap": 0.02}},
+    ]
+    assert sweep_drops(points) == ["box_ap k@1->k@2 -0.100"]
+    assert sweep_drops(points[:1]) == [] and sweep_drops([]) == []

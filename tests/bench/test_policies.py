@@ -50,3 +50,21 @@ def test_every_benchmarked_name_builds_its_policy() -> None:
         policy = make_policy(name.partition("@")[0], (set(), set()))
         if not name.startswith("heedful"):
             assert policy.name == name.partition("@")[0]
+
+
+def test_the_worth_knob_is_one_fixed_price_on_device_time() -> None:
+    """``heedful@W``: W over the detector's default worth as ``Config.device_price`` (every lambda
+    and the age triggers priced by it), the worths themselves untouched; the default point is
+    price 1; a budget variant, whose controller sets the price, takes no knob."""
+    from heedful.bench.run import config_for
+
+    base = Config()
+    default = base.worth_of("detector")
+    assert default is not None
+    assert config_for("heedful", base).device_price == 1.0
+    assert config_for(f"heedful@{default:g}", base).device_price == pytest.approx(1.0)
+    four = config_for(f"heedful@{4 * default:g}", base)
+    assert four.device_price == pytest.approx(4.0) and four.worth == base.worth
+    assert config_for("heedful-paper@2", base).variant == "paper"
+    with pytest.raises(ValueError, match="takes no @W"):
+        config_for("heedful-budget-50@1", base)

@@ -133,3 +133,22 @@ def frontier_table(clip: dict[str, Any], policy: str = "heedful") -> dict[str, A
         if row is not None:
             out[axis] = row
     return out
+
+
+def sweep_drops(points: Sequence[dict[str, Any]]) -> list[str]:
+    """Where a knob sweep is not monotone beyond its own tolerance: for each axis, each pair of
+    neighbouring ``points`` (sweep points' metrics with ``policy``, ``total_ms_per_s`` and
+    ``ci95``; taken by increasing compute) where the dearer one is less accurate by more than the
+    larger of the two 95 % intervals, as ``"<axis> <cheaper>-><dearer> <change>"`` (the
+    scheduler issue's target: more compute never buys less accuracy)."""
+    sweep = sorted(points, key=lambda c: c[X])
+    drops = []
+    for axis, key in AXES.items():
+        for lo, hi in zip(sweep, sweep[1:]):
+            a, b = lo.get(key), hi.get(key)
+            if a is None or b is None:
+                continue
+            tol = max(lo.get("ci95", {}).get(key, 0.0), hi.get("ci95", {}).get(key, 0.0))
+            if b < a - tol:
+                drops.append(f"{axis} {lo['policy']}->{hi['policy']} {b - a:+.3f}")
+    return drops

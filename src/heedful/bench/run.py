@@ -65,8 +65,8 @@ POLICIES = (
     "detect-when-lost",
 )
 SWEEPS: dict[str, list[str]] = {
-    # the detector's worth in object-frames of box-AP credit (the default 1; pose's price per ms
-    # follows it)
+    # the detector's worth in object-frames of box-AP credit (the default 0.5), as a fixed price
+    # on device time for every module (Config.device_price: W / 0.5)
     "heedful": [f"heedful@{w:g}" for w in (0.25, 0.5, 1.0, 2.0, 4.0)],
     "heedful-uniform": [f"heedful-uniform@{w:g}" for w in (0.25, 0.5, 1.0, 2.0, 4.0)],
     "heedful-budget": [f"heedful-budget-{p}" for p in (25, 50, 75)],
@@ -122,7 +122,8 @@ def config_for(policy: str, base: Config) -> Config:
     ``heedful-drift`` (its box drift learned online), ``heedful-pose-drift`` (the whole-body pose's
     drift constants scaled by what its runs show, ``pose.learn_drift``), ``heedful-mot`` (boxes credited at IoU 0.5
     only, a tracking user's test), ``heedful-targets`` (each target-frame of credit counted as 1,
-    not as its share of the frame's AP), ``heedful-pose-information`` (the pose gain in nats), ``heedful@W`` (worth W for both modules: the curve's knob; any heedful variant
+    not as its share of the frame's AP), ``heedful-pose-information`` (the pose gain in nats), ``heedful@W`` (the detector's worth W as one fixed price on device time, W over its default,
+    for every module and the age triggers: the curve's knob; any heedful variant but the budget's
     takes it, e.g. ``heedful-uniform@W``), ``heedful-budget-P`` (P % of the device's time for all
     modules together, docs/budget.md). ``heedful-uniform`` changes no parameter, only the
     relevance model (:func:`relevance_for`)."""
@@ -156,12 +157,14 @@ def config_for(policy: str, base: Config) -> Config:
             "heedful-budget-P (each may take @W)"
         )
     if knob:
+        if "device" in cfg.budget:
+            raise ValueError(f"{policy!r}: a budget variant takes no @W (the budget sets the price itself)")
         detector = cfg.worth_of("detector")
         assert detector is not None  # the detector always has a worth
-        scale = float(knob) / detector
-        # pose valued in accuracy with no worth of its own follows the detector's price per ms
-        worth = {k: w * scale for k in ("detector", "pose") if (w := cfg.worth_of(k)) is not None}
-        cfg = cfg.replace(worth=worth)
+        # W as a fixed price on device time: every module's lambda times W over the detector's
+        # default worth, the age triggers priced by it (Config.device_price), so that the knob
+        # moves every module's compute, the forced runs' too (docs/budget.md, "A fixed price")
+        cfg = cfg.replace(device_price=float(knob) / detector)
     return cfg
 
 
