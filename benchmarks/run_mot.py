@@ -1,6 +1,6 @@
 """`heedful run` on the human-labelled clips, scored as MOTChallenge scores a tracker (docs/tracking.md).
 
-    python benchmarks/run_mot.py [--policies always,heedful] [--out docs]
+    python benchmarks/run_mot.py [--policies always,heedful] [--hold-ms 0,40] [--out docs]
 
 What a user gets from ``heedful run FILE`` (here :func:`heedful.track`, the same loop): each policy
 runs the default modules (YOLOX-Nano and MediaPipe Holistic) over every frame of
@@ -11,7 +11,9 @@ against the labels: MOTA, IDF1, HOTA, ID switches, and the share of frames the d
 ``pets09-walking`` is the development split, ``tud-campus`` held out. With the costs fixed, a
 file read as fast as possible is paced by its own clock (docs/streaming.md): each result lands on
 the frame its cost says, so every run of a policy gives the same figures on any machine. Writes
-``<out>/run_mot.json`` and ``<out>/run_mot.md``.
+``<out>/run_mot.json`` and ``<out>/run_mot.md``. ``--hold-ms``: each policy also with each frame
+held that long for the runs it started (``heedful run --hold-ms``; a row "POLICY hold H ms"; the
+synchronous ``always`` waits for every run anyway and is run once).
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ COSTS = {"detector": 21.0, "pose": 76.0}
 KEYS = ("mota", "idf1", "hota", "idsw", "fp", "fn")
 
 
-def run_clip(clip: Path, seq: mot.MotSequence, policy: str) -> dict[str, Any]:
+def run_clip(clip: Path, seq: mot.MotSequence, policy: str, hold_ms: float = 0.0) -> dict[str, Any]:
     frames, ran = [], 0
-    for result in heedful.track(clip, policy=policy, costs=COSTS, keep_images=False):
+    for result in heedful.track(clip, policy=policy, costs=COSTS, keep_images=False, hold_s=hold_ms / 1000.0):
         people = result.detections[result.detections.class_name == "person"]
         frames.append(mot.MotFrame(people.tracker_id.astype(np.int64), people.xyxy.astype(np.float64)))
         ran += bool(result.decisions["detector"].run)
@@ -68,7 +70,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policies", default="always,heedful")
     ap.add_argument("--out", type=Path, default=Path("docs"))
+    ap.add_argument("--hold-ms", default="0", help="comma-separated holds in ms (default 0: none)")
     args = ap.parse_args()
+    holds = [float(h) for h in args.hold_ms.split(",")]
     root = data_root()
     if root is None:
         raise SystemExit(
@@ -79,8 +83,10 @@ def main() -> None:
         seq = mot.load_mot_sequence(root / "gt" / "mot15" / seq_name)
         c: dict[str, Any] = {"split": split, "labels": seq_name, "policies": {}}
         for policy in args.policies.split(","):
-            c["policies"][policy] = run_clip(root / "clips" / clip, seq, policy)
-            print(clip, policy, c["policies"][policy], flush=True)
+            for hold in holds if policy != "always" else [0.0]:
+                name = policy if hold == 0 else f"{policy} hold {hold:g} ms"
+                c["policies"][name] = run_clip(root / "clips" / clip, seq, policy, hold)
+                print(clip, name, c["policies"][name], flush=True)
         results["clips"][Path(clip).stem] = c
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "run_mot.json").write_text(json.dumps(results, indent=1) + "\n")

@@ -221,6 +221,18 @@ def test_missing_source_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureF
     assert "nope.mp4" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("hold", ["-5", "abc", "inf"])
+def test_a_bad_hold_is_named_before_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], hold: str
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--source", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "o"), "--hold-ms", hold])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--hold-ms" in err and hold in err, err
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_stop_mid_file_keeps_a_valid_log(tmp_path: Path, shared_data: Path, sig: signal.Signals) -> None:

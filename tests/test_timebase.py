@@ -102,3 +102,11 @@ def test_dt_always_positive_and_times_strictly_increase(ts: list[float]) -> None
     bad = sum(1 for i, raw in enumerate(ts) if not math.isfinite(raw))
     assert tb.repair_count >= bad
     assert all(r["reason"] in ("repeated", "backward", "not finite") for r in tb.repairs)
+
+
+def test_a_frame_is_held_at_most_one_frame_period() -> None:
+    from heedful.timebase import hold_window
+
+    assert hold_window(0.1, 1 / 30) == pytest.approx(1 / 30)
+    assert hold_window(0.01, 1 / 30) == 0.01
+    assert hold_window(0.05, float("nan")) == 0.05 and hold_window(0.0, 0.1) == 0.0

@@ -160,6 +160,7 @@ def track(
     log: str = "compact",
     topic: str | None = None,
     sinks: Sequence[Any] = (),
+    hold_s: float = 0.0,
 ) -> Iterator[Result]:
     """Run heedful on ``source`` (a video file, a ROS bag, a camera index or a stream URL) and yield one
     :class:`~heedful.results.Result` per processed frame, as ``heedful run`` would with the same
@@ -177,15 +178,21 @@ def track(
     stop when the iterator is closed or exhausted. ``keep_images=False`` drops each frame's image
     (no :meth:`~heedful.results.Result.plot`); ``log``: what each result's record holds,
     "compact" or "full" (docs/output.md; ``heedful run --log``); ``topic``: a bag's image topic
-    (``heedful run --topic``; default the bag's only one; an error for a source that is not a bag)."""
+    (``heedful run --topic``; default the bag's only one; an error for a source that is not a bag);
+    ``hold_s``: how long a frame waits for the runs it started, so that its result holds them
+    (``heedful run --hold-ms``; docs/streaming.md, "Holding a frame")."""
     if log not in LOG_LEVELS:
         raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
+    if not (isinstance(hold_s, int | float) and 0 <= hold_s < float("inf")):
+        raise ValueError(f"hold_s must be a number of seconds >= 0 (e.g. 0.03), got {hold_s!r}")
     pipeline, stream, reader = _open(
         source, _config(config), detector=detector, pose=pose, modules=modules, models_dir=models_dir,
         device=device, conf=conf, classes=classes, objective=objective, policy=policy, costs=costs,
         realtime=realtime, fps=fps, relevance_in=relevance_in, objectives_dir=objectives_dir, topic=topic,
     )  # fmt: skip
-    return _results(pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log, sinks)
+    return _results(
+        pipeline, stream, reader, device_model, max_frames, warmup, keep_images, log, sinks, hold_s=hold_s
+    )
 
 
 def build_loop(
@@ -364,12 +371,13 @@ def _results(
     log: str,
     sinks: Sequence[Any] = (),
     device_lock: Any = None,
+    hold_s: float = 0.0,
 ) -> Generator[Result, None, None]:
     from heedful.interop.sink import close_all, feed
     from heedful.runtime.live import LiveRunner, warm_up
     from heedful.runtime.offline import frame_line
 
-    runner = LiveRunner(pipeline, device=device_model, device_lock=device_lock)
+    runner = LiveRunner(pipeline, device=device_model, device_lock=device_lock, hold_s=hold_s)
     modules = list(pipeline.stages)
     history: deque[list[str]] = deque(maxlen=120)
     sink_errors: dict[str, str] = {}

@@ -37,6 +37,17 @@ def _config_data(args: argparse.Namespace) -> dict[str, Any]:
     return data
 
 
+def _hold_ms(text: str) -> float:
+    """``--hold-ms``: milliseconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"--hold-ms must be a number of ms >= 0 (e.g. 30), got {text!r}")
+    return value
+
+
 def _budget(text: str, flag: str) -> dict[str, float]:
     """``25`` (ms of module time per s of video) or ``30%`` (share of every-frame compute)."""
     try:
@@ -149,6 +160,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 log=args.log,
                 show=args.show,
                 sinks=sinks,
+                hold_s=args.hold_ms / 1000.0,
             )
     finally:
         if relevance_in is not None:
@@ -254,6 +266,7 @@ def _run_streams(
         summary = run_streams(
             streams, out, device=args.device_model, arbiter=args.arbiter, video_out=args.video_out,
             max_frames=args.max_frames, warmup=True, log=args.log, extra_summary=extra,
+            hold_s=args.hold_ms / 1000.0,
         )  # fmt: skip
     except ValueError as exc:  # a budget across streams under a baseline policy
         print(f"heedful: {exc}", file=sys.stderr)
@@ -610,6 +623,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="separate",
         help="how the modules share the machine: separate (side by side, one run in flight per module) "
         "or shared (one run in flight in all, queued: one accelerator)",
+    )
+    run.add_argument(
+        "--hold-ms",
+        type=_hold_ms,
+        default=0.0,
+        help="a frame waits up to this long for the runs it started, so that its results hold "
+        "them: fresher boxes and poses for that much more latency (default 0: never; docs/streaming.md)",
     )
     run.add_argument(
         "--conf", type=float, default=None, help="detector score threshold (default: the model's)"

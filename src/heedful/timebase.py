@@ -54,3 +54,12 @@ class TimeBase:
         self.repair_count += 1
         if len(self.repairs) < self._max_repairs:
             self.repairs.append({"index": index, "raw_t": raw_t, "repaired_t": repaired_t, "reason": reason})
+
+
+def hold_window(hold_s: float, period_s: float) -> float:
+    """How long a frame waits for results (``hold_s``, docs/streaming.md "Holding a frame"): the
+    hold, at most one frame period (the source's mean, when known), so that a held frame is out
+    before the next one arrives and no result lands before its module is free again."""
+    if np.isfinite(period_s) and period_s > 0:
+        return min(hold_s, period_s)
+    return hold_s

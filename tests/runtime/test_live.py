@@ -281,6 +281,48 @@ def test_a_file_read_fast_with_fixed_costs_follows_the_simulated_clock() -> None
     assert late and set(late) == {2}  # 50 ms at 30 FPS: two frames on, though back in 2 ms
 
 
+def test_a_held_frame_fuses_the_runs_it_started_as_the_simulated_clock_does() -> None:
+    # ``hold_s``: a frame waits for the runs it started that land within the hold (paced: by
+    # their fixed cost), at most a frame period, so the 20 ms detection is fused on its own
+    # frame, not on the next; the file's run still makes the simulator's decisions, and the
+    # simulator reports the wait
+    scene = _scene(speed=120.0)
+    images = [scene.render(i / FPS) for i in range(45)]
+
+    def modules(delay_ms: float) -> tuple[SlowTruthDetector, SlowTruthPose]:
+        det, pose = SlowTruthDetector(scene, delay_ms), SlowTruthPose(scene, delay_ms)
+        for module, ms in ((det, 20.0), (pose, 10.0)):
+            module.cost.prior_ms, module.cost.fixed = ms, True
+        return det, pose
+
+    live_pipe = Pipeline(*modules(2.0), Config(), policy=HeedfulPolicy())
+    runner = LiveRunner(live_pipe, hold_s=0.03)
+    live = list(runner.frames(ArraySource(images, source_fps=FPS, realtime=False)))
+    sim_pipe = Pipeline(*modules(0.0), Config(), policy=HeedfulPolicy())
+    sim = StreamSimulator(
+        sim_pipe, lambda i: 20.0, lambda i, boxes: 10.0 * len(boxes), device="separate", loop_ms=0.0,
+        hold_s=0.03,
+    ).run(ArraySource(images, source_fps=FPS, realtime=False))  # fmt: skip
+    assert [f.started for f in live] == [f.started for f in sim]
+    assert [sorted(f.arrived) for f in live] == [sorted(f.arrived) for f in sim]
+    assert [f.pose_started for f in live] == [f.pose_started for f in sim]
+    late = [f.index - f.arrived_from["detector"] for f in live if "detector" in f.arrived]
+    assert late and set(late) == {0}
+    held = [f.hold_ms for f in sim if "detector" in f.started]
+    assert held and min(held) == pytest.approx(20.0)
+    assert all(f.hold_ms == 0.0 for f in sim if not f.started)
+    # read fast with measured costs: a quick detection waited for is fused on its own frame too
+    det = SlowTruthDetector(scene, 5.0)
+    frames = list(
+        LiveRunner(Pipeline(det, None, Config(), policy=ParallelPolicy()), hold_s=2.0).frames(
+            ArraySource(images[:10], source_fps=FPS, realtime=False)
+        )
+    )
+    assert all(f.arrived == ["detector"] and f.arrived_from["detector"] == f.index for f in frames)
+    with pytest.raises(ValueError, match="hold"):
+        LiveRunner(live_pipe, hold_s=-1.0)
+
+
 def test_a_module_holding_the_gil_runs_in_a_process() -> None:
     scene = _scene()
     det = SlowTruthDetector(scene, 60, spin=True)

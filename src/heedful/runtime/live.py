@@ -47,6 +47,7 @@ from heedful.pipeline import FrameContext, Pipeline
 from heedful.runtime.live_stats import LiveFrame, LiveStats, Sample
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
 from heedful.stages.base import Job
+from heedful.timebase import hold_window
 from heedful.types import Frame
 
 __all__ = ["DEVICES", "LiveFrame", "LiveRunner", "is_synchronous", "warm_up"]
@@ -94,9 +95,16 @@ class LiveRunner:
         clock: Callable[[], float] = time.perf_counter,
         device_lock: threading.Lock | None = None,
         calls: dict[str, Callable[..., Any]] | None = None,
+        hold_s: float = 0.0,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
+        if not (np.isfinite(hold_s) and hold_s >= 0):
+            raise ValueError(f"hold must be a number of seconds >= 0, got {hold_s}")
+        # a frame waits up to this long past its arrival for the runs it started, so that its
+        # output holds them (fresher, later: docs/streaming.md, "Holding a frame"); 0: never
+        self.hold_s = float(hold_s)
+        self._by: float | None = None  # paced, while holding: the source time results land by
         self.pipe, self.device, self.drop, self.clock = pipeline, device, drop, clock
         self.synchronous = is_synchronous(pipeline.policy) if synchronous is None else synchronous
         self.wall0 = time.time() - clock()
@@ -249,7 +257,9 @@ class LiveRunner:
             return self._free(name, ctx, arrived) and pipe.guards[name].ready(ctx.t)
 
         def start(name: str, job: Job) -> None:
+            nonlocal waited
             self._submit(name, job, (frame, *pipe.stages[name].args(job)), arrival, run_ms, ctx)
+            waited += self._hold(name, ctx, arrived, arrival)  # fused before the next decision
 
         launch = pipe.decide_and_start(ctx, may_start, start)
         started, wanted = launch.started, launch.wanted
@@ -270,6 +280,31 @@ class LiveRunner:
         self._submitted[name] = self.clock()
         self.workers[name].submit(job, *args, tag=(arrival, run_ms))
         self.stats.started(name)
+
+    def _hold(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult], arrival: float) -> float:
+        """``hold_s``: wait for the run of ``name`` just started until the frame's ``arrival`` plus
+        the hold, at most a frame period (heedful.timebase.hold_window; read fast: its start plus the hold; paced: when its fixed cost lands it by the
+        frame's time plus the hold, however long that takes), and fuse it on this frame; a run not
+        back by then lands on a later frame as any other. Seconds waited."""
+        if self.hold_s <= 0:
+            return 0.0
+        start = self.clock()
+        hold = hold_window(self.hold_s, self.pipe.timebase.mean_dt)
+        if self._paced:
+            job = self._jobs.get(name)
+            if job is None or not self._is_due(name, job, ctx.t + hold):
+                return 0.0
+            self._by = ctx.t + hold
+            try:
+                self._wait_for(name, ctx, arrived)
+                self._land_held(ctx, arrived)
+            finally:
+                self._by = None
+        else:  # live, from the frame's arrival; read fast, from the run's start (as a camera would)
+            live = self.mailbox is not None and self.mailbox.drop
+            since = arrival if live else self._submitted.get(name, start)
+            self._wait_for(name, ctx, arrived, since + hold)
+        return self.clock() - start
 
     def _await_due(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> float:
         """Read as fast as possible: wait for each run in flight that a camera at the source's rate
@@ -352,6 +387,11 @@ class LiveRunner:
         fixed cost, as on the simulated clock, runtime/replay.py)."""
         return float(job.t) + self.pipe.stages[name].charge_ms(job) / 1000.0
 
+    def _due_by(self, ctx: FrameContext) -> float:
+        """Paced: the source time the results landing now are due by (the frame's, or while
+        holding it, the frame's plus the hold)."""
+        return ctx.t if self._by is None else self._by
+
     def _is_due(self, name: str, job: Any, t: float) -> bool:
         """Paced: whether a run of ``name`` on ``job`` lands by source time ``t``."""
         return self._due_t(name, job) <= t + _EPS_S
@@ -359,14 +399,15 @@ class LiveRunner:
     def _land(self, ctx: FrameContext, result: RunResult, arrived: dict[str, RunResult]) -> None:
         """A finished run: fused now, or paced and not yet due, held until its time."""
         if self._paced and result.module not in self._abandoned:
-            if not self._is_due(result.module, result.job, ctx.t):
+            if not self._is_due(result.module, result.job, self._due_by(ctx)):
                 self._held[result.module] = result
                 return
         self._fuse(ctx, result, arrived)
 
     def _land_held(self, ctx: FrameContext, arrived: dict[str, RunResult]) -> None:
         """Paced: fuse the held results due by this frame, in the order they fall due."""
-        due = [r for r in self._held.values() if self._is_due(r.module, r.job, ctx.t)]
+        by = self._due_by(ctx)
+        due = [r for r in self._held.values() if self._is_due(r.module, r.job, by)]
         for result in sorted(due, key=lambda r: self._due_t(r.module, r.job)):
             del self._held[result.module]
             self._fuse(ctx, result, arrived)

@@ -105,6 +105,7 @@ def run_source(
     stop: threading.Event | None = None,
     on_frame: Callable[[dict], None] | None = None,
     calls: dict[str, Callable[..., Any]] | None = None,
+    hold_s: float = 0.0,
 ) -> dict:
     """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
     their own workers; a live or realtime source drops the frames it has no time for, a file read
@@ -119,10 +120,11 @@ def run_source(
     ``device_lock``: a device shared with other streams (:class:`LiveRunner`); ``stop``: an event
     that ends the run as an interruption when set (several streams, runtime/streams.py);
     ``on_frame``: called with each frame's line once written (a stream's state, heedful.scale);
-    ``calls``: the stages' runs made elsewhere (:class:`LiveRunner`)."""
+    ``calls``: the stages' runs made elsewhere (:class:`LiveRunner`); ``hold_s``: how long a frame
+    waits for the runs it started (:class:`LiveRunner`, docs/streaming.md)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    runner = LiveRunner(pipeline, device=device, device_lock=device_lock, calls=calls)
+    runner = LiveRunner(pipeline, device=device, device_lock=device_lock, calls=calls, hold_s=hold_s)
     if warmup and source.width and source.height:
         warm_up(pipeline, source.width, source.height)
     history: deque[list[str]] = deque(maxlen=120)

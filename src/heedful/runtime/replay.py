@@ -34,6 +34,7 @@ from heedful.pipeline import FrameRecord, Pipeline
 from heedful.stages.base import Job
 from heedful.stages.detector import DetectorJob
 from heedful.stages.pose import PoseJob
+from heedful.timebase import hold_window
 from heedful.types import Frame
 
 DEVICES = ("shared", "separate")
@@ -58,6 +59,8 @@ class SimFrame:
     loop_ms: float = 0.0  # the loop time the clock charged on this frame (modelled, or sched_ms)
     # per run started on this frame: from the frame's arrival to its result (queue and run), ms
     run_latency_ms: dict[str, float] = field(default_factory=dict)
+    # how long the frame waited for results past its arrival (``hold_s``), ms: its output's delay
+    hold_ms: float = 0.0
 
 
 @dataclass
@@ -90,9 +93,13 @@ class StreamSimulator:
         flow_ms: float = 0.0,
         lanes: dict[str, float] | None = None,
         offset_s: float = 0.0,
+        hold_s: float = 0.0,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
+        if not (np.isfinite(hold_s) and hold_s >= 0):
+            raise ValueError(f"hold_s must be a number of seconds >= 0, got {hold_s}")
+        self.hold_s = float(hold_s)  # a frame waits this long for results (docs/streaming.md)
         self.pipe = pipeline
         self.detector_ms = detector_ms
         self.pose_ms = pose_ms
@@ -115,6 +122,7 @@ class StreamSimulator:
             self._free_at.setdefault(name, -np.inf)
         self.offset_s = float(offset_s)
         self._latency: dict[str, float] = {}
+        self._held_ms = 0.0  # this frame's wait for results held for (hold_s)
         self._last_t: dict[str, float] = {}
         self._t0: float | None = None
 
@@ -128,9 +136,11 @@ class StreamSimulator:
         now = ctx.t
         if self.loop_ms is not None:  # the loop's own work and the flow's boxes (tracking/flow.py)
             self._frame_loop_ms = self.loop_ms + self.flow_ms * ctx.flow_boxes
+        self._held_ms = 0.0
         arrived = self._deliver(ctx, now)
         run_ms: dict[str, float] = {}
         self._latency = {}
+        by = now + hold_window(self.hold_s, pipe.timebase.mean_dt)  # what lands by then is this frame's
 
         def start(name: str, job: Job) -> None:
             nonlocal arrived
@@ -146,12 +156,13 @@ class StreamSimulator:
                 ms = stage.charge_ms(job)
             self._start(name, job, result, ms, now, wall0)
             run_ms[name] = ms
-            arrived += self._deliver(ctx, now)  # offline: fused before the next stage's decision
+            # offline, or held for: fused before the next stage's decision
+            arrived += self._deliver(ctx, by)
 
         launch = pipe.decide_and_start(ctx, lambda name: name not in self._flight, start)
         started, wanted = launch.started, launch.wanted
         pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
-        arrived += self._deliver(ctx, now)  # offline pose runs
+        arrived += self._deliver(ctx, by)  # offline pose runs, and those held for
         record = pipe.finish(ctx)
         sched_ms = record.scheduler_ms
         age = {m: (now - t) * 1000.0 for m, t in self._last_t.items()}
@@ -167,7 +178,7 @@ class StreamSimulator:
             charged = self._frame_loop_ms if self._frame_loop_ms is not None else sched_ms
         return SimFrame(
             frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
-            pose_age, charged, self._latency,
+            pose_age, charged, self._latency, self._held_ms,
         )  # fmt: skip
 
     # -- the clock ---------------------------------------------------------------------------
@@ -190,10 +201,13 @@ class StreamSimulator:
         self._flight[module] = _InFlight(job, result, finish, module)
 
     def _deliver(self, ctx: Any, now: float) -> list[str]:
-        """Fuse every result finished by ``now``, in the order they finished."""
+        """Fuse every result finished by ``now``, in the order they finished (past the frame's
+        time: held for, ``hold_s``; the wait is the frame's ``hold_ms``)."""
         clock = now + self.offset_s
         done = sorted((f for f in self._flight.values() if f.finish <= clock), key=lambda f: f.finish)
+        frame_clock = ctx.t + self.offset_s
         for flight in done:
+            self._held_ms = max(self._held_ms, (flight.finish - frame_clock) * 1000.0)
             del self._flight[flight.module]
             self.pipe.stages[flight.module].apply(ctx, flight.job, flight.result)
             self._last_t[flight.module] = flight.job.t

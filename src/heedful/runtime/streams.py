@@ -125,8 +125,10 @@ def run_streams(
     warmup: bool = True,
     log: str = "compact",
     extra_summary: dict | None = None,
+    hold_s: float = 0.0,
 ) -> dict[str, Any]:
-    """Run every stream (module docstring) until each source ends or a stop; returns what
+    """Run every stream (module docstring) until each source ends or a stop (``hold_s``: how long
+    each stream's frame waits for the runs it started, :class:`~heedful.runtime.live.LiveRunner`); returns what
     ``streams.json`` in ``out`` holds: each stream's folder and headline figures (or its error),
     the device, the arbiter, the budget and the final shared price."""
     shared = arbitrate([s.pipeline for s in streams], arbiter)
@@ -140,7 +142,7 @@ def run_streams(
                 results[stream.name] = run_source(
                     stream.pipeline, stream.source, stream.out, video_out=video_out, max_frames=max_frames,
                     progress=False, extra_summary=extra_summary, device=device, warmup=warmup, log=log,
-                    device_lock=lock, stop=stop,
+                    device_lock=lock, stop=stop, hold_s=hold_s,
                 )  # fmt: skip
         except Exception as exc:  # this stream alone: the others go on
             results[stream.name] = exc
