@@ -154,6 +154,8 @@ def test_bad_input_is_refused_before_the_first_frame(tmp_path: Path) -> None:
         heedful.track(tiny, config={"variant": "nope"})
     with pytest.raises(ValueError, match="costs: unknown module 'depth'"):
         heedful.track(tiny, detector="mediapipe", pose="none", costs={"depth": 3.0})
+    with pytest.raises(ValueError, match="hold_s must be a number of seconds"):
+        heedful.track(tiny, detector="mediapipe", pose="none", hold_s=-0.1)
 
 
 @pytest.mark.slow
