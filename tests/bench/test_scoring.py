@@ -104,6 +104,22 @@ def test_every_class_of_the_trace_counts() -> None:
     assert s["stream_ap"] == pytest.approx(0.5, abs=1e-9)
 
 
+def test_a_class_seen_too_briefly_is_left_out_of_the_class_mean() -> None:
+    # 6 s of video at 10 FPS: the person on every frame (found), a bottle on 3 frames (0.3 s, under
+    # the 0.6 s a tenth of the clip asks; missed). The class mean is the person's alone, 1; the mean
+    # over every class, as before, (1 + 0) / 2
+    frames = [{"dets": _dets(A) + (_dets(C, name="bottle") if k < 3 else [])} for k in range(60)]
+    trace = make_trace(frames, layout=None)
+    stream = [_frame(k, [_track(1, A)]) for k in range(60)]
+    s = stream_scores(stream, trace, SCORE_HI, CONF_MIN)
+    assert s["stream_ap"] == pytest.approx(1.0) and s["stream_ap_all_classes"] == pytest.approx(0.5)
+    assert s["stream_ap_by_class"] == {"bottle": 0.0, "person": pytest.approx(1.0)}
+    # held for 0.6 s, the bottle counts
+    frames = [{"dets": _dets(A) + (_dets(C, name="bottle") if k < 6 else [])} for k in range(60)]
+    s = stream_scores(stream, make_trace(frames, layout=None), SCORE_HI, CONF_MIN)
+    assert s["stream_ap"] == pytest.approx(0.5)
+
+
 def test_a_track_on_a_faint_reference_is_neither_found_nor_a_false_positive() -> None:
     # the cup's score hovers under score_hi (0.3-0.45): an ignore region. Holding it, with a score
     # above the person's, costs nothing; holding it where the reference has nothing is a ghost

@@ -7,8 +7,12 @@ the state the system holds then (the latest finished results, fused and predicte
 - **Boxes against the ``always`` trace** (``stream_ap``, ``stream_ap50``): COCO bbox AP
   (:func:`heedful.bench.coco.box_ap`, faster-coco-eval) of the tracks in use, scored by their
   track score, against the trace's confident detections (score >= ``NeedParams.score_hi``) of every
-  class. A missed object lowers recall, a ghost track (a person who left, still tracked) is a
-  false positive.
+  class held for at least ``MIN_CLASS_SUPPORT_S`` of video, or a tenth of the scored video when
+  that is shorter (its confident boxes times the frame period, summed over the frames scored: a
+  class seen on a few frames decides a third of a three-class mean by luck; since 2026-12-24),
+  the mean over those classes; ``stream_ap_all_classes``
+  is the mean over every class, as before. A missed object lowers recall, a ghost track (a
+  person who left, still tracked) is a false positive.
 - **Boxes against human labels** (``stream_ap_gt``, ``stream_ap50_gt``): the same AP of the
   person tracks against the MOTChallenge boxes to be matched (conf 1). The labels marked to
   ignore (conf 0) are left out and nothing is removed from the tracks, as TrackEval's MOT15
@@ -35,6 +39,35 @@ import numpy as np
 from heedful.bench import coco, mot
 from heedful.bench.trace import PERSON, Trace
 from heedful.runtime.replay import SimFrame
+
+# a class enters the box AP's class mean once held for this long in all (object-seconds of
+# confident reference boxes: one object seen for a second, or two for half a second each), or for
+# this share of the scored video when that is shorter
+MIN_CLASS_SUPPORT_S = 1.0
+MIN_CLASS_SUPPORT_SHARE = 0.1
+
+
+def supported_classes(
+    refs: Sequence[coco.BoxFrame],
+    times: Sequence[float],
+    min_s: float = MIN_CLASS_SUPPORT_S,
+    min_share: float = MIN_CLASS_SUPPORT_SHARE,
+) -> list[str]:
+    """The classes of ``refs`` (one frame each, at ``times`` s) held for at least ``min_s`` s of
+    video, or ``min_share`` of the video's duration when that is less: each confident (not
+    ignored) reference box counts its frame's duration (the time to the next frame; the median
+    frame time for the last, or 0 with one frame)."""
+    t = np.asarray(times, float)
+    dt = np.diff(t)
+    last = float(np.median(dt)) if len(dt) else 0.0
+    durations = np.append(dt, last)
+    min_s = min(min_s, min_share * float(durations.sum()))
+    held: dict[str, float] = {}
+    for frame, d in zip(refs, durations.tolist()):
+        for c, ign in zip(frame.category.tolist(), coco.reference_ignored(frame)):
+            if not ign:
+                held[c] = held.get(c, 0.0) + d
+    return sorted(c for c, s in held.items() if s >= min_s - 1e-9)
 
 
 def _proper(xyxy: np.ndarray) -> np.ndarray:
@@ -120,7 +153,10 @@ def stream_scores(
     ref_boxes = reference_boxes(trace, score_hi)
     out: dict[str, Any] = {}
     refs_b, held = [ref_boxes[i] for i in idx], [track_boxes(f) for f in frames]
-    ap = coco.box_ap(refs_b, held)
+    every = coco.box_ap(refs_b, held)
+    out["stream_ap_all_classes"] = every["ap"]
+    supported = supported_classes(refs_b, [f.t for f in frames])
+    ap = coco.box_ap(refs_b, held, supported) if supported else {"ap": None, "ap50": None}
     out["stream_ap"], out["stream_ap50"] = ap["ap"], ap["ap50"]
     classes = sorted(
         {c for f in refs_b for c, ign in zip(f.category.tolist(), coco.reference_ignored(f)) if not ign}
