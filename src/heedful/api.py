@@ -23,6 +23,7 @@ from heedful.config import Config, config_from_data, load_config_file
 from heedful.io.sources import FrameSource, open_source
 from heedful.pipeline import LOG_LEVELS, Pipeline
 from heedful.results import Boxes, KeyPoints, Result
+from heedful.timebase import check_hold
 
 
 def live_policy(name: str) -> Any:
@@ -183,8 +184,7 @@ def track(
     (``heedful run --hold-ms``; docs/streaming.md, "Holding a frame")."""
     if log not in LOG_LEVELS:
         raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
-    if not (isinstance(hold_s, int | float) and 0 <= hold_s < float("inf")):
-        raise ValueError(f"hold_s must be a number of seconds >= 0 (e.g. 0.03), got {hold_s!r}")
+    check_hold(hold_s)  # here, before the first frame is read (the results are a generator)
     pipeline, stream, reader = _open(
         source, _config(config), detector=detector, pose=pose, modules=modules, models_dir=models_dir,
         device=device, conf=conf, classes=classes, objective=objective, policy=policy, costs=costs,

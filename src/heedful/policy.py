@@ -240,8 +240,8 @@ class HeedfulPolicy(Policy):
         lam = self._lams["detector"] * self.device_price
         limit, started = cfg.detection.max_age_s, self._detector_started
         if self.priced_ages and limit is not None and started is not None:
-            # under a device budget (or a fixed price) the age trigger is priced, at every age: the run's value is
-            # at least the base price times its age over its maximum age, so that a stale
+            # under a device budget (or a fixed price) the age trigger is priced, at every age: the
+            # run's value is at least the base price times its age over its maximum age, so that a stale
             # detector runs unless the budget has raised the price of device time, and a budget
             # the scene's value cannot spend is spent by age (docs/budget.md)
             floor = float(self._age_floor("detector", cost, ctx.t - started, limit))
@@ -412,11 +412,11 @@ class HeedfulPolicy(Policy):
             floor = self._age_floor(stage.name, run_cost, age, limit)
             gains = np.where((slots >= 0) & ~running, np.maximum(gains, floor), gains)
             waited = np.maximum(ctx.t - tr.born_t[idx], 0.0)
-            entering = new
-            stale, new = self._floor_target(ctx, part, slots, running, age, waited + limit, limit)
-            if self.device_budget is None:  # a fixed price: a person entering is posed at once
-                new = entering  # (a short track would never be posed at a dear price: docs/budget.md)
-            else:
+            stale, floored = self._floor_target(ctx, part, slots, running, age, waited + limit, limit)
+            # at a fixed price a person entering is still posed at once (``new`` as it is: a short
+            # track would never be posed at a dear price, docs/budget.md)
+            if self.device_budget is not None:
+                entering, new = new, floored
                 # under a budget a person never posed is priced too, as due as a stale pose when
                 # first tracked and more so with every second it waits: the trigger may only raise
                 # a run's value, so that a crowd walking in cannot spend the budget by force

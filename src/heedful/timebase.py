@@ -63,3 +63,10 @@ def hold_window(hold_s: float, period_s: float) -> float:
     if np.isfinite(period_s) and period_s > 0:
         return min(hold_s, period_s)
     return hold_s
+
+
+def check_hold(hold_s: float) -> float:
+    """``hold_s`` as seconds >= 0, or a ValueError naming it (every driver that holds a frame)."""
+    if not (isinstance(hold_s, int | float) and 0 <= hold_s < float("inf")):
+        raise ValueError(f"hold_s must be a number of seconds >= 0 (e.g. 0.03), got {hold_s!r}")
+    return float(hold_s)

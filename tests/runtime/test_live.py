@@ -22,7 +22,7 @@ from heedful.pipeline import Pipeline
 from heedful.policy import HeedfulPolicy, Policy
 from heedful.runtime.live import LiveFrame, LiveRunner
 from heedful.runtime.offline import run_source
-from heedful.runtime.replay import StreamSimulator
+from heedful.runtime.replay import SimFrame, StreamSimulator
 from heedful.runtime.workers import Mailbox
 from heedful.synthetic import Actor, SlowTruthDetector, SlowTruthPose, SyntheticScene
 
@@ -255,25 +255,38 @@ def test_a_file_read_fast_lands_each_result_on_the_frame_it_would_live() -> None
     assert set(lateness) == {1}, lateness
 
 
-def test_a_file_read_fast_with_fixed_costs_follows_the_simulated_clock() -> None:
-    # every cost fixed (``heedful run --costs``): a result lands at its frame's time plus its
-    # cost, as on the benchmark's clock, whether the module came back sooner (a 2 ms sleep, held)
-    # or later; so the file's run makes the decisions the simulator makes, on any machine
+def _live_and_simulated(
+    det_ms: float, pose_ms: float, hold_s: float = 0.0
+) -> tuple[list[LiveFrame], list[SimFrame], Pipeline]:
+    """heedful on a 45-frame file read fast with every cost fixed (the detector at ``det_ms``, a
+    pose crop at ``pose_ms``; the modules themselves answer in 2 ms), and on the simulated clock
+    with the same costs, both holding each frame ``hold_s``; (live frames, simulated frames, the
+    live loop)."""
     scene = _scene(speed=120.0)
     images = [scene.render(i / FPS) for i in range(45)]
 
     def modules(delay_ms: float) -> tuple[SlowTruthDetector, SlowTruthPose]:
         det, pose = SlowTruthDetector(scene, delay_ms), SlowTruthPose(scene, delay_ms)
-        for module, ms in ((det, 50.0), (pose, 45.0)):
+        for module, ms in ((det, det_ms), (pose, pose_ms)):
             module.cost.prior_ms, module.cost.fixed = ms, True
         return det, pose
 
     live_pipe = Pipeline(*modules(2.0), Config(), policy=HeedfulPolicy())
-    live = list(LiveRunner(live_pipe).frames(ArraySource(images, source_fps=FPS, realtime=False)))
+    runner = LiveRunner(live_pipe, hold_s=hold_s)
+    live = list(runner.frames(ArraySource(images, source_fps=FPS, realtime=False)))
     sim_pipe = Pipeline(*modules(0.0), Config(), policy=HeedfulPolicy())
     sim = StreamSimulator(
-        sim_pipe, lambda i: 50.0, lambda i, boxes: 45.0 * len(boxes), device="separate", loop_ms=0.0
-    ).run(ArraySource(images, source_fps=FPS, realtime=False))
+        sim_pipe, lambda i: det_ms, lambda i, boxes: pose_ms * len(boxes), device="separate", loop_ms=0.0,
+        hold_s=hold_s,
+    ).run(ArraySource(images, source_fps=FPS, realtime=False))  # fmt: skip
+    return live, sim, live_pipe
+
+
+def test_a_file_read_fast_with_fixed_costs_follows_the_simulated_clock() -> None:
+    # every cost fixed (``heedful run --costs``): a result lands at its frame's time plus its
+    # cost, as on the benchmark's clock, whether the module came back sooner (a 2 ms sleep, held)
+    # or later; so the file's run makes the decisions the simulator makes, on any machine
+    live, sim, _ = _live_and_simulated(50.0, 45.0)
     assert [f.started for f in live] == [f.started for f in sim]
     assert [sorted(f.arrived) for f in live] == [sorted(f.arrived) for f in sim]
     assert [f.pose_started for f in live] == [f.pose_started for f in sim]
@@ -286,23 +299,7 @@ def test_a_held_frame_fuses_the_runs_it_started_as_the_simulated_clock_does() ->
     # their fixed cost), at most a frame period, so the 20 ms detection is fused on its own
     # frame, not on the next; the file's run still makes the simulator's decisions, and the
     # simulator reports the wait
-    scene = _scene(speed=120.0)
-    images = [scene.render(i / FPS) for i in range(45)]
-
-    def modules(delay_ms: float) -> tuple[SlowTruthDetector, SlowTruthPose]:
-        det, pose = SlowTruthDetector(scene, delay_ms), SlowTruthPose(scene, delay_ms)
-        for module, ms in ((det, 20.0), (pose, 10.0)):
-            module.cost.prior_ms, module.cost.fixed = ms, True
-        return det, pose
-
-    live_pipe = Pipeline(*modules(2.0), Config(), policy=HeedfulPolicy())
-    runner = LiveRunner(live_pipe, hold_s=0.03)
-    live = list(runner.frames(ArraySource(images, source_fps=FPS, realtime=False)))
-    sim_pipe = Pipeline(*modules(0.0), Config(), policy=HeedfulPolicy())
-    sim = StreamSimulator(
-        sim_pipe, lambda i: 20.0, lambda i, boxes: 10.0 * len(boxes), device="separate", loop_ms=0.0,
-        hold_s=0.03,
-    ).run(ArraySource(images, source_fps=FPS, realtime=False))  # fmt: skip
+    live, sim, live_pipe = _live_and_simulated(20.0, 10.0, hold_s=0.03)
     assert [f.started for f in live] == [f.started for f in sim]
     assert [sorted(f.arrived) for f in live] == [sorted(f.arrived) for f in sim]
     assert [f.pose_started for f in live] == [f.pose_started for f in sim]
@@ -312,10 +309,12 @@ def test_a_held_frame_fuses_the_runs_it_started_as_the_simulated_clock_does() ->
     assert held and min(held) == pytest.approx(20.0)
     assert all(f.hold_ms == 0.0 for f in sim if not f.started)
     # read fast with measured costs: a quick detection waited for is fused on its own frame too
+    scene = _scene(speed=120.0)
+    images = [scene.render(i / FPS) for i in range(10)]
     det = SlowTruthDetector(scene, 5.0)
     frames = list(
         LiveRunner(Pipeline(det, None, Config(), policy=ParallelPolicy()), hold_s=2.0).frames(
-            ArraySource(images[:10], source_fps=FPS, realtime=False)
+            ArraySource(images, source_fps=FPS, realtime=False)
         )
     )
     assert all(f.arrived == ["detector"] and f.arrived_from["detector"] == f.index for f in frames)

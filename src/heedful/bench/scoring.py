@@ -155,12 +155,15 @@ def stream_scores(
     refs_b, held = [ref_boxes[i] for i in idx], [track_boxes(f) for f in frames]
     every = coco.box_ap(refs_b, held)
     out["stream_ap_all_classes"] = every["ap"]
-    supported = supported_classes(refs_b, [f.t for f in frames])
-    ap = coco.box_ap(refs_b, held, supported) if supported else {"ap": None, "ap50": None}
-    out["stream_ap"], out["stream_ap50"] = ap["ap"], ap["ap50"]
     classes = sorted(
         {c for f in refs_b for c, ign in zip(f.category.tolist(), coco.reference_ignored(f)) if not ign}
     )
+    supported = supported_classes(refs_b, [f.t for f in frames])
+    if supported == classes:  # every class held long enough: the same evaluation
+        ap = every
+    else:
+        ap = coco.box_ap(refs_b, held, supported) if supported else {"ap": None, "ap50": None}
+    out["stream_ap"], out["stream_ap50"] = ap["ap"], ap["ap50"]
     out["stream_ap_by_class"] = {c: coco.box_ap(refs_b, held, [c])["ap"] for c in classes}
     out["stream_ap_person"] = out["stream_ap_by_class"].get(PERSON)
     layout = trace.layout

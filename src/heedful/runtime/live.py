@@ -47,7 +47,7 @@ from heedful.pipeline import FrameContext, Pipeline
 from heedful.runtime.live_stats import LiveFrame, LiveStats, Sample
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
 from heedful.stages.base import Job
-from heedful.timebase import hold_window
+from heedful.timebase import check_hold, hold_window
 from heedful.types import Frame
 
 __all__ = ["DEVICES", "LiveFrame", "LiveRunner", "is_synchronous", "warm_up"]
@@ -99,11 +99,9 @@ class LiveRunner:
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
-        if not (np.isfinite(hold_s) and hold_s >= 0):
-            raise ValueError(f"hold must be a number of seconds >= 0, got {hold_s}")
         # a frame waits up to this long past its arrival for the runs it started, so that its
         # output holds them (fresher, later: docs/streaming.md, "Holding a frame"); 0: never
-        self.hold_s = float(hold_s)
+        self.hold_s = check_hold(hold_s)
         self._by: float | None = None  # paced, while holding: the source time results land by
         self.pipe, self.device, self.drop, self.clock = pipeline, device, drop, clock
         self.synchronous = is_synchronous(pipeline.policy) if synchronous is None else synchronous
@@ -283,9 +281,10 @@ class LiveRunner:
 
     def _hold(self, name: str, ctx: FrameContext, arrived: dict[str, RunResult], arrival: float) -> float:
         """``hold_s``: wait for the run of ``name`` just started until the frame's ``arrival`` plus
-        the hold, at most a frame period (heedful.timebase.hold_window; read fast: its start plus the hold; paced: when its fixed cost lands it by the
-        frame's time plus the hold, however long that takes), and fuse it on this frame; a run not
-        back by then lands on a later frame as any other. Seconds waited."""
+        the hold, at most a frame period (heedful.timebase.hold_window; read fast: its start plus
+        the hold; paced: when its fixed cost lands it by the frame's time plus the hold, however
+        long that takes), and fuse it on this frame; a run not back by then lands on a later frame
+        as any other. Seconds waited."""
         if self.hold_s <= 0:
             return 0.0
         start = self.clock()

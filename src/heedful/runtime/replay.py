@@ -34,7 +34,7 @@ from heedful.pipeline import FrameRecord, Pipeline
 from heedful.stages.base import Job
 from heedful.stages.detector import DetectorJob
 from heedful.stages.pose import PoseJob
-from heedful.timebase import hold_window
+from heedful.timebase import check_hold, hold_window
 from heedful.types import Frame
 
 DEVICES = ("shared", "separate")
@@ -97,9 +97,7 @@ class StreamSimulator:
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
-        if not (np.isfinite(hold_s) and hold_s >= 0):
-            raise ValueError(f"hold_s must be a number of seconds >= 0, got {hold_s}")
-        self.hold_s = float(hold_s)  # a frame waits this long for results (docs/streaming.md)
+        self.hold_s = check_hold(hold_s)  # a frame waits this long for results (docs/streaming.md)
         self.pipe = pipeline
         self.detector_ms = detector_ms
         self.pose_ms = pose_ms
