@@ -11,8 +11,8 @@ camera-motion compensation on and off. Counted per clip:
   move (``camera`` not None): the triggers a pan alone causes;
 * **frames with camera motion**, the median translation (frame px per frame), and the estimate's
   cost (median ms per frame of :class:`heedful.scene.camera.CameraMotion`, on the 320-px copy);
-* **a pan alone**: 30 frames of a pure pan made by shifting the clip's middle frame by 4, 8 and
-  16 px a frame (cropped to 80 % so that no border comes into view), and the change triggers on
+* **a pan alone**: 30 frames of a pure pan made by moving an 80 % view of the clip's middle frame
+  8, 16, 32 and 48 px a frame to and fro (no border comes into view), and the change triggers on
   it;
 * **carried boxes under a schedule**: the pipeline with ``interval-5`` (the detector on one frame
   in five) with compensation on and off, and the mean IoU of each confident detection of the
@@ -51,7 +51,7 @@ CLIPS = (
     "seated-webcam.mp4", "pets09-walking.avi", "tud-campus.mp4",
 )  # fmt: skip
 INTERVAL = 5
-PAN_PX = (4.0, 8.0, 16.0)  # the pans made from one frame: px a frame
+PAN_PX = (8.0, 16.0, 32.0, 48.0)  # the pans made from one frame: px a frame
 
 
 class ReplayedDetector(DetectorModule):
@@ -126,18 +126,24 @@ def carried_iou(frames: list[Frame], detections: list[Detections], compensated: 
 
 
 def pan_alone(image: np.ndarray, px: float, steps: int = 30) -> dict[str, int]:
-    """Change triggers on a pure pan made from one real frame (``px`` a frame to the left, cropped
-    to 80 % so that no border enters): whatever fires here, the pan alone fired."""
+    """Change triggers on a pure pan made from one real frame: a view of 80 % of it, moved ``px`` a
+    frame sideways and turned back at the frame's edge (a camera sweeping to and fro), so that no
+    border ever comes into view: whatever fires here, the pan alone fired. (Before 2026-12-24 the
+    view kept going one way: past 20 % of the width a black border entered, new content that the
+    trigger rightly fired on, and the fast pans' figures counted it.)"""
     h, w = image.shape[:2]
     cw, ch = int(0.8 * w), int(0.8 * h)
     out = {}
     for label, on in (("compensated", True), ("uncompensated", False)):
-        scene, fires = SceneAnalyzer(SceneParams(camera_motion=on)), 0
-        for k in range(steps):
-            shift = np.array([[1, 0, -k * px], [0, 1, 0]], float)
+        scene, fires, x, step = SceneAnalyzer(SceneParams(camera_motion=on)), 0, 0.0, px
+        for _ in range(steps):
+            shift = np.array([[1, 0, -x], [0, 1, 0]], float)
             view = cv2.warpAffine(image, shift, (w, h), flags=cv2.INTER_LINEAR)[:ch, :cw].copy()
             a = scene.analyze(view, np.zeros((0, 4)))
             fires += int(not a.first and a.bg_changed)
+            if not 0 <= x + step <= w - cw:
+                step = -step
+            x = min(max(x + step, 0.0), float(w - cw))
         out[label] = fires
     return out
 
@@ -168,7 +174,9 @@ def render(results: dict[str, Any]) -> str:
         "Written by `python benchmarks/camera_motion.py` (its docstring says what is counted); figures in",
         "`camera_motion.json`.",
         "",
-        "| clip | frames | frames with camera motion (median px a frame) | change triggers off -> on | of them on moving frames off -> on | on a pan alone of 4 / 8 / 16 px a frame (30 frames) off -> on | carried-box IoU, interval-5, off -> on | estimate ms a frame |",
+        "| clip | frames | frames with camera motion (median px a frame) | change triggers off -> on | of them on moving frames off -> on | "
+        f"on a pan alone of {' / '.join(f'{px:g}' for px in PAN_PX)} px a frame (30 frames) off -> on | "
+        "carried-box IoU, interval-5, off -> on | estimate ms a frame |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for clip, c in results["clips"].items():

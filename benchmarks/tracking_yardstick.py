@@ -9,8 +9,8 @@ update a frame, and its reported tracks of each frame are scored with TrackEval 
 0.5, Identity, HOTA; heedful.bench.mot) against the labels. No streaming clock: this is the
 tracker alone (the benchmark's ``always`` and ``always-bytetrack`` policies add the clock).
 
-Trackers: heedful's default (heedful.tracking.tracker), its appearance cue and its re-finding of
-lost tracks taken out (an ablation: which rule buys what), its previous rules, heedful's tracker
+Trackers: heedful's default (heedful.tracking.tracker), its velocity buffer, its appearance cue and
+its re-finding of lost tracks taken out (an ablation: which rule buys what), its previous rules, heedful's tracker
 with ByteTrack's stricter births, and ``supervision.ByteTrack`` (0.30.x) with the original
 ByteTrack's activation threshold 0.5 (the yardstick the benchmark runs as ``always-bytetrack``;
 its births need 0.6), with 0.35 (births at 0.45, heedful's threshold) and with supervision's
@@ -49,10 +49,11 @@ from heedful.tracking.tracker import Tracker, TrackerParams
 CLIPS = {"pets09-walking.avi": ("PETS09-S2L1", "dev"), "tud-campus.mp4": ("TUD-Campus", "held-out")}
 TRACKERS: dict[str, Callable[[float], Tracker]] = {
     "heedful": lambda fps: Tracker(),
+    "heedful, no velocity buffer": lambda fps: Tracker(TrackerParams(velocity_buffer=0.0)),
     "heedful, no appearance cue": lambda fps: Tracker(TrackerParams(appearance=False)),
     "heedful, no re-finding of lost tracks": lambda fps: Tracker(TrackerParams(lost_s=0.0)),
     "heedful's previous rules (one stage, neither)": lambda fps: Tracker(
-        TrackerParams(appearance=False, lost_s=0.0, high_score=0.0)
+        TrackerParams(appearance=False, lost_s=0.0, high_score=0.0, velocity_buffer=0.0)
     ),
     "heedful with ByteTrack's births (0.6, confirmed)": lambda fps: Tracker(TrackerParams(**STRICT)),
     "ByteTrack 0.5 (always-bytetrack)": lambda fps: ByteTrackTracker(fps),

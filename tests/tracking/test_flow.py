@@ -255,5 +255,8 @@ def test_a_late_detector_result_is_carried_forward_through_the_logged_flow() -> 
             if "detector" in f.arrived and f.record.tracks:
                 truth = scene.truth(f.t).xyxy
                 ious.append(float(box_iou(np.array([f.record.tracks[0]["xyxy"]]), truth)[0, 0]))
-        late_ious[name] = float(np.mean(ious[1:]))
-    assert late_ious["flow"] > 0.8 and late_ious["flow"] > late_ious["no flow"] + 0.3, late_ious
+        late_ious[name] = ious[1:]
+    # on every arrival after the first: carried by the flow, the box is on the actor; by one
+    # constant-velocity step along the circle it lags (0.72-0.79 without the flow, the track kept:
+    # the association's velocity buffer holds it, where plain IoU lost it every third arrival)
+    assert min(late_ious["flow"]) > 0.9 > 0.85 > max(late_ious["no flow"]), late_ious

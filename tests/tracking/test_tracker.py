@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heedful.tracking.tracker import Tracker, TrackerParams
-from heedful.types import Detections
+from heedful.tracking.tracker import Tracker, TrackerParams, UpdateResult, _buffered_iou
+from heedful.types import Detections, box_iou
 
 DT = 1.0 / 30
 
@@ -221,6 +221,7 @@ def test_noise_scale_per_track() -> None:
         ({"match_iou": -0.1}, "match_iou"),
         ({"new_track_score": 2.0}, "new_track_score"),
         ({"max_misses": 0}, "max_misses"),
+        ({"velocity_buffer": -1.0}, "velocity_buffer"),
     ],
 )
 def test_params_validation(kwargs: dict, field: str) -> None:
@@ -265,3 +266,34 @@ def test_boxes_follow_every_change_of_the_state_and_cannot_be_written() -> None:
 def xywh_boxes(tr: Tracker) -> np.ndarray:
     cx, cy, w, h = tr.mean[:, :4].T
     return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
+
+
+def _seen_once_then_walked(buffer: float) -> UpdateResult:
+    """A walker 25 px wide detected once, then, three frames later at 7 FPS, one box width on."""
+    tr = Tracker(TrackerParams(velocity_buffer=buffer))
+    tr.update(dets([[100, 100, 125, 160]]), 0.0)
+    for _ in range(3):
+        tr.predict(1 / 7)
+    return tr.update(dets([[126, 100, 151, 160]]), 3 / 7)
+
+
+def test_a_track_seen_once_keeps_its_id_across_a_gap_its_unknown_velocity_covers() -> None:
+    """Seen once, a track's velocity is unknown (zero, with the filter's initial spread): its box
+    stands still while the detector sleeps. With plain IoU the walker's next detection, a box
+    width on, overlaps nothing and starts a second track; buffered by the spread its unknown
+    velocity gave it since (velocity_buffer), the same track continues."""
+    plain, buffered = _seen_once_then_walked(0.0), _seen_once_then_walked(1.0)
+    assert plain.matched == [] and plain.born == [2]
+    assert buffered.matched == [(1, 0)] and buffered.born == []
+
+
+def test_buffered_iou_is_the_iou_without_a_buffer_and_one_for_coinciding_boxes() -> None:
+    rng = np.random.default_rng(3)
+    corner = rng.uniform(0, 100, (6, 2))
+    a = np.concatenate([corner, corner + rng.uniform(5, 40, (6, 2))], axis=1)
+    b = a[rng.permutation(6)] + rng.normal(0, 5, (6, 4))
+    np.testing.assert_allclose(_buffered_iou(a, b, np.zeros((6, 2))), box_iou(a, b))
+    buffered = _buffered_iou(a, b, rng.uniform(1, 30, (6, 2)))
+    np.testing.assert_allclose(np.diagonal(_buffered_iou(a, a, rng.uniform(1, 30, (6, 2)))), 1.0)
+    # a buffer never separates boxes that overlapped
+    assert (buffered[box_iou(a, b) > 0] > 0).all()

@@ -63,6 +63,11 @@ class TrackerParams:
     appearance_momentum: float = 0.9
     appearance_weight: float = 1.25  # a pair in the IoU gate scores at least 1 - weight * distance
     cross_class_iou: float = 0.7  # a detection of another class continues a track this overlapped
+    # the association's boxes, track and detection, widened on each side by this many standard
+    # deviations of the track's velocity times the time since it was last observed (0: plain IoU;
+    # since 2026-12-24, chosen on the dev clip among 0.5-3: docs/tracking.md, "A buffer for
+    # unknown motion")
+    velocity_buffer: float = 1.5
     kalman: kalman.KalmanParams = field(default_factory=kalman.KalmanParams)
 
     def __post_init__(self) -> None:
@@ -73,6 +78,10 @@ class TrackerParams:
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise ValueError(f"TrackerParams.{name} must be in [0, 1], got {value}")
+        if not (np.isfinite(self.velocity_buffer) and self.velocity_buffer >= 0):
+            raise ValueError(
+                f"TrackerParams.velocity_buffer must be a finite number of standard deviations >= 0, got {self.velocity_buffer}"
+            )
         if self.max_misses < 1:
             raise ValueError(f"TrackerParams.max_misses must be >= 1, got {self.max_misses}")
         if not (np.isfinite(self.appearance_weight) and self.appearance_weight >= 0):
@@ -335,6 +344,7 @@ class Tracker:
             det_sig = appearance.signatures(image, det_xyxy)
         # appearance distances of every track and detection, once for all the stages (1: unknown)
         dist = appearance.distance(rows["signature"], det_sig) if signed and rows["signed"].any() else None
+        buffer = self._buffers(rows, t)
         free_track = np.ones(len(state), dtype=bool)
         free_det = np.ones(m, dtype=bool)
         pairs: list[tuple[np.ndarray, np.ndarray]] = []
@@ -350,7 +360,11 @@ class Tracker:
             ti, di = np.flatnonzero(track_ok & free_track), np.flatnonzero(det_ok & free_det)
             if not (len(ti) and len(di)):
                 continue
-            iou = box_iou(boxes[ti], det_xyxy[di])
+            iou = (
+                box_iou(boxes[ti], det_xyxy[di])
+                if buffer is None
+                else _buffered_iou(boxes[ti], det_xyxy[di], buffer[ti])
+            )
             if dist is not None:
                 iou = self._with_appearance(
                     iou, rows, ti, boxes[ti], det_xyxy[di], dist[np.ix_(ti, di)], min_iou
@@ -421,6 +435,16 @@ class Tracker:
         if new_rows is not None:
             born += new_rows["ids"][new_rows["state"] == _REPORTED].tolist()
         return UpdateResult(matched, [int(i) for i in born], [int(i) for i in died], residuals)
+
+    def _buffers(self, rows: dict[str, np.ndarray], t: float) -> np.ndarray | None:
+        """(n, 2) how far, in pixels, each track's centre may have moved in x and y since it was last
+        observed by the motion its filter is unsure of: ``velocity_buffer`` standard deviations of
+        its velocity times the time since (None when off)."""
+        k = self.params.velocity_buffer
+        if not k or not len(rows["ids"]):
+            return None
+        since = np.maximum(t - rows["last_update_t"], 0.0)
+        return k * np.sqrt(np.maximum(rows["filter_blocks"][:, 2, :2], 0.0)) * since[:, None]
 
     def _with_appearance(
         self,
@@ -614,6 +638,22 @@ def _outside(boxes: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
     """Boxes lying wholly outside the (h, w) image."""
     h, w = image_size
     return ((boxes[:, 2:] <= 0) | (boxes[:, :2] >= (w, h))).any(axis=1)
+
+
+def _buffered_iou(tracks: np.ndarray, dets: np.ndarray, buffer: np.ndarray) -> np.ndarray:
+    """(n, m) IoU of each track box and each detection, both widened on each side by the track's
+    ``buffer`` (n, 2: x, y pixels), as C-BIoU buffers both boxes (Yang et al., WACV 2023): boxes
+    that coincide still score 1, the score falls with their distance (the nearer of two detections
+    is preferred), and a detection the track's unknown motion carried it to still overlaps.
+    Without a buffer it is the plain IoU."""
+    bx, by = buffer[:, 0, None], buffer[:, 1, None]
+    tx1, ty1, tx2, ty2 = (tracks[:, i, None] for i in range(4))
+    dx1, dy1, dx2, dy2 = (dets[None, :, i] for i in range(4))
+    inter = np.maximum(np.minimum(tx2, dx2) - np.maximum(tx1, dx1) + 2 * bx, 0.0)
+    inter *= np.maximum(np.minimum(ty2, dy2) - np.maximum(ty1, dy1) + 2 * by, 0.0)
+    area_t = (tx2 - tx1 + 2 * bx) * (ty2 - ty1 + 2 * by)
+    area_d = (dx2 - dx1 + 2 * bx) * (dy2 - dy1 + 2 * by)
+    return inter / np.maximum(area_t + area_d - inter, 1e-12)
 
 
 def _assign(iou: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
