@@ -84,15 +84,37 @@ def test_box_flow_skips_what_it_cannot_measure() -> None:
     m = box_flow(flat, flat, np.array([[100.0, 60.0, 160.0, 180.0]]), FlowParams(), 1 / FPS)
     assert m.ok.tolist() == [False] and np.isnan(m.shift).all()
     first, second, box = _shifted_patch(3.0, 0.0)
-    overlapping = np.concatenate([box, box + [20.0, 0.0, 20.0, 0.0]])  # IoU 0.5: gated out
-    m = box_flow(first, second, overlapping, FlowParams(), 1 / FPS)
+    overlapping = np.concatenate([box, box + [20.0, 0.0, 20.0, 0.0]])  # IoU 0.5
+    m = box_flow(first, second, overlapping, FlowParams(occlusion_iou=0.3), 1 / FPS)  # gated out
     assert m.ok.tolist() == [False, False] and m.tried == 0
-    m = box_flow(first, second, overlapping, FlowParams(occlusion_iou=1.0), 1 / FPS)  # the gate off
-    assert m.ok.all() and m.tried == 2
+    m = box_flow(first, second, overlapping, FlowParams(), 1 / FPS)  # the gate off: both tried
+    assert m.tried == 2
     with pytest.raises(ValueError, match="different sizes"):
         box_flow(first, second[:100], box, FlowParams(), 1 / FPS)
     with pytest.raises(ValueError, match="step between the frames"):
         box_flow(first, second, box, FlowParams(), 0.0)
+
+
+def test_a_box_is_measured_on_its_own_part_never_inside_another_tracks_box() -> None:
+    """Two people, one in front of the other: the one behind walks 3 px a frame to the right, the
+    one in front stands still and covers most of the walker's inner part. Measured on its whole
+    box, the walker's flow would follow the still person in front; on the part no other box
+    covers, it follows the walker."""
+    import cv2
+
+    background = _noise(240, 320, 1)
+    walker, still = _noise(120, 60, 2), _noise(120, 60, 3)
+    first, second = background.copy(), background.copy()
+    first[60:180, 100:160] = walker
+    moved = cv2.warpAffine(first, np.float32([[1, 0, 3], [0, 1, 0]]), (320, 240))
+    second[60:180, 103:163] = moved[60:180, 103:163]
+    for frame in (first, second):
+        frame[60:180, 125:185] = still  # in front, on both frames
+    boxes = np.array([[100.0, 60.0, 160.0, 180.0], [125.0, 60.0, 185.0, 180.0]])  # IoU 0.41
+    m = box_flow(first, second, boxes, FlowParams(), 1 / FPS)
+    assert m.ok.tolist() == [True, True]
+    np.testing.assert_allclose(m.shift[0], [3.0, 0.0], atol=0.5)  # the walker's own part
+    np.testing.assert_allclose(m.shift[1], [0.0, 0.0], atol=0.5)
 
 
 def test_flow_params_are_checked() -> None:

@@ -24,9 +24,14 @@ detector's value) says how well the box is held:
   apart, a box's move is ambiguous however many points there are) plus a floor of ``noise_floor`` box heights (a share of
   the size for the scale) per square root of the step's seconds (the flow of a body is not one
   displacement: limbs swing around the torso, more the longer the step);
-- a box that overlaps another track's by IoU ``occlusion_iou`` or more is not measured: its points
-  may lie on the other person, and a flow that follows the occluder carries both tracks onto one
-  body (measured: identity switches rose with flow on overlapping boxes).
+- a box's points are never taken where their Lucas-Kanade window reaches into another track's
+  box: there they may lie on the other
+  person, and a flow that follows the occluder carries both tracks onto one body (measured:
+  identity switches rose with flow on overlapping boxes). Until 2026-12-24 a box overlapping
+  another's by IoU 0.05 was not measured at all, a third of the boxes on the dev clip's crowd;
+  measured on its own part instead, heedful's MOTA under its schedule there rose 0.523 -> 0.547
+  (docs/tracking.md). ``occlusion_iou`` still leaves out boxes overlapping another that much (1,
+  the default: none).
 
 Chosen on the development split's labelled clip (PETS09-S2L1, 7 FPS): the floor at 0.5 %, 1 %,
 2 % and 5 % of the height a step (with and without a share of the displacement), gating at IoU
@@ -60,7 +65,7 @@ class FlowParams:
     # the measurement's standard deviation at least this many box heights per sqrt(second) of
     # the step (a body's parts move about its centre as a random walk: 0.05 heights at 7 FPS)
     noise_floor: float = 0.13
-    occlusion_iou: float = 0.05  # boxes overlapping another this much are not measured
+    occlusion_iou: float = 1.0  # boxes overlapping another this much are not measured (1: none)
     window: int = 15  # px: Lucas-Kanade window (three pyramid levels)
 
     def __post_init__(self) -> None:
@@ -138,10 +143,11 @@ def box_flow(
     scale, scale_var = np.full((n, 2), np.nan), np.full((n, 2), np.nan)
     if prev.shape[:2] != image.shape[:2]:
         raise ValueError(f"box_flow: frames of different sizes {prev.shape[:2]} and {image.shape[:2]}")
-    measure = np.ones(n, bool)
+    measure, overlap = np.ones(n, bool), np.zeros((n, n), bool)
     if n > 1:
         iou = box_iou(boxes, boxes)
         np.fill_diagonal(iou, 0.0)
+        overlap = iou > 0
         measure = iou.max(axis=1) < max(params.occlusion_iou, 1e-12)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"box_flow: the step between the frames must be > 0 s, got {dt}")
@@ -173,6 +179,14 @@ def box_flow(
         mx1, mx2 = int((x1 + 0.15 * bw - cx1) * sx), math.ceil((x2 - 0.15 * bw - cx1) * sx)
         my1, my2 = int((y1 + 0.1 * bh - cy1) * sy), math.ceil((y2 - 0.1 * bh - cy1) * sy)
         mask[max(my1, 0) : my2, max(mx1, 0) : mx2] = 255
+        # never a point whose Lucas-Kanade window reaches into another track's box
+        reach = params.window // 2
+        for j in np.flatnonzero(overlap[i]).tolist():
+            ox1, oy1, ox2, oy2 = rows[j]
+            mask[
+                max(int((oy1 - cy1) * sy) - reach, 0) : max(math.ceil((oy2 - cy1) * sy) + reach, 0),
+                max(int((ox1 - cx1) * sx) - reach, 0) : max(math.ceil((ox2 - cx1) * sx) + reach, 0),
+            ] = 0
         points = cv2.goodFeaturesToTrack(a, params.max_points, 0.01, 3, mask=mask)
         if points is None or len(points) < params.min_points:
             continue
