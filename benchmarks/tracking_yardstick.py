@@ -9,12 +9,12 @@ update a frame, and its reported tracks of each frame are scored with TrackEval 
 0.5, Identity, HOTA; heedful.bench.mot) against the labels. No streaming clock: this is the
 tracker alone (the benchmark's ``always`` and ``always-bytetrack`` policies add the clock).
 
-Trackers: heedful's default (heedful.tracking.tracker), its velocity buffer, its appearance cue and
-its re-finding of lost tracks taken out (an ablation: which rule buys what), its previous rules, heedful's tracker
-with ByteTrack's stricter births, and ``supervision.ByteTrack`` (0.30.x) with the original
-ByteTrack's activation threshold 0.5 (the yardstick the benchmark runs as ``always-bytetrack``;
-its births need 0.6), with 0.35 (births at 0.45, heedful's threshold) and with supervision's
-default 0.25. Settings were chosen on ``pets09-walking`` (the development
+Trackers: heedful's default (heedful.tracking.tracker), its velocity buffer, its appearance cue
+and its re-finding of lost tracks taken out (an ablation: which rule buys what), its previous
+rules, heedful's tracker with ByteTrack's stricter births, and ``supervision.ByteTrack``
+(0.30.x) with the original ByteTrack's activation threshold 0.5 (the yardstick the benchmark runs
+as ``always-bytetrack``; its births need 0.6), with 0.35 (births at 0.45, heedful's threshold) and
+with supervision's default 0.25. Settings were chosen on ``pets09-walking`` (the development
 split); ``tud-campus`` is held out.
 
 Then the price of stricter births on the benchmark's own yardstick: the regression baseline's

@@ -87,8 +87,8 @@ def test_box_flow_skips_what_it_cannot_measure() -> None:
     overlapping = np.concatenate([box, box + [20.0, 0.0, 20.0, 0.0]])  # IoU 0.5
     m = box_flow(first, second, overlapping, FlowParams(occlusion_iou=0.3), 1 / FPS)  # gated out
     assert m.ok.tolist() == [False, False] and m.tried == 0
-    m = box_flow(first, second, overlapping, FlowParams(), 1 / FPS)  # the gate off: both tried
-    assert m.tried == 2
+    m = box_flow(first, second, overlapping, FlowParams(), 1 / FPS)  # the gate off: both measured
+    assert m.ok.all() and m.tried == 2
     with pytest.raises(ValueError, match="different sizes"):
         box_flow(first, second[:100], box, FlowParams(), 1 / FPS)
     with pytest.raises(ValueError, match="step between the frames"):
