@@ -13,7 +13,10 @@ file read as fast as possible is paced by its own clock (docs/streaming.md): eac
 the frame its cost says, so every run of a policy gives the same figures on any machine. Writes
 ``<out>/run_mot.json`` and ``<out>/run_mot.md``. ``--hold-ms``: each policy also with each frame
 held that long for the runs it started (``heedful run --hold-ms``; a row "POLICY hold H ms"; the
-synchronous ``always`` waits for every run anyway and is run once).
+synchronous ``always`` waits for every run anyway and is run once). ``interval-1`` is the
+detector on every frame in the asynchronous loop, each result used from the frame after its own
+(carried one frame by the flow): what the loop's lag alone costs, whatever the schedule; held, it
+is ``always`` (measured: the same figures), so it is run without a hold only.
 """
 
 from __future__ import annotations
@@ -83,7 +86,7 @@ def main() -> None:
         seq = mot.load_mot_sequence(root / "gt" / "mot15" / seq_name)
         c: dict[str, Any] = {"split": split, "labels": seq_name, "policies": {}}
         for policy in args.policies.split(","):
-            for hold in holds if policy != "always" else [0.0]:
+            for hold in holds if policy not in ("always", "interval-1") else [0.0]:
                 name = policy if hold == 0 else f"{policy} hold {hold:g} ms"
                 c["policies"][name] = run_clip(root / "clips" / clip, seq, policy, hold)
                 print(clip, name, c["policies"][name], flush=True)

@@ -488,6 +488,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             seeds=args.seeds,
             pose_outputs=args.pose_outputs,
             workers=args.workers,
+            hold_ms=args.hold_ms,
             exist_ok=args.exist_ok,
             streams=args.streams,
             budget=_share(args.budget) if args.budget is not None else None,
@@ -749,6 +750,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="processes replaying policies side by side (default: one per core; the figures do not "
         "depend on it)",
+    )
+    bench.add_argument(
+        "--hold-ms",
+        type=_hold_ms,
+        default=0.0,
+        help="every policy's frames wait up to this long for the runs they started, as heedful run "
+        "--hold-ms (default 0: never)",
     )
     bench.add_argument("--policies", default=None, help="comma-separated policies (default: all)")
     bench.add_argument("--no-sweeps", action="store_true", help="skip the knob sweeps (curves)")

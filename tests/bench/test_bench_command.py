@@ -198,3 +198,42 @@ def test_workers_do_not_change_the_figures(setup: tuple[Path, Path, SyntheticSce
 def test_workers_must_be_positive(setup: tuple[Path, Path, SyntheticScene], tmp_path: Path, bad: str) -> None:
     clip, _, _ = setup
     assert _bench(clip, tmp_path / "bench", "--workers", bad) == 2
+
+
+def test_held_frames_carry_their_own_detections(
+    setup: tuple[Path, Path, SyntheticScene], tmp_path: Path
+) -> None:
+    """``--hold-ms``: every policy's frames wait for the runs they started, as ``heedful run
+    --hold-ms`` does: under ``interval-3`` a frame the detector runs on then holds its own
+    detection instead of the last one carried, so the walker's boxes overlap the labels better,
+    and those frames' latency grows by the wait; the hold is written with the clip's figures."""
+    clip, labels, _ = setup
+    figures = {}
+    for hold in ("0", "40"):
+        out = tmp_path / f"bench-{hold}"
+        args = ("--policies", "interval-3", "--no-sweeps", "--gt", f"walk={labels}", "--hold-ms", hold)
+        assert _bench(clip, out, *args) == 0
+        figures[hold] = json.loads((out / "results.json").read_text())["clips"]["walk"]
+    assert figures["0"]["hold_ms"] == 0.0 and figures["40"]["hold_ms"] == 40.0
+    unheld, held = figures["0"]["policies"]["interval-3"], figures["40"]["policies"]["interval-3"]
+    assert held["runs"]["detector"] == unheld["runs"]["detector"]
+    assert held["stream_box_iou"] > unheld["stream_box_iou"]
+    assert held["latency_ms"] > unheld["latency_ms"]
+    assert "held up to 40 ms" in (tmp_path / "bench-40" / "results.md").read_text()
+    assert "held up to" not in (tmp_path / "bench-0" / "results.md").read_text()
+
+
+def test_a_bad_hold_is_refused_before_any_work(
+    setup: tuple[Path, Path, SyntheticScene], tmp_path: Path
+) -> None:
+    clip, _, _ = setup
+    with pytest.raises(SystemExit):
+        _bench(clip, tmp_path / "bench", "--hold-ms", "-5")
+    assert not (tmp_path / "bench").exists()
+    other = tmp_path / "other.mp4"
+    other.write_bytes(clip.read_bytes())
+    with pytest.raises(ValueError, match="--streams"):
+        command.run_bench(
+            [str(clip), str(other)], tmp_path / "multi", streams=2, hold_ms=30.0, progress=False
+        )
+    assert not (tmp_path / "multi").exists()

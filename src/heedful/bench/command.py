@@ -17,6 +17,7 @@ from heedful.bench.trace_io import cached_trace
 from heedful.io.outdir import claim
 from heedful.io.sinks import write_bytes_atomic, write_json_atomic
 from heedful.modules.base import PoseModule
+from heedful.timebase import check_hold
 
 
 def default_cache() -> Path:
@@ -83,6 +84,7 @@ def run_bench(
     exist_ok: bool = False,
     streams: int | None = None,
     budget: float | None = None,
+    hold_ms: float = 0.0,
 ) -> dict[str, Any]:
     """``objective``: the human's task (a profile, an objective file or a sentence), checked here and
     stored in the results as resolved (heedful.scene.objectives); heedful's relevance and the
@@ -93,7 +95,8 @@ def run_bench(
     ``workers``: processes replaying policies side by side (default: one per core; the figures do
     not depend on it, heedful.bench.pool); ``streams``: mix the clips into that many streams on one
     device and run the multi-stream comparison only (heedful.bench.multistream), with ``budget``
-    the share of the device all streams get together (default 0.5)."""
+    the share of the device all streams get together (default 0.5); ``hold_ms``: every policy's
+    frames held that long for the runs they started (``heedful run --hold-ms``)."""
     from heedful.scene.objectives import resolve_objective
 
     if pose_outputs not in ("model", "trace"):
@@ -105,11 +108,14 @@ def run_bench(
         raise ValueError(f"two --source clips share the stem {dupes[0]!r}: results are keyed by stem")
     n_workers = default_workers() if workers is None else check_workers(workers)  # before any tracing
     labels = load_labels(gt, stems)  # before any tracing: a bad label folder fails at once
+    check_hold(hold_ms / 1000.0)
     profile = load_profile(costs_file)
     for src in sources:  # a folder or a missing file is refused before anything is traced
         if not Path(src).is_file() and "://" not in str(src) and not str(src).isdigit():
             raise ValueError(f"--source {src}: not a video file (a folder? a typo?)")
     if streams is not None:
+        if hold_ms:
+            raise ValueError("--hold-ms holds one stream's frames: leave it out with --streams")
         return _run_streams(
             sources, out, streams, 0.5 if budget is None else budget, policies, cache, detector, pose, fps,
             max_frames, models_dir, progress, task, str(objective), seeds, pose_outputs, profile, exist_ok,
@@ -147,7 +153,7 @@ def run_bench(
                 progress=bar, objective=task, seeds=seeds, labels=labels.get(stem), pose_factory=factory,
                 streams_dir=out_dir / "streams" / stem,
                 pose_cache=cache_path(cache_dir, trace, pose) if factory is not None else None,
-                workers=n_workers,
+                workers=n_workers, hold_s=hold_ms / 1000.0,
             )  # fmt: skip
             results["measured"]["clips"][stem] = clip.pop("measured")
             clip["plots"] = [f"timeline_{stem}.png"] + ([f"curve_{stem}.png"] if clip["curves"] else [])

@@ -112,7 +112,12 @@ def markdown(results: dict[str, Any]) -> str:
             "",
             f"{clip['frames']} frames at {_f(clip['fps'], 1)} FPS, device model `{clip['device']}`, "
             f"labels: {clip.get('labels', 'reference')}, {clip.get('seeds', 1)} cost seed(s), pose outputs: "
-            f"{clip.get('pose_outputs', 'trace')}{', **truncated source**' if clip.get('truncated') else ''}."
+            f"{clip.get('pose_outputs', 'trace')}{', **truncated source**' if clip.get('truncated') else ''}"
+            + (
+                f", each frame held up to {clip['hold_ms']:g} ms for its own runs."
+                if clip.get("hold_ms")
+                else "."
+            )
             + _relevance_line(clip.get("relevance")),
             "",
         ]

@@ -49,6 +49,7 @@ from heedful.runtime.replay import SimFrame, StreamSimulator
 from heedful.scene.objectives import Objective, resolve_objective
 from heedful.scene.relevance import RelevanceModel, TaskRelevance, UniformRelevance
 from heedful.scene.trace_relevance import relevance_over_trace
+from heedful.timebase import check_hold
 from heedful.tracking.tracker import Tracker
 from heedful.types import Frame
 
@@ -203,10 +204,12 @@ def replay(
     seed: int | None = None,
     pose_module: PoseModule | None = None,
     schedule: Schedule | None = None,
+    hold_s: float = 0.0,
 ) -> list[SimFrame]:
     """Run one policy over the trace on the simulated clock (:func:`simulator`'s arguments)."""
     sim = simulator(
-        trace, policy, needs, base, device, costs, objective, charge_scheduler, seed, pose_module, schedule
+        trace, policy, needs, base, device, costs, objective, charge_scheduler, seed, pose_module, schedule,
+        hold_s=hold_s,
     )
     return sim.run(frames_of(trace) if frames is None else frames)
 
@@ -226,6 +229,7 @@ def simulator(
     decider: Policy | None = None,
     lanes: dict[str, float] | None = None,
     offset_s: float = 0.0,
+    hold_s: float = 0.0,
 ) -> StreamSimulator:
     """One policy over the trace on the simulated clock, ready to step, with the relevance model of
     :func:`relevance_for`. ``costs``: the cost profile (module costs, loop cost, jitter; ``seed``
@@ -236,7 +240,8 @@ def simulator(
     that schedule instead of deciding (heedful.bench.oracle), with ``policy``'s configuration;
     ``decider``: that policy object instead of ``policy``'s (a stream's share of an arbiter,
     heedful.bench.multistream); ``lanes``, ``offset_s``: a device shared with other streams'
-    simulators (:class:`~heedful.runtime.replay.StreamSimulator`)."""
+    simulators (:class:`~heedful.runtime.replay.StreamSimulator`); ``hold_s``: each frame held that
+    long for the runs it started (``heedful run --hold-ms``, docs/streaming.md "Holding a frame")."""
     profile = _profile(costs)
     det = TraceDetector(trace, cost_ms=profile.detector)
     name = policy.partition("@")[0]
@@ -277,6 +282,7 @@ def simulator(
         flow_ms=profile.flow,
         lanes=lanes,
         offset_s=offset_s,
+        hold_s=hold_s,
     )
     return sim
 
@@ -347,6 +353,7 @@ class ClipReplays:
     relevant: np.ndarray
     pose_factory: Callable[[], PoseModule] | None = None
     pose_cache: Path | None = None
+    hold_s: float = 0.0
 
     def __post_init__(self) -> None:
         self._crops: CropPoseCache | None = None
@@ -380,7 +387,7 @@ class ClipReplays:
             frames = replay(
                 self.trace, name, self.needs, self.base, self.device, self.profile, self.task,
                 charge_scheduler=self.charge_scheduler, seed=None if self.seeds == 1 else s,
-                pose_module=pose_module, schedule=None if plan is None else plan[s],
+                pose_module=pose_module, schedule=None if plan is None else plan[s], hold_s=self.hold_s,
             )  # fmt: skip
             if pose_module is not None:  # (each output was committed as stored)
                 hits, misses = hits + pose_module.cache.hits, misses + pose_module.cache.misses
@@ -438,6 +445,7 @@ def bench_trace(
     pose_cache: Path | None = None,
     frontier: bool = True,
     workers: int = 1,
+    hold_s: float = 0.0,
 ) -> tuple[dict[str, Any], dict[str, list[SimFrame]]]:
     """Every policy (and every sweep point) on one trace: ``(clip result, frames per policy)``.
     ``objective`` drives heedful's relevance and the reference relevant set; ``seeds`` > 1 runs
@@ -449,7 +457,8 @@ def bench_trace(
     real pose outputs (default: a temporary one, kept for this call only); ``frontier``: also
     search the clairvoyant ``oracle-frontier`` curve (heedful.bench.oracle; needs the sweeps);
     ``workers``: processes replaying policies side by side (heedful.bench.pool; the figures do not
-    depend on it). The result's ``measured`` entry holds the wall-clock measurements (the loop's
+    depend on it); ``hold_s``: every policy's frames held that long for the runs they started
+    (:func:`simulator`; ``always`` waits for every run anyway). The result's ``measured`` entry holds the wall-clock measurements (the loop's
     measured time, replay seconds), kept apart from the figures."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
@@ -475,7 +484,7 @@ def bench_trace(
         pose_cache = Path(tmp.name) / "poses.sqlite"
     context = ClipReplays(
         trace, needs, p, base, device, profile, task, charge_scheduler, seeds, labels, relevant,
-        pose_factory if real_poses else None, pose_cache if real_poses else None,
+        pose_factory if real_poses else None, pose_cache if real_poses else None, check_hold(hold_s),
     )  # fmt: skip
     schedules: dict[str, list[Schedule]] = {}
     scored: dict[str, dict[str, Any]] = {}
@@ -528,6 +537,7 @@ def bench_trace(
         "frames": len(trace),
         "fps": _fps(trace),
         "device": device,
+        "hold_ms": 1000.0 * hold_s,
         "costs": profile.to_dict() if costs is not None else {**profile.to_dict(), "default": True},
         "seeds": seeds,
         "pose_outputs": "model" if pose_factory is not None else "trace",
