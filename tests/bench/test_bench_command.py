@@ -218,7 +218,8 @@ def test_held_frames_carry_their_own_detections(
     unheld, held = figures["0"]["policies"]["interval-3"], figures["40"]["policies"]["interval-3"]
     assert held["runs"]["detector"] == unheld["runs"]["detector"]
     assert held["stream_box_iou"] > unheld["stream_box_iou"]
-    assert held["latency_ms"] > unheld["latency_ms"]
+    assert unheld["hold_wait_ms_mean"] == unheld["hold_wait_ms_p95"] == 0.0
+    assert 0.0 < held["hold_wait_ms_mean"] <= 40.0 and held["hold_wait_ms_p95"] <= 40.0
     assert "held up to 40 ms" in (tmp_path / "bench-40" / "results.md").read_text()
     assert "held up to" not in (tmp_path / "bench-0" / "results.md").read_text()
 

@@ -9,7 +9,8 @@ dict (undefined ratios, 0 / 0, are None):
   of video), ``compute_ms_per_s_by_module``, ``compute_ms_per_s_settled`` (after the first 3 s:
   what a budget is judged by), ``loop_ms_per_s`` (the loop time charged, per second),
   ``total_ms_per_s`` (the two together: the benchmark's compute axis), ``runs`` (per module, the
-  frames on which a run of it started);
+  frames on which a run of it started), ``hold_wait_ms_mean`` / ``hold_wait_ms_p95`` (how long
+  each frame waited for its own runs, ``hold_s``: what the hold adds to its latency; 0 without);
 - scheduling: ``activation_recall`` (needed frames the module was started on), ``keyframe_accuracy``
   (needed frames the policy wanted it on, free or not), ``activation_precision`` (started frames that
   needed it), and the same per person: ``person_activation_recall``, ``person_keyframe_accuracy``;
@@ -250,6 +251,7 @@ def evaluate(
     wanted = {m: np.array([m in f.wanted for f in frames]) for m in MODULES}
     needed = {"detector": needs.detector[idx], "pose": needs.pose[idx]}
     compute = {m: float(run[m].sum()) for m in MODULES}
+    waits = np.array([f.hold_ms for f in frames], dtype=np.float64)
 
     ref = _Reference(trace, needs)
     ious, n_ref_boxes, rel_ious, n_rel_boxes = _box_accuracy(frames, ref, iou_match, relevant)
@@ -260,6 +262,8 @@ def evaluate(
         "frames": n,
         "duration_s": duration,
         "latency_ms": float(sched.sum() + sum(compute.values())) / n,
+        "hold_wait_ms_mean": float(np.mean(waits)),
+        "hold_wait_ms_p95": float(np.percentile(waits, 95)),
         "compute_ms_per_s": _ratio(sum(compute.values()), duration),
         "compute_ms_per_s_by_module": {m: _ratio(compute[m], duration) for m in MODULES},
         "compute_ms_per_s_settled": _settled_rate(t, run, SETTLE_S),

@@ -210,7 +210,7 @@ def replay(
     sim = simulator(
         trace, policy, needs, base, device, costs, objective, charge_scheduler, seed, pose_module, schedule,
         hold_s=hold_s,
-    )
+    )  # fmt: skip
     return sim.run(frames_of(trace) if frames is None else frames)
 
 

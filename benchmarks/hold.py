@@ -1,0 +1,130 @@
+"""Each frame held for the runs it started (``--hold-ms``) against the asynchronous loop, on every
+shared clip and the benchmark's yardstick (docs/streaming.md, "Holding a frame").
+
+    python benchmarks/hold.py [--hold-ms 30] [--out docs] [--max-frames 600]
+
+Each clip's trace (``heedful bench``'s: YOLOX-Nano and MediaPipe Holistic on every frame, its
+first 600 frames) is replayed on the simulated clock (heedful.bench.run.bench_trace: the shipped
+cost profile, 21 ms a detection and 76 ms a pose crop; one seed; the trace's poses; the modules
+side by side, ``--device-model separate``, as ``heedful run`` runs them by default) under each
+policy twice: the loop publishing a frame as soon as it is decided (hold 0, today's default) and
+each frame held up to ``--hold-ms`` for the runs it started (30 ms holds a detection, not a pose
+crop). Figures per policy: box AP, person box AP and keypoint AP against the ``always`` trace,
+compute (ms of module time per second), how long a frame waited for its own runs (mean and 95th
+percentile: what the hold adds to its latency), the mean age of the boxes in use (since the frame
+of the detection they come from), and on the labelled clips (PETS09-S2L1, TUD-Campus) MOTA and IDF1 against the
+human labels. Splits as docs/results.md declares them. Writes ``<out>/hold.json`` and
+``<out>/hold.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+from heedful.bench import mot
+from heedful.bench.command import default_cache
+from heedful.bench.run import bench_trace
+from heedful.bench.trace_io import cached_trace
+from heedful.paths import data_root
+
+CLIPS = {  # file -> (labels, split)
+    "pets09-walking.avi": ("PETS09-S2L1", "dev"),
+    "bottles-hand.mp4": (None, "dev"),
+    "seated-webcam.mp4": (None, "dev"),
+    "street-cuts.mp4": (None, "dev"),
+    "one-by-one-person.mp4": (None, "held-out"),
+    "carphone-seated.mp4": (None, "held-out"),
+    "city-empty.mpg": (None, "held-out"),
+    "tud-campus.mp4": ("TUD-Campus", "held-out"),
+}
+POLICIES = ("heedful", "interval-2", "interval-3", "diff-0.02", "detect-when-lost")
+KEYS = (
+    "stream_ap", "stream_ap_person", "stream_pose_ap", "compute_ms_per_s", "hold_wait_ms_mean",
+    "hold_wait_ms_p95", "staleness_ms_mean", "mota", "idf1",
+)  # fmt: skip
+
+
+def one_clip(
+    root: Path, cache: Path, clip: str, labels: str | None, hold_ms: float, frames: int
+) -> dict[str, Any]:
+    trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", None, frames, None, False)
+    seq = mot.load_mot_sequence(root / "gt" / "mot15" / labels) if labels else None
+    out: dict[str, Any] = {"frames": len(trace)}
+    for hold in (0.0, hold_ms):
+        result, _ = bench_trace(
+            trace, POLICIES, sweeps={}, device="separate", labels=seq, frontier=False, hold_s=hold / 1000.0
+        )
+        out[f"hold {hold:g} ms"] = {
+            policy: {"detector_runs": m["runs"]["detector"], **{k: m.get(k) for k in KEYS}}
+            for policy, m in result["policies"].items()
+        }
+        print(
+            clip,
+            hold,
+            {p: round(v["stream_ap"] or 0, 3) for p, v in out[f"hold {hold:g} ms"].items()},
+            flush=True,
+        )
+    return out
+
+
+def _cell(a: Any, b: Any, digits: int = 3) -> str:
+    if a is None or b is None:
+        return "-"
+    return f"{a:.{digits}f} -> {b:.{digits}f}"
+
+
+def render(results: dict[str, Any]) -> str:
+    h = results["hold_ms"]
+    rows = [
+        f"# Frames held {h:g} ms for their own runs, against the asynchronous loop",
+        "",
+        "Written by `python benchmarks/hold.py` (its docstring says what is run); figures in `hold.json`.",
+        "Simulated clock, 21 ms a detection, 76 ms a pose crop, one seed, the trace's poses, the modules",
+        f"side by side. Each cell: no hold -> held {h:g} ms.",
+        "",
+        "| clip (split) | policy | detector runs | box AP | person box AP | pose AP | compute ms/s | wait ms, mean / p95 | box age ms | MOTA | IDF1 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for clip, c in results["clips"].items():
+        a_all, b_all = c["hold 0 ms"], c[f"hold {h:g} ms"]
+        for policy in b_all:
+            a, b = a_all[policy], b_all[policy]
+            cells = [f"{a['detector_runs']} -> {b['detector_runs']}"]
+            cells += [_cell(a.get(k), b.get(k)) for k in ("stream_ap", "stream_ap_person", "stream_pose_ap")]
+            cells.append(_cell(a.get("compute_ms_per_s"), b.get("compute_ms_per_s"), 0))
+            cells.append(f"{b['hold_wait_ms_mean']:.0f} / {b['hold_wait_ms_p95']:.0f}")
+            cells.append(_cell(a["staleness_ms_mean"]["detector"], b["staleness_ms_mean"]["detector"], 0))
+            cells += [_cell(a.get(k), b.get(k)) for k in ("mota", "idf1")]
+            rows.append(f"| {clip} ({c['split']}) | {policy} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("docs"))
+    ap.add_argument("--hold-ms", type=float, default=30.0)
+    ap.add_argument("--max-frames", type=int, default=600)
+    ap.add_argument("--cache", type=Path, default=None, help="trace cache (default: the bench's)")
+    args = ap.parse_args()
+    root = data_root()
+    if root is None:
+        raise SystemExit("hold: ../shared/data not found (HEEDFUL_DATA or the shared folder beside the repo)")
+    warnings.filterwarnings("ignore", category=FutureWarning)
+    cache = args.cache or default_cache()
+    results: dict[str, Any] = {"hold_ms": args.hold_ms, "clips": {}}
+    for clip, (labels, split) in CLIPS.items():
+        results["clips"][Path(clip).stem] = {
+            "split": split,
+            **one_clip(root, cache, clip, labels, args.hold_ms, args.max_frames),
+        }
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "hold.json").write_text(json.dumps(results, indent=1) + "\n")
+        (args.out / "hold.md").write_text(render(results))
+
+
+if __name__ == "__main__":
+    main()
