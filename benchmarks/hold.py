@@ -12,9 +12,13 @@ each frame held up to ``--hold-ms`` for the runs it started (30 ms holds a detec
 crop). Figures per policy: box AP, person box AP and keypoint AP against the ``always`` trace,
 compute (ms of module time per second), how long a frame waited for its own runs (mean and 95th
 percentile: what the hold adds to its latency), the mean age of the boxes in use (since the frame
-of the detection they come from), and on the labelled clips (PETS09-S2L1, TUD-Campus) MOTA and IDF1 against the
-human labels. Splits as docs/results.md declares them. Writes ``<out>/hold.json`` and
-``<out>/hold.md``.
+of the detection they come from), and on the labelled clips (PETS09-S2L1, TUD-Campus) MOTA and
+IDF1 against the human labels. A second table puts heedful against the upper envelope of the baselines at its own
+compute (``heedful.bench.frontier.envelope_at`` on ``total_ms_per_s``: the Pareto points of
+``parallel`` and the bench's baseline sweeps, ``interval-N``, ``diff-T``, ``detect-when-lost-*``,
+joined by lines from (0, 0)) in each loop, each loop's baselines replayed in that loop; one seed,
+so no tolerance. Replayed in two worker processes (the figures do not depend on it). Splits as
+docs/results.md declares them. Writes ``<out>/hold.json`` and ``<out>/hold.md``.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from typing import Any
 
 from heedful.bench import mot
 from heedful.bench.command import default_cache
-from heedful.bench.run import bench_trace
+from heedful.bench.frontier import BASELINE_FAMILIES, envelope_at
+from heedful.bench.run import SWEEPS, bench_trace
 from heedful.bench.trace_io import cached_trace
 from heedful.paths import data_root
 
@@ -44,8 +49,16 @@ CLIPS = {  # file -> (labels, split)
 POLICIES = ("heedful", "interval-2", "interval-3", "diff-0.02", "detect-when-lost")
 KEYS = (
     "stream_ap", "stream_ap_person", "stream_pose_ap", "compute_ms_per_s", "hold_wait_ms_mean",
-    "hold_wait_ms_p95", "staleness_ms_mean", "mota", "idf1",
+    "hold_wait_ms_p95", "staleness_ms_mean", "total_ms_per_s", "mota", "idf1",
 )  # fmt: skip
+# the baselines' sweeps (the bench's, heedful.bench.run.SWEEPS) and parallel: the envelope heedful is put against
+ENVELOPE = ("parallel", *(q for family in BASELINE_FAMILIES for q in SWEEPS[family]))
+AXES = {
+    "box AP": "stream_ap",
+    "person box AP": "stream_ap_person",
+    "pose AP": "stream_pose_ap",
+    "IDF1": "idf1",
+}
 
 
 def one_clip(
@@ -55,8 +68,16 @@ def one_clip(
     seq = mot.load_mot_sequence(root / "gt" / "mot15" / labels) if labels else None
     out: dict[str, Any] = {"frames": len(trace)}
     for hold in (0.0, hold_ms):
+        names = (*POLICIES, *(q for q in ENVELOPE if q not in POLICIES))
         result, _ = bench_trace(
-            trace, POLICIES, sweeps={}, device="separate", labels=seq, frontier=False, hold_s=hold / 1000.0
+            trace,
+            names,
+            sweeps={},
+            device="separate",
+            labels=seq,
+            frontier=False,
+            hold_s=hold / 1000.0,
+            workers=2,
         )
         out[f"hold {hold:g} ms"] = {
             policy: {"detector_runs": m["runs"]["detector"], **{k: m.get(k) for k in KEYS}}
@@ -91,7 +112,7 @@ def render(results: dict[str, Any]) -> str:
     ]
     for clip, c in results["clips"].items():
         a_all, b_all = c["hold 0 ms"], c[f"hold {h:g} ms"]
-        for policy in b_all:
+        for policy in POLICIES:
             a, b = a_all[policy], b_all[policy]
             cells = [f"{a['detector_runs']} -> {b['detector_runs']}"]
             cells += [_cell(a.get(k), b.get(k)) for k in ("stream_ap", "stream_ap_person", "stream_pose_ap")]
@@ -100,7 +121,31 @@ def render(results: dict[str, Any]) -> str:
             cells.append(_cell(a["staleness_ms_mean"]["detector"], b["staleness_ms_mean"]["detector"], 0))
             cells += [_cell(a.get(k), b.get(k)) for k in ("mota", "idf1")]
             rows.append(f"| {clip} ({c['split']}) | {policy} | " + " | ".join(cells) + " |")
+    rows += [
+        "",
+        "Heedful against the baselines' envelope at its own compute (module and loop ms/s), each loop's",
+        "baselines in that loop: heedful's figure / the envelope's there (their difference; positive: above).",
+        "",
+        "| clip (split) | axis | no hold | held |",
+        "|---|---|---|---|",
+    ]
+    for clip, c in results["clips"].items():
+        for axis, key in AXES.items():
+            cells = [_against_envelope(c[loop], key) for loop in ("hold 0 ms", f"hold {h:g} ms")]
+            if any(cell != "-" for cell in cells):
+                rows.append(f"| {clip} ({c['split']}) | {axis} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + "\n"
+
+
+def _against_envelope(policies: dict[str, Any], key: str) -> str:
+    x, y = policies["heedful"].get("total_ms_per_s"), policies["heedful"].get(key)
+    points = [
+        (m["total_ms_per_s"], m[key], 0.0)
+        for name, m in policies.items()
+        if name in ENVELOPE and m.get(key) is not None and m.get("total_ms_per_s") is not None
+    ]
+    env = envelope_at(points, x) if points and x is not None and y is not None else None
+    return "-" if env is None else f"{y:.3f} / {env[0]:.3f} ({y - env[0]:+.3f})"
 
 
 def main() -> None:
