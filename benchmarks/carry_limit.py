@@ -167,7 +167,7 @@ def measure(root: Path) -> dict[str, Any]:
 
 def render(results: dict[str, Any]) -> str:
     rows = [
-        "# How well a box is carried through 1-3 frames (dev clip, 7 FPS walkers)",
+        "# How well a box is carried through 1-3 frames (the dev clip's walkers)",
         "",
         "Written by `python benchmarks/carry_limit.py` (its docstring says what is run); figures in",
         "`carry_limit.json`. Each cell: the share of `always`'s label-matching boxes still matching",

@@ -18,7 +18,8 @@ compute (``heedful.bench.frontier.envelope_at`` on ``total_ms_per_s``: the Paret
 ``parallel`` and the bench's baseline sweeps, ``interval-N``, ``diff-T``, ``detect-when-lost-*``,
 joined by lines from (0, 0)) in each loop, each loop's baselines replayed in that loop; one seed,
 so no tolerance. Replayed in two worker processes (the figures do not depend on it). Splits as
-docs/results.md declares them. Writes ``<out>/hold.json`` and ``<out>/hold.md``.
+docs/results.md declares them. Writes ``<out>/hold_<H>ms.json`` and ``.md`` (``hold_frame`` for
+``--hold-ms frame``).
 """
 
 from __future__ import annotations
@@ -29,12 +30,15 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from heedful.bench import mot
 from heedful.bench.command import default_cache
 from heedful.bench.frontier import BASELINE_FAMILIES, envelope_at
 from heedful.bench.run import SWEEPS, bench_trace
 from heedful.bench.trace_io import cached_trace
 from heedful.paths import data_root
+from heedful.timebase import HOLD_FRAME
 
 CLIPS = {  # file -> (labels, split)
     "pets09-walking.avi": ("PETS09-S2L1", "dev"),
@@ -79,14 +83,14 @@ def one_clip(
             hold_s=hold / 1000.0,
             workers=2,
         )
-        out[f"hold {hold:g} ms"] = {
+        out[_label(hold)] = {
             policy: {"detector_runs": m["runs"]["detector"], **{k: m.get(k) for k in KEYS}}
             for policy, m in result["policies"].items()
         }
         print(
             clip,
             hold,
-            {p: round(v["stream_ap"] or 0, 3) for p, v in out[f"hold {hold:g} ms"].items()},
+            {p: round(v["stream_ap"] or 0, 3) for p, v in out[_label(hold)].items()},
             flush=True,
         )
     return out
@@ -99,19 +103,21 @@ def _cell(a: Any, b: Any, digits: int = 3) -> str:
 
 
 def render(results: dict[str, Any]) -> str:
-    h = results["hold_ms"]
+    h = float("inf") if results["hold_ms"] == HOLD_FRAME else float(results["hold_ms"])
+    held = _label(h)
+    how = f"{h:g} ms" if np.isfinite(h) else "up to a frame period (the runs expected to land within it)"
     rows = [
-        f"# Frames held {h:g} ms for their own runs, against the asynchronous loop",
+        f"# Frames held {how} for their own runs, against the asynchronous loop",
         "",
-        "Written by `python benchmarks/hold.py` (its docstring says what is run); figures in `hold.json`.",
+        "Written by `python benchmarks/hold.py` (its docstring says what is run); figures in the JSON beside it.",
         "Simulated clock, 21 ms a detection, 76 ms a pose crop, one seed, the trace's poses, the modules",
-        f"side by side. Each cell: no hold -> held {h:g} ms.",
+        f"side by side. Each cell: no hold -> held {how}.",
         "",
         "| clip (split) | policy | detector runs | box AP | person box AP | pose AP | compute ms/s | wait ms, mean / p95 | box age ms | MOTA | IDF1 |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for clip, c in results["clips"].items():
-        a_all, b_all = c["hold 0 ms"], c[f"hold {h:g} ms"]
+        a_all, b_all = c["hold 0 ms"], c[held]
         for policy in POLICIES:
             a, b = a_all[policy], b_all[policy]
             cells = [f"{a['detector_runs']} -> {b['detector_runs']}"]
@@ -131,10 +137,14 @@ def render(results: dict[str, Any]) -> str:
     ]
     for clip, c in results["clips"].items():
         for axis, key in AXES.items():
-            cells = [_against_envelope(c[loop], key) for loop in ("hold 0 ms", f"hold {h:g} ms")]
+            cells = [_against_envelope(c[loop], key) for loop in ("hold 0 ms", held)]
             if any(cell != "-" for cell in cells):
                 rows.append(f"| {clip} ({c['split']}) | {axis} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + "\n"
+
+
+def _label(hold: float) -> str:
+    return f"hold {hold:g} ms" if np.isfinite(hold) else "hold a frame"
 
 
 def _against_envelope(policies: dict[str, Any], key: str) -> str:
@@ -151,7 +161,7 @@ def _against_envelope(policies: dict[str, Any], key: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("docs"))
-    ap.add_argument("--hold-ms", type=float, default=30.0)
+    ap.add_argument("--hold-ms", default="30", help="ms, or 'frame' (heedful run --hold-ms)")
     ap.add_argument("--max-frames", type=int, default=600)
     ap.add_argument("--cache", type=Path, default=None, help="trace cache (default: the bench's)")
     args = ap.parse_args()
@@ -160,15 +170,17 @@ def main() -> None:
         raise SystemExit("hold: ../shared/data not found (HEEDFUL_DATA or the shared folder beside the repo)")
     warnings.filterwarnings("ignore", category=FutureWarning)
     cache = args.cache or default_cache()
-    results: dict[str, Any] = {"hold_ms": args.hold_ms, "clips": {}}
+    hold = float("inf") if args.hold_ms == HOLD_FRAME else float(args.hold_ms)
+    results: dict[str, Any] = {"hold_ms": args.hold_ms if hold == float("inf") else hold, "clips": {}}
     for clip, (labels, split) in CLIPS.items():
         results["clips"][Path(clip).stem] = {
             "split": split,
-            **one_clip(root, cache, clip, labels, args.hold_ms, args.max_frames),
+            **one_clip(root, cache, clip, labels, hold, args.max_frames),
         }
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "hold.json").write_text(json.dumps(results, indent=1) + "\n")
-        (args.out / "hold.md").write_text(render(results))
+        stem = f"hold_{hold:g}ms" if np.isfinite(hold) else "hold_frame"
+        (args.out / f"{stem}.json").write_text(json.dumps(results, indent=1) + "\n")
+        (args.out / f"{stem}.md").write_text(render(results))
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ file read as fast as possible is paced by its own clock (docs/streaming.md): eac
 the frame its cost says, so every run of a policy gives the same figures on any machine. Writes
 ``<out>/run_mot.json`` and ``<out>/run_mot.md``. ``--hold-ms``: each policy also with each frame
 held that long for the runs it started (``heedful run --hold-ms``; a row "POLICY hold H ms"; the
-synchronous ``always`` waits for every run anyway and is run once). ``interval-1`` is the
+synchronous ``always`` waits for every run anyway and is run once; ``frame``: held up to a frame
+period for the runs expected to land within it, a row "POLICY hold a frame"). ``interval-1`` is the
 detector on every frame in the asynchronous loop, each result used from the frame after its own
 (carried one frame by the flow): what the loop's lag alone costs, whatever the schedule; held, it
 is ``always`` (measured: the same figures), so it is run without a hold only.
@@ -73,9 +74,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policies", default="always,heedful")
     ap.add_argument("--out", type=Path, default=Path("docs"))
-    ap.add_argument("--hold-ms", default="0", help="comma-separated holds in ms (default 0: none)")
+    ap.add_argument(
+        "--hold-ms", default="0", help="comma-separated holds in ms, or 'frame' (default 0: none)"
+    )
     args = ap.parse_args()
-    holds = [float(h) for h in args.hold_ms.split(",")]
+    holds = [float("inf") if h == "frame" else float(h) for h in args.hold_ms.split(",")]
     root = data_root()
     if root is None:
         raise SystemExit(
@@ -87,7 +90,13 @@ def main() -> None:
         c: dict[str, Any] = {"split": split, "labels": seq_name, "policies": {}}
         for policy in args.policies.split(","):
             for hold in holds if policy not in ("always", "interval-1") else [0.0]:
-                name = policy if hold == 0 else f"{policy} hold {hold:g} ms"
+                name = (
+                    policy
+                    if hold == 0
+                    else f"{policy} hold {hold:g} ms"
+                    if hold < float("inf")
+                    else f"{policy} hold a frame"
+                )
                 c["policies"][name] = run_clip(root / "clips" / clip, seq, policy, hold)
                 print(clip, name, c["policies"][name], flush=True)
         results["clips"][Path(clip).stem] = c

@@ -215,3 +215,17 @@ def test_track_many_yields_every_streams_results(truth_clip, tmp_path: Path) -> 
     assert not streams, streams  # every stream's thread ended with the iterator
     with pytest.raises(TypeError, match="unknown option 'colour'"):
         next(heedful.track_many([str(clip)], colour="red"))
+
+
+def test_a_frame_held_for_a_frame_holds_its_own_detection(tmp_path: Path) -> None:
+    """``hold_s="frame"`` (``heedful run --hold-ms frame``): a 20 ms detection on a 10 FPS file
+    lands within the frame it was started on and is in that frame's result; without a hold it is
+    in the next one's."""
+    tiny = _tiny_video(tmp_path)
+    for hold, lag in ((0.0, 1), ("frame", 0)):
+        results = heedful.track(
+            tiny, detector="mediapipe", pose="none", costs={"detector": 20.0}, policy="interval-1",
+            hold_s=hold, keep_images=False,
+        )  # fmt: skip
+        arrived = [(k, r.record["arrived_from"].get("detector")) for k, r in enumerate(results)]
+        assert [source for k, source in arrived if source is not None] == [k - lag for k, _ in arrived[lag:]]

@@ -110,3 +110,16 @@ def test_a_frame_is_held_at_most_one_frame_period() -> None:
     assert hold_window(0.1, 1 / 30) == pytest.approx(1 / 30)
     assert hold_window(0.01, 1 / 30) == 0.01
     assert hold_window(0.05, float("nan")) == 0.05 and hold_window(0.0, 0.1) == 0.0
+    # "frame": the frame period, and no hold while the period is not known
+    assert hold_window(float("inf"), 1 / 30) == pytest.approx(1 / 30)
+    assert hold_window(float("inf"), float("nan")) == 0.0
+
+
+def test_a_hold_is_seconds_or_a_frame() -> None:
+    from heedful.timebase import check_hold
+
+    assert check_hold(0.03) == 0.03 and check_hold(0) == 0.0
+    assert check_hold("frame") == float("inf")
+    for bad in (-0.01, float("nan"), "soon", True, None):
+        with pytest.raises(ValueError, match="'frame'"):
+            check_hold(bad)  # type: ignore[arg-type]

@@ -161,7 +161,7 @@ def track(
     log: str = "compact",
     topic: str | None = None,
     sinks: Sequence[Any] = (),
-    hold_s: float = 0.0,
+    hold_s: float | str = 0.0,
 ) -> Iterator[Result]:
     """Run heedful on ``source`` (a video file, a ROS bag, a camera index or a stream URL) and yield one
     :class:`~heedful.results.Result` per processed frame, as ``heedful run`` would with the same
@@ -180,7 +180,8 @@ def track(
     (no :meth:`~heedful.results.Result.plot`); ``log``: what each result's record holds,
     "compact" or "full" (docs/output.md; ``heedful run --log``); ``topic``: a bag's image topic
     (``heedful run --topic``; default the bag's only one; an error for a source that is not a bag);
-    ``hold_s``: how long a frame waits for the runs it started, so that its result holds them
+    ``hold_s``: how long a frame waits for the runs it started, so that its result holds them, in
+    seconds, or ``"frame"``: up to a frame period, for the runs expected to land within it
     (``heedful run --hold-ms``; docs/streaming.md, "Holding a frame")."""
     if log not in LOG_LEVELS:
         raise ValueError(f"log must be one of {LOG_LEVELS}, got {log!r}")
@@ -371,7 +372,7 @@ def _results(
     log: str,
     sinks: Sequence[Any] = (),
     device_lock: Any = None,
-    hold_s: float = 0.0,
+    hold_s: float | str = 0.0,
 ) -> Generator[Result, None, None]:
     from heedful.interop.sink import close_all, feed
     from heedful.runtime.live import LiveRunner, warm_up

@@ -12,6 +12,7 @@ from typing import Any
 
 from heedful import __version__
 from heedful.modules.accel import DEVICE_HELP
+from heedful.timebase import HOLD_FRAME
 
 OBJECTIVE_HELP = "the human's task: generic | reading | eating | walking | assembly | FILE | 'free text'"
 
@@ -38,13 +39,18 @@ def _config_data(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _hold_ms(text: str) -> float:
-    """``--hold-ms``: milliseconds >= 0."""
+    """``--hold-ms``: milliseconds >= 0, or ``frame`` (inf: up to a frame period, for the runs
+    expected to land within it; heedful.timebase.check_hold)."""
+    if text == HOLD_FRAME:
+        return float("inf")
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
     if not (value >= 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"--hold-ms must be a number of ms >= 0 (e.g. 30), got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"--hold-ms must be a number of ms >= 0 (e.g. 30) or {HOLD_FRAME!r}, got {text!r}"
+        )
     return value
 
 
@@ -630,7 +636,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_hold_ms,
         default=0.0,
         help="a frame waits up to this long for the runs it started, so that its results hold "
-        "them: fresher boxes and poses for that much more latency (default 0: never; docs/streaming.md)",
+        "them: fresher boxes and poses for that much more latency; 'frame': up to a frame period, for "
+        "the runs expected to land within it (default 0: never; docs/streaming.md)",
     )
     run.add_argument(
         "--conf", type=float, default=None, help="detector score threshold (default: the model's)"
@@ -756,7 +763,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_hold_ms,
         default=0.0,
         help="every policy's frames wait up to this long for the runs they started, as heedful run "
-        "--hold-ms (default 0: never)",
+        "--hold-ms (ms, or 'frame'; default 0: never)",
     )
     bench.add_argument("--policies", default=None, help="comma-separated policies (default: all)")
     bench.add_argument("--no-sweeps", action="store_true", help="skip the knob sweeps (curves)")

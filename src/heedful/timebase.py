@@ -56,17 +56,26 @@ class TimeBase:
             self.repairs.append({"index": index, "raw_t": raw_t, "repaired_t": repaired_t, "reason": reason})
 
 
+HOLD_FRAME = "frame"  # hold_s: up to a frame period, for the runs expected to land within it
+
+
 def hold_window(hold_s: float, period_s: float) -> float:
     """How long a frame waits for results (``hold_s``, docs/streaming.md "Holding a frame"): the
     hold, at most one frame period (the source's mean, when known), so that a held frame is out
-    before the next one arrives and no result lands before its module is free again."""
+    before the next one arrives and no result lands before its module is free again. An infinite
+    hold (``"frame"``) is the frame period, and no hold while the period is not known yet."""
     if np.isfinite(period_s) and period_s > 0:
         return min(hold_s, period_s)
-    return hold_s
+    return hold_s if np.isfinite(hold_s) else 0.0
 
 
-def check_hold(hold_s: float) -> float:
-    """``hold_s`` as seconds >= 0, or a ValueError naming it (every driver that holds a frame)."""
-    if not (isinstance(hold_s, int | float) and 0 <= hold_s < float("inf")):
-        raise ValueError(f"hold_s must be a number of seconds >= 0 (e.g. 0.03), got {hold_s!r}")
+def check_hold(hold_s: float | str) -> float:
+    """``hold_s`` as seconds >= 0, ``"frame"`` (or ``inf``) as ``inf``: up to a frame period, for the
+    runs expected to land within it; else a ValueError naming it (every driver that holds a frame)."""
+    if hold_s == HOLD_FRAME:
+        return float("inf")
+    if not (isinstance(hold_s, int | float) and not isinstance(hold_s, bool) and hold_s >= 0):
+        raise ValueError(
+            f"hold_s must be a number of seconds >= 0 (e.g. 0.03) or {HOLD_FRAME!r}, got {hold_s!r}"
+        )
     return float(hold_s)

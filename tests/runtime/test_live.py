@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -256,7 +257,7 @@ def test_a_file_read_fast_lands_each_result_on_the_frame_it_would_live() -> None
 
 
 def _live_and_simulated(
-    det_ms: float, pose_ms: float, hold_s: float = 0.0
+    det_ms: float, pose_ms: float, hold_s: float | str = 0.0
 ) -> tuple[list[LiveFrame], list[SimFrame], Pipeline]:
     """heedful on a 45-frame file read fast with every cost fixed (the detector at ``det_ms``, a
     pose crop at ``pose_ms``; the modules themselves answer in 2 ms), and on the simulated clock
@@ -320,6 +321,46 @@ def test_a_held_frame_fuses_the_runs_it_started_as_the_simulated_clock_does() ->
     assert all(f.arrived == ["detector"] and f.arrived_from["detector"] == f.index for f in frames)
     with pytest.raises(ValueError, match="hold"):
         LiveRunner(live_pipe, hold_s=-1.0)
+
+
+def test_a_frame_held_for_a_frame_waits_for_the_runs_that_land_within_it() -> None:
+    # ``hold_s="frame"``: up to a frame period (33 ms here), for the runs expected to land within
+    # it: paced, the 20 ms detection and the 10 ms pose crops are fused on their own frame, as on
+    # the simulated clock; a 60 ms detection is never waited for (the frame is not held for it)
+    live, sim, _ = _live_and_simulated(20.0, 10.0, hold_s="frame")
+    assert [f.started for f in live] == [f.started for f in sim]
+    assert [sorted(f.arrived) for f in live] == [sorted(f.arrived) for f in sim]
+    late = [f.index - f.arrived_from["detector"] for f in live if "detector" in f.arrived]
+    assert late and set(late) == {0}
+    assert max(f.hold_ms for f in sim) <= 1000.0 / FPS + 1e-6
+    slow, slow_sim, _ = _live_and_simulated(60.0, 10.0, hold_s="frame")
+    assert all(f.index > f.arrived_from["detector"] for f in slow if "detector" in f.arrived)
+    assert all(f.hold_ms < 60.0 for f in slow_sim)
+    # read fast with measured costs: a module whose estimate is past the frame period is not
+    # waited for, one within it is
+    scene = _scene(speed=120.0)
+    images = [scene.render(i / FPS) for i in range(10)]
+    for delay_ms, own_frame in ((5.0, True), (80.0, False)):
+        det = SlowTruthDetector(scene, delay_ms)
+        det.cost.prior_ms, det.cost.fixed = delay_ms, False  # measured: not paced
+        runner = LiveRunner(Pipeline(det, None, Config(), policy=ParallelPolicy()), hold_s="frame")
+        waits: list[float] = []  # what each hold of a run just started waited, s
+        hold = runner._hold
+
+        def spy(
+            name: str, ctx: Any, arrived: Any, arrival: float, _h: Any = hold, _w: list[float] = waits
+        ) -> float:
+            _w.append(_h(name, ctx, arrived, arrival))
+            return _w[-1]
+
+        runner._hold = spy  # type: ignore[method-assign]
+        frames = list(runner.frames(ArraySource(images, source_fps=FPS, realtime=False)))
+        fused = [f for f in frames[1:] if "detector" in f.arrived]
+        assert fused and all((f.arrived_from["detector"] == f.index) == own_frame for f in fused)
+        # held for the quick run; never for one its estimate cannot land within the frame
+        assert any(w > 0 for w in waits) if own_frame else waits and all(w == 0.0 for w in waits)
+    with pytest.raises(ValueError, match="frame"):
+        LiveRunner(Pipeline(det, None, Config(), policy=ParallelPolicy()), hold_s="soon")
 
 
 def test_a_module_holding_the_gil_runs_in_a_process() -> None:

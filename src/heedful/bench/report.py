@@ -113,11 +113,7 @@ def markdown(results: dict[str, Any]) -> str:
             f"{clip['frames']} frames at {_f(clip['fps'], 1)} FPS, device model `{clip['device']}`, "
             f"labels: {clip.get('labels', 'reference')}, {clip.get('seeds', 1)} cost seed(s), pose outputs: "
             f"{clip.get('pose_outputs', 'trace')}{', **truncated source**' if clip.get('truncated') else ''}"
-            + (
-                f", each frame held up to {clip['hold_ms']:g} ms for its own runs."
-                if clip.get("hold_ms")
-                else "."
-            )
+            + _hold_line(clip.get("hold_ms"))
             + _relevance_line(clip.get("relevance")),
             "",
         ]
@@ -228,3 +224,12 @@ def plot_curves(clip: dict[str, Any], path: Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _hold_line(hold_ms: float | str | None) -> str:
+    """The clip line's end: how its frames were held (``heedful bench --hold-ms``)."""
+    if not hold_ms:
+        return "."
+    if isinstance(hold_ms, str):
+        return ", each frame held up to a frame period for its own runs expected to land within it."
+    return f", each frame held up to {hold_ms:g} ms for its own runs."

@@ -49,7 +49,7 @@ from heedful.runtime.replay import SimFrame, StreamSimulator
 from heedful.scene.objectives import Objective, resolve_objective
 from heedful.scene.relevance import RelevanceModel, TaskRelevance, UniformRelevance
 from heedful.scene.trace_relevance import relevance_over_trace
-from heedful.timebase import check_hold
+from heedful.timebase import HOLD_FRAME, check_hold
 from heedful.tracking.tracker import Tracker
 from heedful.types import Frame
 
@@ -537,7 +537,7 @@ def bench_trace(
         "frames": len(trace),
         "fps": _fps(trace),
         "device": device,
-        "hold_ms": 1000.0 * hold_s,
+        "hold_ms": 1000.0 * hold_s if np.isfinite(hold_s) else HOLD_FRAME,
         "costs": profile.to_dict() if costs is not None else {**profile.to_dict(), "default": True},
         "seeds": seeds,
         "pose_outputs": "model" if pose_factory is not None else "trace",

@@ -95,7 +95,7 @@ class LiveRunner:
         clock: Callable[[], float] = time.perf_counter,
         device_lock: threading.Lock | None = None,
         calls: dict[str, Callable[..., Any]] | None = None,
-        hold_s: float = 0.0,
+        hold_s: float | str = 0.0,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")
@@ -284,11 +284,14 @@ class LiveRunner:
         the hold, at most a frame period (heedful.timebase.hold_window; read fast: its start plus
         the hold; paced: when its fixed cost lands it by the frame's time plus the hold, however
         long that takes), and fuse it on this frame; a run not back by then lands on a later frame
-        as any other. Seconds waited."""
+        as any other. Held for a frame (``"frame"``), a run whose cost estimate does not land it
+        within the frame period is not waited for. Seconds waited."""
         if self.hold_s <= 0:
             return 0.0
         start = self.clock()
         hold = hold_window(self.hold_s, self.pipe.timebase.mean_dt)
+        if hold <= 0:  # (held for a frame, before the frame period is known)
+            return 0.0
         if self._paced:
             job = self._jobs.get(name)
             if job is None or not self._is_due(name, job, ctx.t + hold):
@@ -302,6 +305,10 @@ class LiveRunner:
         else:  # live, from the frame's arrival; read fast, from the run's start (as a camera would)
             live = self.mailbox is not None and self.mailbox.drop
             since = arrival if live else self._submitted.get(name, start)
+            job = self._jobs.get(name)
+            if not np.isfinite(self.hold_s) and job is not None:  # held for a frame: only a run
+                if self.pipe.stages[name].charge_ms(job) / 1000.0 > hold:  # its estimate lands within it
+                    return 0.0
             self._wait_for(name, ctx, arrived, since + hold)
         return self.clock() - start
 

@@ -105,7 +105,7 @@ def run_source(
     stop: threading.Event | None = None,
     on_frame: Callable[[dict], None] | None = None,
     calls: dict[str, Callable[..., Any]] | None = None,
-    hold_s: float = 0.0,
+    hold_s: float | str = 0.0,
 ) -> dict:
     """Run ``pipeline`` over ``source`` with the live runtime (:class:`LiveRunner`: modules in
     their own workers; a live or realtime source drops the frames it has no time for, a file read

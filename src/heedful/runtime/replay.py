@@ -93,7 +93,7 @@ class StreamSimulator:
         flow_ms: float = 0.0,
         lanes: dict[str, float] | None = None,
         offset_s: float = 0.0,
-        hold_s: float = 0.0,
+        hold_s: float | str = 0.0,
     ) -> None:
         if device not in DEVICES:
             raise ValueError(f"device must be one of {DEVICES}, got {device!r}")

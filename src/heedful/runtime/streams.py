@@ -125,7 +125,7 @@ def run_streams(
     warmup: bool = True,
     log: str = "compact",
     extra_summary: dict | None = None,
-    hold_s: float = 0.0,
+    hold_s: float | str = 0.0,
 ) -> dict[str, Any]:
     """Run every stream (module docstring) until each source ends or a stop (``hold_s``: how long
     each stream's frame waits for the runs it started, :class:`~heedful.runtime.live.LiveRunner`); returns what
