@@ -32,6 +32,7 @@ import numpy as np
 import heedful
 from heedful.bench import mot
 from heedful.paths import data_root
+from heedful.timebase import HOLD_FRAME
 
 CLIPS = {"pets09-walking.avi": ("PETS09-S2L1", "dev"), "tud-campus.mp4": ("TUD-Campus", "held-out")}
 COSTS = {"detector": 21.0, "pose": 76.0}
@@ -78,7 +79,7 @@ def main() -> None:
         "--hold-ms", default="0", help="comma-separated holds in ms, or 'frame' (default 0: none)"
     )
     args = ap.parse_args()
-    holds = [float("inf") if h == "frame" else float(h) for h in args.hold_ms.split(",")]
+    holds = [float("inf") if h == HOLD_FRAME else float(h) for h in args.hold_ms.split(",")]
     root = data_root()
     if root is None:
         raise SystemExit(

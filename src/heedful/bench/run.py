@@ -445,7 +445,7 @@ def bench_trace(
     pose_cache: Path | None = None,
     frontier: bool = True,
     workers: int = 1,
-    hold_s: float = 0.0,
+    hold_s: float | str = 0.0,
 ) -> tuple[dict[str, Any], dict[str, list[SimFrame]]]:
     """Every policy (and every sweep point) on one trace: ``(clip result, frames per policy)``.
     ``objective`` drives heedful's relevance and the reference relevant set; ``seeds`` > 1 runs
@@ -457,11 +457,13 @@ def bench_trace(
     real pose outputs (default: a temporary one, kept for this call only); ``frontier``: also
     search the clairvoyant ``oracle-frontier`` curve (heedful.bench.oracle; needs the sweeps);
     ``workers``: processes replaying policies side by side (heedful.bench.pool; the figures do not
-    depend on it); ``hold_s``: every policy's frames held that long for the runs they started
-    (:func:`simulator`; ``always`` waits for every run anyway). The result's ``measured`` entry holds the wall-clock measurements (the loop's
-    measured time, replay seconds), kept apart from the figures."""
+    depend on it); ``hold_s``: every policy's frames held that long for the runs they started, or
+    ``"frame"`` (:func:`simulator`; ``always`` waits for every run anyway). The result's
+    ``measured`` entry holds the wall-clock measurements (the loop's measured time, replay
+    seconds), kept apart from the figures."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
+    hold = check_hold(hold_s)  # before any work
     profile = _profile(costs)
     p = need_params or NeedParams()
     needs = compute_needs(trace, p)
@@ -484,7 +486,7 @@ def bench_trace(
         pose_cache = Path(tmp.name) / "poses.sqlite"
     context = ClipReplays(
         trace, needs, p, base, device, profile, task, charge_scheduler, seeds, labels, relevant,
-        pose_factory if real_poses else None, pose_cache if real_poses else None, check_hold(hold_s),
+        pose_factory if real_poses else None, pose_cache if real_poses else None, hold,
     )  # fmt: skip
     schedules: dict[str, list[Schedule]] = {}
     scored: dict[str, dict[str, Any]] = {}
@@ -537,7 +539,7 @@ def bench_trace(
         "frames": len(trace),
         "fps": _fps(trace),
         "device": device,
-        "hold_ms": 1000.0 * hold_s if np.isfinite(hold_s) else HOLD_FRAME,
+        "hold_ms": 1000.0 * hold if np.isfinite(hold) else HOLD_FRAME,
         "costs": profile.to_dict() if costs is not None else {**profile.to_dict(), "default": True},
         "seeds": seeds,
         "pose_outputs": "model" if pose_factory is not None else "trace",

@@ -286,14 +286,12 @@ class LiveRunner:
         long that takes), and fuse it on this frame; a run not back by then lands on a later frame
         as any other. Held for a frame (``"frame"``), a run whose cost estimate does not land it
         within the frame period is not waited for. Seconds waited."""
-        if self.hold_s <= 0:
+        hold = hold_window(self.hold_s, self.pipe.timebase.mean_dt)
+        if hold <= 0:  # no hold (or held for a frame, before the frame period is known)
             return 0.0
         start = self.clock()
-        hold = hold_window(self.hold_s, self.pipe.timebase.mean_dt)
-        if hold <= 0:  # (held for a frame, before the frame period is known)
-            return 0.0
+        job = self._jobs.get(name)
         if self._paced:
-            job = self._jobs.get(name)
             if job is None or not self._is_due(name, job, ctx.t + hold):
                 return 0.0
             self._by = ctx.t + hold
@@ -303,12 +301,13 @@ class LiveRunner:
             finally:
                 self._by = None
         else:  # live, from the frame's arrival; read fast, from the run's start (as a camera would)
+            frame_hold = not np.isfinite(
+                self.hold_s
+            )  # held for a frame: only a run its estimate lands within
+            if frame_hold and job is not None and self.pipe.stages[name].charge_ms(job) / 1000.0 > hold:
+                return 0.0
             live = self.mailbox is not None and self.mailbox.drop
             since = arrival if live else self._submitted.get(name, start)
-            job = self._jobs.get(name)
-            if not np.isfinite(self.hold_s) and job is not None:  # held for a frame: only a run
-                if self.pipe.stages[name].charge_ms(job) / 1000.0 > hold:  # its estimate lands within it
-                    return 0.0
             self._wait_for(name, ctx, arrived, since + hold)
         return self.clock() - start
 
