@@ -59,6 +59,14 @@ class Value:
     why: str = ""
 
 
+@dataclass(frozen=True)
+class Boxes:
+    """Tracks' boxes, (n, 4) ``xyxy``, with the (n,) mean positional variance of each (px^2)."""
+
+    xyxy: np.ndarray
+    var: np.ndarray
+
+
 class Stage:
     """One scheduled module; see the module docstring. Subclasses set ``name``, ``runs_on`` and
     ``depends_on`` and implement :meth:`apply`; the rest has defaults for a whole-frame module."""
@@ -125,6 +133,11 @@ class Stage:
 
     def finish(self, ctx: FrameContext) -> None:
         """Close the frame: carry what was not refreshed."""
+
+    def boxes_corrected(self, ctx: FrameContext, ids: list[int], old: Boxes, new: Boxes) -> None:
+        """A detector result moved the tracks ``ids`` from ``old`` to ``new`` (their boxes and
+        positional variances just before and after it was fused): an estimate carried with the
+        boxes may keep what of it the correction does not concern (the pose memory's anchors)."""
 
     def outputs(self, ctx: FrameContext) -> Any:
         """What this stage adds to the frame's record (``outputs[name]``; None: nothing)."""

@@ -8,13 +8,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from heedful.stages.base import Job, Stage
+from heedful.stages.base import Boxes, Job, Stage
 from heedful.types import Detections
 
 if TYPE_CHECKING:
     from heedful.context import FrameContext
     from heedful.policy import Policy
     from heedful.scheduler import Decision
+    from heedful.tracking.tracker import Tracker
 
 
 @dataclass
@@ -49,6 +50,21 @@ class DetectorStage(Stage):
             snapshot = pipe.tracks_for_detection(ctx.frame.index) or pipe.tracker.snapshot()
         return DetectorJob(ctx.frame.index, ctx.t, snapshot, ctx.frame.image)
 
+    def _corrected(self, ctx: FrameContext, before: tuple[list[int], Boxes]) -> None:
+        """Tell every stage which tracks this result moved (``Stage.boxes_corrected``)."""
+        pipe = self.pipe
+        assert pipe is not None
+        ids_then, old = before
+        ids_now, new = _boxes(pipe.tracker)
+        row = {tid: i for i, tid in enumerate(ids_then)}
+        both = [(row[tid], i) for i, tid in enumerate(ids_now) if tid in row]
+        if not both:
+            return
+        a, b = (np.array(x, dtype=int) for x in zip(*both))
+        ids = [ids_now[i] for i in b.tolist()]
+        for stage in pipe.stages.values():
+            stage.boxes_corrected(ctx, ids, Boxes(old.xyxy[a], old.var[a]), Boxes(new.xyxy[b], new.var[b]))
+
     def apply(self, ctx: FrameContext, job: Job, output: Detections) -> None:
         """Fuse a detector result computed on ``job``'s frame: at that frame's time, then
         predicted forward to now when it arrives late (docs/streaming.md)."""
@@ -56,6 +72,7 @@ class DetectorStage(Stage):
         assert pipe is not None and isinstance(job, DetectorJob)
         tr, size = pipe.tracker, (ctx.frame.height, ctx.frame.width)
         late = ctx.t - job.t
+        before = _boxes(tr)  # what the estimates carried with the boxes follow until now
         if late > 0:
             if job.snapshot is None:
                 raise ValueError(
@@ -82,7 +99,15 @@ class DetectorStage(Stage):
                 tr.observed[:] = observed  # observed, on the frame it was computed on
         if late > 0:
             result.died += tr.drop_outside(size)
+        self._corrected(ctx, before)
         ctx.born += result.born
         ctx.died += result.died
         for tid in result.born:
             pipe.relevance[tid] = pipe.config.detection.new_object_relevance
+
+
+def _boxes(tr: Tracker) -> tuple[list[int], Boxes]:
+    """The reported tracks' ids and boxes, with each box's mean positional variance (of cx, cy)."""
+    pos = tr.blocks[:, 0]
+    var = 0.5 * (pos[:, 0] + pos[:, 1]) if len(pos) else np.zeros(0)
+    return tr.ids.tolist(), Boxes(tr.xyxy.copy(), var)

@@ -56,6 +56,9 @@ class MemoTable:
         self.produced = np.zeros((capacity, k), dtype=bool)
         self.sigma_last = np.ones((capacity, k))
         self.box_var_at_run = np.zeros(capacity)
+        # positional variance (px^2) of the box the keypoints are anchored to (reanchor): the
+        # run's box, then the box of the last correction
+        self.anchor_var = np.zeros(capacity)
         self.box_wh = np.ones((capacity, 2))
         self.runs = np.zeros(capacity, dtype=np.int64)
         self.found = np.zeros(capacity, dtype=np.int64)
@@ -65,7 +68,7 @@ class MemoTable:
 
     _FIELDS = (
         "rel_xy", "conf_last", "conf_prev", "t_last", "t_prev", "slope", "produced", "sigma_last",
-        "box_var_at_run", "box_wh", "runs", "found", "confidence_sum", "success_rate", "empty",
+        "box_var_at_run", "anchor_var", "box_wh", "runs", "found", "confidence_sum", "success_rate", "empty",
     )  # fmt: skip
 
     def __len__(self) -> int:
@@ -174,6 +177,7 @@ class PoseMemory:
         table.produced[slots] = produced
         table.sigma_last[slots] = sigma
         table.box_var_at_run[slots] = box_var
+        table.anchor_var[slots] = box_var
         table.box_wh[slots] = size
         found_now = produced.any(axis=1)
         runs = np.where(had, table.runs[slots] + 1, 1)
@@ -270,6 +274,40 @@ class PoseMemory:
         if missing:
             raise KeyError(f"no pose memo for track(s) {missing}")
         return self.slots(track_ids)
+
+    def reanchor(
+        self, track_ids: list[int], old: np.ndarray, old_var: np.ndarray, new: np.ndarray, new_var: np.ndarray
+    ) -> None:
+        """A detection moved these tracks' boxes from ``old`` to ``new`` ((n, 4) xyxy, with their
+        (n,) positional variances): re-anchor each one's keypoints so that they keep the share
+        ``a / v_old`` of their place (``a``: the anchor's variance, the box's when the pose was
+        measured or last re-anchored) and follow the box for the rest.
+
+        The keypoints were measured where the person was; the box they are carried with had an
+        error ``e`` then, and gained the motion error ``m`` since (variances ``a`` and
+        ``v_old - a``). A correction by ``e + m`` is the box's error, not the person's motion: the
+        carried keypoints err by ``m`` (the carry) before it and by ``s m - (1 - s) e`` after keeping
+        a share ``s`` of their place; least squares gives ``s = a / v_old``. Following the box
+        wholly (s = 0, the carry before) moved every pose by its box's error on the run's frame;
+        keeping them wholly (s = 1) left a walker's pose behind when the flow had lagged it."""
+        table = self.table
+        if table is None or not track_ids:
+            return
+        slots = self.slots(track_ids)
+        keep = slots >= 0
+        if not keep.any():
+            return
+        s = slots[keep]
+        old = np.asarray(old, float).reshape(-1, 4)[keep]
+        new = np.asarray(new, float).reshape(-1, 4)[keep]
+        size_old = np.maximum(old[:, 2:] - old[:, :2], 1e-6)[:, None, :]
+        size_new = np.maximum(new[:, 2:] - new[:, :2], 1e-6)[:, None, :]
+        v_old = np.asarray(old_var, float)[keep]
+        share = np.clip(np.divide(table.anchor_var[s], v_old, out=np.ones(len(s)), where=v_old > 0), 0.0, 1.0)
+        xy = table.rel_xy[s] * size_old + old[:, None, :2]  # where the keypoints are carried now
+        kept = (xy - new[:, None, :2]) / size_new
+        table.rel_xy[s] = share[:, None, None] * kept + (1.0 - share[:, None, None]) * table.rel_xy[s]
+        table.anchor_var[s] = np.asarray(new_var, float)[keep]
 
     def prune(self, live_ids: np.ndarray) -> None:
         if len(self._slot) <= len(live_ids) and not self._slot.keys() - set(live_ids.tolist()):
