@@ -19,7 +19,9 @@ from heedful.pipeline import FrameRecord, Pipeline
 from heedful.rewards.accuracy import metric_shares, track_loss
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 from heedful.tracking import kalman
-from heedful.types import Frame
+from heedful.tracking.kalman import KalmanParams
+from heedful.tracking.tracker import TrackerParams
+from heedful.types import Detections, Frame
 
 FPS = 30.0
 DET_MS = 20.0
@@ -701,3 +703,48 @@ def test_track_records_carry_velocity_age_and_hits() -> None:
     matched = sum(1 for r in records if r.tracks and r.tracks[0]["measured"])
     assert last["hits"] == matched
     np.testing.assert_allclose(last["velocity"], [60.0, -15.0], atol=3.0)
+
+
+class _OffsetFirstDetector(TruthDetector):
+    """The true boxes, shifted right by ``dx`` px on the first frame only: a detector error that a
+    later run corrects."""
+
+    def __init__(self, scene: SyntheticScene, dx: float) -> None:
+        super().__init__(scene, prior_ms=DET_MS)
+        self.dx = dx
+
+    def _detect(self, image: np.ndarray) -> Detections:
+        truth = self.scene.truth(self._t)
+        if self.calls > 1:
+            return truth
+        return Detections(
+            truth.xyxy + [self.dx, 0, self.dx, 0], truth.score, truth.class_id, truth.class_name
+        )
+
+
+@pytest.mark.parametrize("reanchor", [True, False])
+def test_a_box_correction_after_a_pose_run_leaves_the_pose_on_the_person(reanchor: bool) -> None:
+    # a person who stands still, with a filter that expects it (a new track's velocity is not a
+    # guess of a walker's): a correction of the box then is the first detection's error
+    person = Actor("person", (200, 120), (90, 220), class_id=0, color=(60, 200, 60))
+    scene = SyntheticScene(actors=[person])
+    config = Config(  # pose on entry only; the detector re-runs by age
+        worth={"detector": 1000.0, "pose": 1000.0},
+        detection=DetectionRewardParams(max_age_s=0.2),
+        pose=PoseRewardParams(max_age_s=None, reanchor=reanchor),
+        tracker=TrackerParams(kalman=KalmanParams(std_weight_velocity=1e-4)),
+    )
+    pose = TruthPose(scene, prior_ms=POSE_MS)
+    pipeline = Pipeline(_OffsetFirstDetector(scene, dx=30.0), pose, config)
+    records = [pipeline.step(frame) for frame in scene.frames(1.0)]
+    assert records[0].pose_targets == [1] and pose.crops == 1  # posed once, on the offset box
+    assert runs(records) >= 3  # ... and the box corrected by the later runs
+    truth_box = scene.truth(0.0).xyxy[0]
+    truth_xy = truth_box[:2] + pose._rel * (truth_box[2:] - truth_box[:2])
+    last = records[-1].to_dict()
+    assert np.abs(np.array(last["tracks"][0]["xyxy"]) - truth_box).max() < 5.0  # the box is right
+    err = np.abs(np.array(last["poses"][0]["keypoints"])[:, :2] - truth_xy)[:, 0].mean()
+    if reanchor:  # measured on the person: the box's error is not theirs
+        assert err < 5.0
+    else:  # carried with the box (the paper's estimate), they moved by its correction
+        assert err > 20.0

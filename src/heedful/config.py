@@ -135,12 +135,6 @@ class PoseRewardParams:
     max_run_frames: float | None = 1.0
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
-    # heedful: what the articulation drift follows: "time" (drift_moving or drift_still per
-    # sqrt(s), by the patch's motion status now) or "change" (the person's appearance change since
-    # their last run, scene/change.py: patch_change, times change_var, plus drift_still's share)
-    drift: str = "time"
-    # heedful: mean square of a keypoint's articulation error, per person area, per unit of change
-    change_var: float = 0.2
     # heedful: a detection that corrects a track's box moves its carried pose only by the share the
     # box's error since the run explains (tracking/pose_memory.py: PoseMemory.reanchor)
     reanchor: bool = True
@@ -156,8 +150,6 @@ class PoseRewardParams:
     value: str = "accuracy"
 
     def __post_init__(self) -> None:
-        if self.drift not in ("time", "change"):
-            raise ConfigError(f"PoseRewardParams.drift must be 'time' or 'change', got {self.drift!r}")
         if self.value not in POSE_VALUES:
             raise ConfigError(f"PoseRewardParams.value must be one of {POSE_VALUES}, got {self.value!r}")
         if not 0 < self.confidence_eps < 0.5:
@@ -174,7 +166,6 @@ class PoseRewardParams:
             "sigma_floor_fraction",
             "drift_moving",
             "drift_still",
-            "change_var",
             "reshape_var",
             allow_zero=True,
         )

@@ -593,19 +593,19 @@ class HeedfulPolicy(Policy):
         if len(rows):
             assert table is not None
             s = slots[rows]
-            row_ids = [person_ids[row] for row in rows.tolist()]
-            moving = np.array([ctx.moving.get(tid, True) for tid in row_ids], dtype=bool)
-            change = None
-            if cfg.variant == "heedful" and pp.drift == "change":  # appearance now against then
-                change = stage.change_since(row_ids, pipe.scene.patches(tr.xyxy[idx[rows]]))
+            moving = ctx.moving
+            drift = np.array(
+                [
+                    pp.drift_moving if moving.get(person_ids[row], True) else pp.drift_still
+                    for row in rows.tolist()
+                ]
+            )
             pos = tr.blocks[idx[rows], 0]  # position variances
             box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
             wh_rows = wh[rows]
             grow = pose_rewards.carry_variance(
                 box_var - table.box_var_at_run[s],
-                pose_rewards.articulation_variance(
-                    pp, wh_rows, np.maximum(t - table.t_last[s], 0.0), moving, change
-                ),
+                drift * drift * (wh_rows[:, 0] * wh_rows[:, 1]) * np.maximum(t - table.t_last[s], 0.0),
                 pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
             )
             if cfg.variant == "heedful" and (stage.learns_drift or pp.learn_drift):

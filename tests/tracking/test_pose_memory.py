@@ -203,3 +203,45 @@ def test_a_new_run_refreshes_the_cached_confidences() -> None:
     mem.record(7, XY, np.array([0.2, 0.2, 0.2]), BOX, t=1.0, sigma=SIGMA, box_var=2.5)
     np.testing.assert_allclose(mem.extrapolated_confidence([7], 1.0, EPS), [[0.2, 0.2, 0.2]])
     assert not np.allclose(before, [[0.2, 0.2, 0.2]])
+
+
+MOVED = np.array([14.0, 26.0, 54.0, 106.0])  # BOX shifted by (+4, +6), same size
+
+
+def _reanchored(old_var: float, anchor_var: float = 2.5) -> np.ndarray:
+    """XY recorded on BOX with box variance ``anchor_var``, carried to MOVED's place before a
+    correction back to BOX: where the memory carries the keypoints with BOX after it."""
+    mem = PoseMemory()
+    mem.record(7, XY, CONF, BOX, t=1.0, sigma=SIGMA, box_var=anchor_var)
+    mem.reanchor([7], MOVED[None], np.array([old_var]), BOX[None], np.array([0.75]))
+    xy, _ = mem.estimate(7, BOX, t=1.0, eps=EPS)
+    memo = mem.get(7)
+    assert memo is not None and mem.table is not None
+    assert mem.table.anchor_var[mem.slots([7])[0]] == 0.75  # the new box is the anchor now
+    return xy
+
+
+def test_a_correction_the_box_error_at_the_run_explains_keeps_the_keypoints_in_place() -> None:
+    # v_old == the anchor's variance: the whole correction is the box's error at the run, so the
+    # keypoints stay where they were carried (on MOVED), not where the box now is
+    np.testing.assert_allclose(_reanchored(old_var=2.5), XY + [4.0, 6.0])
+
+
+def test_a_correction_after_much_motion_follows_the_box() -> None:
+    # the anchor's variance is a tiny share of the box's: the correction is the carry's error
+    np.testing.assert_allclose(_reanchored(old_var=2.5e6), XY, atol=1e-4)
+
+
+def test_the_share_kept_is_the_anchor_variance_over_the_box_variance() -> None:
+    # a / v_old = 1/4: a quarter of the way from following the box to keeping the place
+    np.testing.assert_allclose(_reanchored(old_var=10.0), XY + 0.25 * np.array([4.0, 6.0]))
+
+
+def test_reanchor_rescales_to_the_new_box_and_ignores_unknown_tracks() -> None:
+    mem = PoseMemory()
+    mem.record(7, XY, CONF, BOX, t=1.0, sigma=SIGMA, box_var=5.0)
+    wide = np.array([10.0, 20.0, 90.0, 100.0])  # the box doubled in width about its left edge
+    mem.reanchor([9, 7], np.stack([wide, BOX]), np.array([1.0, 5.0]), np.stack([wide, wide]), np.ones(2))
+    assert 9 not in mem
+    xy, _ = mem.estimate(7, wide, t=1.0, eps=EPS)
+    np.testing.assert_allclose(xy, XY)  # kept wholly in place, although the box changed shape

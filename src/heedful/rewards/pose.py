@@ -20,12 +20,7 @@ by the uniform-in-box entropy), so the gain is zero right after a run and grows 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
-
-if TYPE_CHECKING:
-    from heedful.config import PoseRewardParams
 
 LOG_2PI_E = float(np.log(2 * np.pi * np.e))
 
@@ -204,20 +199,3 @@ def gain_heedful(
     np.maximum(held, 0.0, out=held)
     held *= np.asarray(produced, bool)
     return np.asarray(relevance, float) * held.sum(axis=-1)
-
-
-def articulation_variance(
-    pp: PoseRewardParams, wh: np.ndarray, dt: np.ndarray, moving: np.ndarray, change: np.ndarray | None
-) -> np.ndarray:
-    """(n,) px^2 per coordinate: how far a carried pose's keypoints drifted from the body's
-    articulation since the run, ``dt`` s ago, for boxes of size ``wh`` (n, 2). ``pose.drift``
-    "time": ``drift^2 w h dt`` with the moving or still drift (the patch's motion status now);
-    "change": ``w h (drift_still^2 dt + change_var c)``, ``c`` the person's appearance change since
-    the run (scene/change.py: patch_change; NaN, no patch stored: as "time")."""
-    area = wh[:, 0] * wh[:, 1]
-    drift = np.where(moving, pp.drift_moving, pp.drift_still)
-    by_time = drift * drift * area * dt
-    if pp.drift != "change" or change is None:
-        return by_time
-    by_change = area * (pp.drift_still * pp.drift_still * dt + pp.change_var * np.nan_to_num(change))
-    return np.where(np.isfinite(change), by_change, by_time)

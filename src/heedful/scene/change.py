@@ -136,34 +136,3 @@ def chi_square(p: np.ndarray, q: np.ndarray) -> float:
     s = p + q
     d = np.divide(np.square(p - q), s, out=np.zeros_like(s), where=s > 0)
     return float(0.5 * d.sum() / len(d))  # the mean over channels of each channel's sum
-
-
-PATCH_SIZE = (16, 32)  # (w, h) px of a target's appearance patch (change_since): a person's shape
-
-
-def box_patches(image: np.ndarray, boxes: np.ndarray, size: tuple[int, int] = PATCH_SIZE) -> np.ndarray:
-    """(n, h, w, 3) uint8 patches of ``image`` cut at the ``xyxy``
-    ``boxes`` (in ``image`` pixels), each resized to ``size`` (area averaging); a box with no pixel
-    in the image gives a zero patch."""
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    w, h = size
-    out = np.zeros((len(boxes), h, w, 3), np.uint8)
-    if not len(boxes):
-        return out
-    x1, y1, x2, y2 = box_corners(boxes, *image.shape[:2]).tolist()
-    for i, (c1, r1, c2, r2) in enumerate(zip(x1, y1, x2, y2)):
-        if c2 > c1 and r2 > r1:
-            out[i] = cv2.resize(image[r1:r2, c1:c2], (w, h), interpolation=cv2.INTER_AREA)
-    return out
-
-
-def patch_change(at_run: np.ndarray, now: np.ndarray, zeta: float) -> np.ndarray:
-    """(n,) change ratio (Eq. 2) of each patch ``now`` against the same target's patch ``at_run``
-    ((n, h, w, 3) uint8, :func:`box_patches`): the share of its pixels whose luminance lies more
-    than ``zeta`` outside the range of ``at_run``'s 3x3 neighbourhood (:func:`registered_diff`: a
-    box carried a pixel off is no change)."""
-    n = len(now)
-    out = np.zeros(n)
-    for i in range(n):
-        out[i] = float((registered_diff(at_run[i], now[i]) > zeta).mean())
-    return out

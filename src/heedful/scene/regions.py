@@ -26,7 +26,6 @@ import numpy as np
 from heedful.scene.camera import CameraMotion
 from heedful.scene.change import (
     box_corners,
-    box_patches,
     chi_square,
     corner_change_ratios,
     histogram_counts,
@@ -107,15 +106,6 @@ class SceneAnalyzer:
         self._prev: np.ndarray | None = None
         self._prev_counts: np.ndarray | None = None  # ``_prev``'s unmasked counts (stride grid)
         self._camera = CameraMotion() if self.params.camera_motion else None
-        self._scale = 1.0  # analysis pixels per frame pixel of the frame last analysed
-
-    def patches(self, boxes: np.ndarray) -> np.ndarray:
-        """(n, h, w, 3) appearance patches of the frame last analysed at ``xyxy`` ``boxes`` (frame
-        pixels), cut from its analysis copy (scene/change.py: box_patches); zeros before any frame."""
-        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-        if self._prev is None:
-            return box_patches(np.zeros((1, 1, 3), np.uint8), np.zeros((len(boxes), 4)))
-        return box_patches(self._prev, boxes * self._scale)
 
     def _small(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         width = self.params.analysis_width
@@ -137,7 +127,6 @@ class SceneAnalyzer:
         """Motion of each previous-frame box and background change, from ``I_{k-1}`` to ``I_k``."""
         p = self.params
         small, scale = self._small(image)
-        self._scale = scale
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) * scale
         prev, self._prev = self._prev, small
         prev_counts, self._prev_counts = self._prev_counts, None

@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from heedful.rewards import pose as pose_rewards
-from heedful.scene.change import patch_change
 from heedful.stages.base import Boxes, Job, Stage
 from heedful.tracking.pose_memory import PoseMemory
 from heedful.types import Poses
@@ -29,8 +28,6 @@ class PoseJob(Job):
     boxes: np.ndarray  # (m, 4) xyxy
     sizes: np.ndarray  # (m, 2) w, h of the tracks' state
     box_var: np.ndarray  # (m,) positional variance of the boxes
-    # (m, h, w, 3) each person's appearance patch on this frame (scene/change.py: box_patches)
-    patches: np.ndarray | None = None
 
     @property
     def items(self) -> int:
@@ -40,10 +37,7 @@ class PoseJob(Job):
         """The job on the people at ``rows`` only (a result whose other rows were rejected)."""
         rows = np.asarray(rows, dtype=int)
         targets = [self.targets[i] for i in rows.tolist()]
-        patches = None if self.patches is None else self.patches[rows]
-        return PoseJob(
-            self.index, self.t, targets, self.boxes[rows], self.sizes[rows], self.box_var[rows], patches
-        )
+        return PoseJob(self.index, self.t, targets, self.boxes[rows], self.sizes[rows], self.box_var[rows])
 
 
 class PoseStage(Stage):
@@ -65,8 +59,6 @@ class PoseStage(Stage):
         self.whole = name is None  # the whole-body pose: its poses are the record's (a part's merge)
         self.memory = PoseMemory()
         self.pending: set[int] = set()  # people whose run is in flight
-        # each person's appearance patch on the frame of their last run (pose.drift "change")
-        self.appearance: dict[int, np.ndarray] = {}
 
     def decide_with(self, policy: Policy, ctx: FrameContext) -> tuple[Decision, list[int]]:
         return policy.keypoints(self, ctx)
@@ -86,9 +78,7 @@ class PoseStage(Stage):
             hook(self, list(targets), ctx.t)
         self.pending.update(targets)
         ctx.targets += [tid for tid in targets if tid not in ctx.targets]
-        change = pipe.config.variant == "heedful" and pipe.config.pose.drift == "change"
-        patches = pipe.scene.patches(tr.xyxy[rows]) if change else None
-        return PoseJob(ctx.frame.index, ctx.t, list(targets), tr.xyxy[rows], sizes, box_var, patches)
+        return PoseJob(ctx.frame.index, ctx.t, list(targets), tr.xyxy[rows], sizes, box_var)
 
     def args(self, job: Job) -> tuple:
         assert isinstance(job, PoseJob)
@@ -137,9 +127,6 @@ class PoseStage(Stage):
             sigmas[rows],
             job.box_var[rows],
         )
-        if job.patches is not None:
-            for i, tid in zip(rows, ids):
-                self.appearance[tid] = job.patches[i]
         # measured on the frame it arrives on, carried with the box from then on (estimated)
         for i, tid in zip(rows, ids):
             self._fresh(ctx)[tid] = (output.xy[i], output.confidence[i], job.t)
@@ -177,13 +164,12 @@ class PoseStage(Stage):
         if not seen.any():
             return
         wh = job.sizes[r]
-        known_ids = np.asarray(ids)[known].tolist()
-        moving = np.array([ctx.moving.get(tid, True) for tid in known_ids])
+        moving = np.array([ctx.moving.get(tid, True) for tid in np.asarray(ids)[known].tolist()])
+        drift = np.where(moving, pp.drift_moving, pp.drift_still)
         dt = np.maximum(job.t - table.t_last[s], 0.0)
-        change = self.change_since(known_ids, None if job.patches is None else job.patches[r])
         carry = pose_rewards.carry_variance(  # (m,) per coordinate, as the value model has it
             job.box_var[r] - table.box_var_at_run[s],
-            pose_rewards.articulation_variance(pp, wh, dt, moving, change),
+            drift * drift * wh[:, 0] * wh[:, 1] * dt,
             pose_rewards.reshape_variance(wh, table.box_wh[s], pp.reshape_var),
         )
         own = table.sigma_last[s] ** 2 + sigmas[r] ** 2
@@ -205,11 +191,7 @@ class PoseStage(Stage):
         if self.whole:
             ctx.poses = carried
         self.memory.prune(pipe.tracker.ids)
-        live = pipe.tracker.ids.tolist()
-        self.pending.intersection_update(live)
-        if len(self.appearance) > len(live):
-            keep = set(live)
-            self.appearance = {tid: p for tid, p in self.appearance.items() if tid in keep}
+        self.pending.intersection_update(pipe.tracker.ids.tolist())
 
     def boxes_corrected(self, ctx: FrameContext, ids: list[int], old: Boxes, new: Boxes) -> None:
         """heedful (``pose.reanchor``): each carried pose keeps the share of its place that the
@@ -218,21 +200,6 @@ class PoseStage(Stage):
         assert pipe is not None
         if pipe.config.variant == "heedful" and pipe.config.pose.reanchor:
             self.memory.reanchor(ids, old.xyxy, old.var, new.xyxy, new.var)
-
-    def change_since(self, ids: list[int], now: np.ndarray | None) -> np.ndarray | None:
-        """(n,) how much each person's appearance changed since their last run (scene/change.py:
-        patch_change of their patch then against ``now``, (n, h, w, 3)); NaN for a person with no
-        patch stored; None without ``now`` (pose.drift "time")."""
-        if now is None:
-            return None
-        pipe = self.pipe
-        assert pipe is not None
-        out = np.full(len(ids), np.nan)
-        have = [i for i, tid in enumerate(ids) if tid in self.appearance]
-        if have:
-            then = np.stack([self.appearance[ids[i]] for i in have])
-            out[have] = patch_change(then, now[have], pipe.config.scene.zeta)
-        return out
 
     def _carried_poses(self, ctx: FrameContext) -> Poses:
         """Every person's pose on this frame, with its age (since its source frame): measured where a
