@@ -11,6 +11,7 @@ import socket
 import time
 import urllib.request
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -66,7 +67,9 @@ def test_serve_runs_streams_adds_and_removes_them(
     from heedful.scale.serve import StreamSpec, start, stop
 
     scene = _scene()
-    short, long = truth_clip(scene, 1.5, "short.avi"), truth_clip(scene, 30.0, "long.avi")
+    # the long stream plays its 600 frames at 2 FPS in real time: 5 minutes, so that it is still
+    # running when the short ones end however loaded the machine (the waits below give up sooner)
+    short, long = truth_clip(scene, 1.5, "short.avi"), truth_clip(replace(scene, fps=2.0), 300.0, "long.avi")
     out = claim(tmp_path / "out", "streams")
     defaults = StreamSpec(
         source="", out=str(out), policy="heedful", config={"budget": {"device": {"share": 0.5}}}, realtime=True,

@@ -323,13 +323,23 @@ def start(
         .options(name=REGISTRY, namespace=NAMESPACE, num_cpus=0, max_concurrency=8)
         .remote(defaults, device, workers)
     )
-    for source in sources:
-        rt.get(registry.add.remote(source))
-    serve.start(http_options={"host": host, "port": port})
-    serve.run(
-        serve.deployment(Endpoint, name="heedful", ray_actor_options={"num_cpus": 0}).bind(),
-        route_prefix=ROUTE,
-    )
+    try:
+        for source in sources:
+            rt.get(registry.add.remote(source))
+        serve.start(http_options={"host": host, "port": port})
+        serve.run(
+            serve.deployment(Endpoint, name="heedful", ray_actor_options={"num_cpus": 0}).bind(),
+            route_prefix=ROUTE,
+        )
+    except BaseException:
+        # a start that failed leaves nothing behind: the streams it began write their summaries,
+        # and the registry's name is free for the next start
+        try:
+            stop(registry)
+        except Exception:
+            rt.kill(registry)
+            _released(rt)
+        raise
     return registry
 
 
@@ -343,4 +353,16 @@ def stop(registry: Any) -> dict[str, Any]:
     state = rt.get(registry.stop_all.remote())
     serve.shutdown()
     rt.kill(registry)
+    _released(rt)
     return state
+
+
+def _released(rt: Any, tries: int = 600) -> None:
+    """Wait until the killed registry's name is free (Ray releases it asynchronously: a start
+    right after a stop could otherwise find it taken); at most ``tries`` polls 0.05 s apart."""
+    for _ in range(tries):
+        try:
+            rt.get_actor(REGISTRY, namespace=NAMESPACE)
+        except ValueError:
+            return
+        time.sleep(0.05)
