@@ -1,0 +1,169 @@
+"""heedful's default against candidate operating points, each against the baselines' envelope.
+
+    python benchmarks/operating_point.py [--candidate NAME=JSON ...] [--out docs] [--max-frames 600]
+
+Replays each shared clip's trace (as ``benchmarks/hold.py`` does: the shipped cost profile, one
+seed, the trace's poses, the modules side by side) under heedful's default and under each
+candidate (``NAME=JSON``: a partial config, e.g. ``pose-worth-0.6={"worth": {"pose": 0.6}}``), in
+both loops: frames published as soon as decided (hold 0, today's default) and held up to a frame
+period for the runs expected to land within it (``--hold-ms frame``). Each figure is put against
+the upper envelope of the baselines at the policy's own compute, in that loop, read from
+``docs/hold_frame.json`` (written by ``benchmarks/hold.py --hold-ms frame``: rerun it first when
+the baselines or the loop changed). Splits as docs/results.md declares them: a candidate is chosen
+on the development clips and the others are reported as out of sample. Writes
+``<out>/operating_point.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+from hold import AXES, CLIPS, ENVELOPE
+
+from heedful.bench import mot
+from heedful.bench.command import default_cache
+from heedful.bench.frontier import envelope_at
+from heedful.bench.run import bench_trace
+from heedful.bench.trace_io import cached_trace
+from heedful.config import Config, config_from_data
+from heedful.paths import data_root
+from heedful.timebase import HOLD_FRAME
+
+LOOPS = {"hold 0 ms": 0.0, "hold a frame": HOLD_FRAME}  # hold_frame.json's labels -> hold_s
+REFERENCE = Path(__file__).resolve().parents[1] / "docs" / "hold_frame.json"
+
+
+def _candidate(text: str) -> tuple[str, dict[str, Any]]:
+    name, sep, body = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"--candidate must be NAME=JSON, got {text!r}")
+    try:
+        return name, json.loads(body)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"--candidate {name}: not JSON ({err})") from err
+
+
+def _against(figures: dict[str, Any], baselines: dict[str, Any]) -> dict[str, Any]:
+    """Each axis: (figure, its difference from the envelope at the policy's compute)."""
+    x = figures["total_ms_per_s"]
+    out: dict[str, Any] = {"total_ms_per_s": x, "detector_runs": figures["runs"]["detector"]}
+    for axis, key in AXES.items():
+        y = figures.get(key)
+        points = [
+            (m["total_ms_per_s"], m[key], 0.0)
+            for name, m in baselines.items()
+            if name in ENVELOPE and m.get(key) is not None and m.get("total_ms_per_s") is not None
+        ]
+        env = envelope_at(points, x) if points and y is not None else None
+        out[axis] = None if env is None else (y, y - env[0])
+    return out
+
+
+def one_clip(
+    root: Path, cache: Path, clip: str, configs: dict[str, Config], reference: dict[str, Any], frames: int
+) -> dict[str, Any]:
+    labels, _ = CLIPS[clip]
+    trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", None, frames, None, False)
+    seq = mot.load_mot_sequence(root / "gt" / "mot15" / labels) if labels else None
+    out: dict[str, Any] = {}
+    for loop, hold in LOOPS.items():
+        for name, config in configs.items():
+            result, _ = bench_trace(
+                trace, ["heedful"], sweeps={}, base=config, device="separate", labels=seq, frontier=False,
+                hold_s=hold,
+            )  # fmt: skip
+            out.setdefault(loop, {})[name] = _against(result["policies"]["heedful"], reference[loop])
+        print(clip, loop, {n: out[loop][n].get("pose AP") for n in configs}, flush=True)
+    return out
+
+
+def render(results: dict[str, Any]) -> str:
+    names = results["candidates"]
+    rows = [
+        "# heedful's default against candidate operating points",
+        "",
+        "Written by `python benchmarks/operating_point.py` (its docstring says what is run); figures in",
+        "the JSON beside it. Each cell: the figure (its difference from the baselines' envelope at the",
+        "policy's own compute, in the same loop; positive: above); the compute rows give that compute",
+        "(module and loop ms/s). Simulated clock, one seed, the trace's poses, the modules side by side.",
+        "Candidates: " + "; ".join(f"`{n}` = `{json.dumps(c)}`" for n, c in names.items()) + ".",
+        "",
+        "| clip (split) | loop | axis | " + " | ".join(["default", *names]) + " |",
+        "|---|---|---|" + "---|" * (len(names) + 1),
+    ]
+    for clip, c in results["clips"].items():
+        for loop in LOOPS:
+            policies = c[loop]
+            rows.append(
+                f"| {clip} ({c['split']}) | {loop} | compute ms/s | "
+                + " | ".join(f"{policies[n]['total_ms_per_s']:.0f}" for n in policies)
+                + " |"
+            )
+            for axis in AXES:
+                if all(policies[n][axis] is None for n in policies):
+                    continue
+                cells = [
+                    "-"
+                    if policies[n][axis] is None
+                    else f"{policies[n][axis][0]:.3f} ({policies[n][axis][1]:+.3f})"
+                    for n in policies
+                ]
+                rows.append(f"| {clip} ({c['split']}) | {loop} | {axis} | " + " | ".join(cells) + " |")
+    rows += ["", "Cells below the envelope and their summed shortfall, per split and loop:", ""]
+    rows += [
+        "| split | loop | " + " | ".join(["default", *names]) + " |",
+        "|---|---|" + "---|" * (len(names) + 1),
+    ]
+    for split in ("dev", "held-out"):
+        for loop in LOOPS:
+            cells = []
+            for n in ["default", *names]:
+                below = [
+                    d
+                    for c in results["clips"].values()
+                    if c["split"] == split
+                    for axis in AXES
+                    if c[loop][n][axis] is not None and (d := c[loop][n][axis][1]) < 0
+                ]
+                cells.append(f"{len(below)}, {sum(below):+.3f}")
+            rows.append(f"| {split} | {loop} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--candidate", action="append", type=_candidate, default=[], help="NAME=JSON config")
+    ap.add_argument("--out", type=Path, default=Path("docs"))
+    ap.add_argument("--max-frames", type=int, default=600)
+    ap.add_argument("--cache", type=Path, default=None, help="trace cache (default: the bench's)")
+    args = ap.parse_args()
+    root = data_root()
+    if root is None:
+        raise SystemExit(
+            "operating_point: ../shared/data not found (HEEDFUL_DATA or the shared folder beside the repo)"
+        )
+    if not REFERENCE.exists():
+        raise SystemExit(
+            f"operating_point: {REFERENCE} is missing: run python benchmarks/hold.py --hold-ms frame"
+        )
+    warnings.filterwarnings("ignore", category=FutureWarning)
+    reference = json.loads(REFERENCE.read_text())["clips"]
+    configs = {"default": Config(), **{n: config_from_data(c) for n, c in args.candidate}}
+    results: dict[str, Any] = {"candidates": dict(args.candidate), "clips": {}}
+    for clip, (_, split) in CLIPS.items():
+        stem = Path(clip).stem
+        results["clips"][stem] = {
+            "split": split,
+            **one_clip(root, args.cache or default_cache(), clip, configs, reference[stem], args.max_frames),
+        }
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "operating_point.json").write_text(json.dumps(results, indent=1) + "\n")
+        (args.out / "operating_point.md").write_text(render(results))
+
+
+if __name__ == "__main__":
+    main()
