@@ -1,12 +1,14 @@
 """heedful's default against candidate operating points, each against the baselines' envelope.
 
-    python benchmarks/operating_point.py [--candidate NAME=JSON ...] [--out docs] [--max-frames 600]
+    python benchmarks/operating_point.py [--candidate NAME=JSON ...] [--seeds 1] [--out docs] [--max-frames 600]
 
 Replays each shared clip's trace (as ``benchmarks/hold.py`` does: the shipped cost profile, one
 seed, the trace's poses, the modules side by side) under heedful's default and under each
 candidate (``NAME=JSON``: a partial config, e.g. ``pose-worth-0.6={"worth": {"pose": 0.6}}``), in
 both loops: frames published as soon as decided (hold 0, today's default) and held up to a frame
-period for the runs expected to land within it (``--hold-ms frame``). Each figure is put against
+period for the runs expected to land within it (``--hold-ms frame``); ``--seeds N`` > 1 replays
+each under N cost-jitter seeds and reports the mean with its 95 % interval (the envelope stays the
+reference's one seed). Each figure is put against
 the upper envelope of the baselines at the policy's own compute, in that loop, read from
 ``docs/hold_frame.json`` (written by ``benchmarks/hold.py --hold-ms frame``: rerun it first when
 the baselines or the loop changed). Splits as docs/results.md declares them: a candidate is chosen
@@ -48,8 +50,10 @@ def _candidate(text: str) -> tuple[str, dict[str, Any]]:
 
 
 def _against(figures: dict[str, Any], baselines: dict[str, Any]) -> dict[str, Any]:
-    """Each axis: (figure, its difference from the envelope at the policy's compute)."""
+    """Each axis: (figure, its difference from the envelope at the policy's compute, its 95 %
+    interval over seeds or None)."""
     x = figures["total_ms_per_s"]
+    ci = figures.get("ci95") or {}
     out: dict[str, Any] = {"total_ms_per_s": x, "detector_runs": figures["runs"]["detector"]}
     for axis, key in AXES.items():
         y = figures.get(key)
@@ -59,12 +63,18 @@ def _against(figures: dict[str, Any], baselines: dict[str, Any]) -> dict[str, An
             if name in ENVELOPE and m.get(key) is not None and m.get("total_ms_per_s") is not None
         ]
         env = envelope_at(points, x) if points and y is not None else None
-        out[axis] = None if env is None else (y, y - env[0])
+        out[axis] = None if env is None else (y, y - env[0], ci.get(key))
     return out
 
 
 def one_clip(
-    root: Path, cache: Path, clip: str, configs: dict[str, Config], reference: dict[str, Any], frames: int
+    root: Path,
+    cache: Path,
+    clip: str,
+    configs: dict[str, Config],
+    reference: dict[str, Any],
+    frames: int,
+    seeds: int = 1,
 ) -> dict[str, Any]:
     labels, _ = CLIPS[clip]
     trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", None, frames, None, False)
@@ -74,11 +84,19 @@ def one_clip(
         for name, config in configs.items():
             result, _ = bench_trace(
                 trace, ["heedful"], sweeps={}, base=config, device="separate", labels=seq, frontier=False,
-                hold_s=hold,
+                hold_s=hold, seeds=seeds,
             )  # fmt: skip
             out.setdefault(loop, {})[name] = _against(result["policies"]["heedful"], reference[loop])
         print(clip, loop, {n: out[loop][n].get("pose AP") for n in configs}, flush=True)
     return out
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    y, d, *ci = value
+    spread = f" ± {ci[0]:.3f}" if ci and ci[0] is not None else ""
+    return f"{y:.3f}{spread} ({d:+.3f})"
 
 
 def render(results: dict[str, Any]) -> str:
@@ -89,7 +107,9 @@ def render(results: dict[str, Any]) -> str:
         "Written by `python benchmarks/operating_point.py` (its docstring says what is run); figures in",
         "the JSON beside it. Each cell: the figure (its difference from the baselines' envelope at the",
         "policy's own compute, in the same loop; positive: above); the compute rows give that compute",
-        "(module and loop ms/s). Simulated clock, one seed, the trace's poses, the modules side by side.",
+        "(module and loop ms/s). Simulated clock, the trace's poses, the modules side by side;",
+        f"{results.get('seeds', 1)} cost-jitter seed(s) a replay (more than one: the mean ± its 95 % interval;",
+        "the envelope is the reference's one seed).",
         "Candidates: " + "; ".join(f"`{n}` = `{json.dumps(c)}`" for n, c in names.items()) + ".",
         "",
         "| clip (split) | loop | axis | " + " | ".join(["default", *names]) + " |",
@@ -106,12 +126,7 @@ def render(results: dict[str, Any]) -> str:
             for axis in AXES:
                 if all(policies[n][axis] is None for n in policies):
                     continue
-                cells = [
-                    "-"
-                    if policies[n][axis] is None
-                    else f"{policies[n][axis][0]:.3f} ({policies[n][axis][1]:+.3f})"
-                    for n in policies
-                ]
+                cells = [_cell(policies[n][axis]) for n in policies]
                 rows.append(f"| {clip} ({c['split']}) | {loop} | {axis} | " + " | ".join(cells) + " |")
     rows += ["", "Cells below the envelope and their summed shortfall, per split and loop:", ""]
     rows += [
@@ -137,6 +152,9 @@ def render(results: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--candidate", action="append", type=_candidate, default=[], help="NAME=JSON config")
+    ap.add_argument(
+        "--seeds", type=int, default=1, help="cost-jitter seeds per replay (mean, 95 %% interval)"
+    )
     ap.add_argument("--out", type=Path, default=Path("docs"))
     ap.add_argument("--max-frames", type=int, default=600)
     ap.add_argument("--cache", type=Path, default=None, help="trace cache (default: the bench's)")
@@ -153,12 +171,20 @@ def main() -> None:
     warnings.filterwarnings("ignore", category=FutureWarning)
     reference = json.loads(REFERENCE.read_text())["clips"]
     configs = {"default": Config(), **{n: config_from_data(c) for n, c in args.candidate}}
-    results: dict[str, Any] = {"candidates": dict(args.candidate), "clips": {}}
+    results: dict[str, Any] = {"candidates": dict(args.candidate), "seeds": args.seeds, "clips": {}}
     for clip, (_, split) in CLIPS.items():
         stem = Path(clip).stem
         results["clips"][stem] = {
             "split": split,
-            **one_clip(root, args.cache or default_cache(), clip, configs, reference[stem], args.max_frames),
+            **one_clip(
+                root,
+                args.cache or default_cache(),
+                clip,
+                configs,
+                reference[stem],
+                args.max_frames,
+                args.seeds,
+            ),
         }
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "operating_point.json").write_text(json.dumps(results, indent=1) + "\n")
