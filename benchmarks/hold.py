@@ -147,15 +147,22 @@ def _label(hold: float) -> str:
     return f"hold {hold:g} ms" if np.isfinite(hold) else "hold a frame"
 
 
-def _against_envelope(policies: dict[str, Any], key: str) -> str:
-    x, y = policies["heedful"].get("total_ms_per_s"), policies["heedful"].get(key)
+def envelope_of(baselines: dict[str, Any], key: str, x: float | None) -> float | None:
+    """The upper envelope of the ENVELOPE policies among ``baselines`` (figures by name) on
+    ``key`` at compute ``x`` (total ms/s); None where there is nothing to read."""
     points = [
         (m["total_ms_per_s"], m[key], 0.0)
-        for name, m in policies.items()
+        for name, m in baselines.items()
         if name in ENVELOPE and m.get(key) is not None and m.get("total_ms_per_s") is not None
     ]
-    env = envelope_at(points, x) if points and x is not None and y is not None else None
-    return "-" if env is None else f"{y:.3f} / {env[0]:.3f} ({y - env[0]:+.3f})"
+    env = envelope_at(points, x) if points and x is not None else None
+    return None if env is None else env[0]
+
+
+def _against_envelope(policies: dict[str, Any], key: str) -> str:
+    x, y = policies["heedful"].get("total_ms_per_s"), policies["heedful"].get(key)
+    env = envelope_of(policies, key, x) if y is not None else None
+    return "-" if env is None else f"{y:.3f} / {env:.3f} ({y - env:+.3f})"
 
 
 def main() -> None:

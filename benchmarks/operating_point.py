@@ -24,11 +24,10 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from hold import AXES, CLIPS, ENVELOPE
+from hold import AXES, CLIPS, envelope_of
 
 from heedful.bench import mot
 from heedful.bench.command import default_cache
-from heedful.bench.frontier import envelope_at
 from heedful.bench.run import bench_trace
 from heedful.bench.trace_io import cached_trace
 from heedful.config import Config, config_from_data
@@ -57,13 +56,8 @@ def _against(figures: dict[str, Any], baselines: dict[str, Any]) -> dict[str, An
     out: dict[str, Any] = {"total_ms_per_s": x, "detector_runs": figures["runs"]["detector"]}
     for axis, key in AXES.items():
         y = figures.get(key)
-        points = [
-            (m["total_ms_per_s"], m[key], 0.0)
-            for name, m in baselines.items()
-            if name in ENVELOPE and m.get(key) is not None and m.get("total_ms_per_s") is not None
-        ]
-        env = envelope_at(points, x) if points and y is not None else None
-        out[axis] = None if env is None else (y, y - env[0], ci.get(key))
+        env = envelope_of(baselines, key, x) if y is not None else None
+        out[axis] = None if env is None else (y, y - env, ci.get(key))
     return out
 
 

@@ -600,8 +600,7 @@ class HeedfulPolicy(Policy):
                     for row in rows.tolist()
                 ]
             )
-            pos = tr.blocks[idx[rows], 0]  # position variances
-            box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
+            box_var = tr.position_var(idx[rows])
             wh_rows = wh[rows]
             grow = pose_rewards.carry_variance(
                 box_var - table.box_var_at_run[s],

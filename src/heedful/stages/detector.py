@@ -108,6 +108,4 @@ class DetectorStage(Stage):
 
 def _boxes(tr: Tracker) -> tuple[list[int], Boxes]:
     """The reported tracks' ids and boxes, with each box's mean positional variance (of cx, cy)."""
-    pos = tr.blocks[:, 0]
-    var = 0.5 * (pos[:, 0] + pos[:, 1]) if len(pos) else np.zeros(0)
-    return tr.ids.tolist(), Boxes(tr.xyxy.copy(), var)
+    return tr.ids.tolist(), Boxes(tr.xyxy.copy(), tr.position_var())

@@ -71,8 +71,7 @@ class PoseStage(Stage):
         row_of = {tid: row for row, tid in enumerate(tr.ids.tolist())}
         rows = np.array([row_of[tid] for tid in targets], dtype=int)
         sizes = np.maximum(tr.mean[rows, 2:4], 1.0)
-        pos = tr.blocks[rows, 0]  # position variances
-        box_var = 0.5 * (pos[:, 0] + pos[:, 1])  # mean positional variance of cx, cy
+        box_var = tr.position_var(rows)
         hook = getattr(pipe.policy, "keypoints_submitted", None)
         if hook is not None:  # before the run is recorded: the policy reads the ages it ends
             hook(self, list(targets), ctx.t)

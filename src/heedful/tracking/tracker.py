@@ -192,6 +192,12 @@ class Tracker:
         """(n, 8, 8) prior covariances of the last prediction (a new array)."""
         return kalman.blocks_to_cov(self.prior_blocks)
 
+    def position_var(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """(n,) each track's mean positional variance of (cx, cy), px^2 (``rows``: those only):
+        the box variance the pose memory and its value carry a pose with."""
+        pos = self.blocks[:, 0] if rows is None else self.blocks[rows, 0]
+        return 0.5 * (pos[:, 0] + pos[:, 1])
+
     @property
     def xyxy(self) -> np.ndarray:
         """(n, 4) boxes of the current state, read-only: several phases of a frame ask for them
