@@ -152,6 +152,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("docs"))
     ap.add_argument("--max-frames", type=int, default=600)
     ap.add_argument("--cache", type=Path, default=None, help="trace cache (default: the bench's)")
+    ap.add_argument(
+        "--split", choices=("dev", "held-out"), default=None, help="only that split's clips (default: all)"
+    )
     args = ap.parse_args()
     root = data_root()
     if root is None:
@@ -167,6 +170,8 @@ def main() -> None:
     configs = {"default": Config(), **{n: config_from_data(c) for n, c in args.candidate}}
     results: dict[str, Any] = {"candidates": dict(args.candidate), "seeds": args.seeds, "clips": {}}
     for clip, (_, split) in CLIPS.items():
+        if args.split is not None and split != args.split:
+            continue
         stem = Path(clip).stem
         results["clips"][stem] = {
             "split": split,

@@ -235,6 +235,18 @@ def test_worth_based_default_lambda() -> None:
     assert Config().lam("pose", 76.0, 133, detector_ms=20.0) == pytest.approx(Config().lam("detector", 20.0))
     with pytest.raises(ValueError, match="detector_ms"):
         Config().lam("pose", 76.0)
+    # a keypoint stage (the whole body or a part) buys its credit at keypoint_price of the
+    # detector's price per ms (all of it by default), in heedful's variant only
+    det = Config().lam("detector", 20.0)
+    third = Config(keypoint_price=1.0 / 3.0)
+    assert third.lam("pose", 76.0, 133, 20.0, keypoint_stage=True) == pytest.approx(det / 3.0)
+    assert Config().lam("hands", 9.0, 42, 20.0, keypoint_stage=True) == pytest.approx(det)
+    assert Config(variant="paper", worth={"pose": 2.0}).lam(
+        "pose", 80.0, 1, 20.0, keypoint_stage=True
+    ) == pytest.approx(2.0 / 80.0)
+    for bad in (0.0, -1.0, float("nan"), "third"):
+        with pytest.raises(ConfigError, match="keypoint_price"):
+            Config(keypoint_price=bad)  # type: ignore[arg-type]
     assert Config(worth={"pose": 2.0}).lam("pose", 80.0, 133, detector_ms=20.0) == pytest.approx(2.0 / 80.0)
     assert (
         Config(variant="paper").pose_value == "information"

@@ -193,13 +193,17 @@ def test_pose_valued_in_accuracy_grows_with_the_frames_held_and_the_motion() -> 
             assert shared[tid] == pytest.approx(0.5 * whole[tid], rel=1e-9, abs=1e-12)
 
 
-def test_pose_valued_in_accuracy_is_priced_per_person_at_the_detectors_price_per_ms() -> None:
+def test_pose_valued_in_accuracy_is_priced_per_person_at_a_share_of_the_detectors_price_per_ms() -> None:
     scene = _two_people()
     pipe = Pipeline(TruthDetector(scene), TruthPose(scene), Config())
     frames = list(scene.frames(0.5))
     for f in frames:
         rec = pipe.step(f)
+    # the detector's price per ms by default, or a share of it (Config.keypoint_price)
     assert pipe.lams["pose"] == pytest.approx(pipe.lams["detector"])
+    third = Pipeline(TruthDetector(scene), TruthPose(scene), Config(keypoint_price=1.0 / 3.0))
+    third.step(frames[0])
+    assert third.lams["pose"] == pytest.approx(third.lams["detector"] / 3.0)
     ids = pipe.tracker.ids[pipe.person_index()].tolist()
     np.testing.assert_array_equal(pipe.policy._price_scale(pipe.memory.slots(ids)), np.ones(len(ids)))
     per = rec.decisions["pose"].per_target

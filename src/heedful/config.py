@@ -250,11 +250,19 @@ class Config:
     # stale module runs once its age passes the price times its maximum age), so that one number
     # moves the whole schedule's compute; 1, the default, keeps the age triggers hard
     device_price: float = 1.0
+    # heedful: the price per ms of device time of a keypoint stage valued in accuracy (the whole
+    # body or a part) with no worth of its own, as a share of the detector's price per ms: a
+    # person-frame of keypoint-AP credit is bought at this rate against an object-frame of box-AP
+    # credit. 1 by default; 1/3, chosen on the development split among about 0.22, 1/3, 1/2 and 1,
+    # pays with the frame hold (docs/operating_point.md, docs/rewards.md "A cheaper pose")
+    keypoint_price: float = 1.0
 
     def __post_init__(self) -> None:
+        for name in ("device_price", "keypoint_price"):
+            price = getattr(self, name)
+            if not (isinstance(price, int | float) and np.isfinite(price) and price > 0):
+                raise ConfigError(f"Config.{name} must be a finite number > 0, got {_short(price)}")
         price = self.device_price
-        if not (isinstance(price, int | float) and np.isfinite(price) and price > 0):
-            raise ConfigError(f"Config.device_price must be a finite number > 0, got {_short(price)}")
         if price != 1.0 and "device" in self.budget:
             raise ConfigError(
                 "Config.device_price and Config.budget.device are both set: a device budget sets the "
@@ -307,13 +315,19 @@ class Config:
         return self.pose.extrapolation_horizon_s if self.variant == "heedful" else None
 
     def lam(
-        self, module: str, nominal_cost_ms: float, keypoints: float = 1, detector_ms: float | None = None
+        self,
+        module: str,
+        nominal_cost_ms: float,
+        keypoints: float = 1,
+        detector_ms: float | None = None,
+        keypoint_stage: bool = False,
     ) -> float:
         """lambda_j: the configured one, else worth_j (per keypoint for pose valued in information)
         over the nominal cost; pose valued in accuracy, and any declared stage (docs/extending.md),
         with no worth of its own is priced per ms as the detector's worth is (over its nominal
         cost ``detector_ms``): one price per ms of device time (a configured ``lambdas.detector``
-        prices the detector alone)."""
+        prices the detector alone), times ``keypoint_price`` for a ``keypoint_stage`` in heedful's
+        variant."""
         if module in self.lambdas:
             return float(self.lambdas[module])
         worth = self.worth_of(module)
@@ -324,7 +338,8 @@ class Config:
                 )
             detector = self.worth_of("detector")
             assert detector is not None  # the detector always has a worth
-            return float(detector / max(detector_ms, 1e-6))
+            rate = self.keypoint_price if keypoint_stage and self.variant == "heedful" else 1.0
+            return float(rate * detector / max(detector_ms, 1e-6))
         if module == "pose" and self.pose_value == "information":
             worth *= keypoints
         return float(worth / max(nominal_cost_ms, 1e-6))

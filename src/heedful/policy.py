@@ -113,7 +113,9 @@ class HeedfulPolicy(Policy):
                 module = stage.module
                 produced = getattr(module, "produced_mask", None)
                 count = module.layout.num_keypoints if produced is None else int(np.sum(produced))
-                self._lams[name] = cfg.lam(name, module.cost.prior_ms, count, pipe.detector.cost.prior_ms)
+                self._lams[name] = cfg.lam(
+                    name, module.cost.prior_ms, count, pipe.detector.cost.prior_ms, keypoint_stage=True
+                )
                 # valued in information: the keypoints (summed confidence) the lambda was priced
                 # for; heedful prices each person's run by the keypoints it will produce relative
                 # to these (docs/rewards.md). Valued in accuracy a run is priced per person (its

@@ -26,6 +26,7 @@ from heedful.runtime.offline import run_source
 from heedful.runtime.replay import SimFrame, StreamSimulator
 from heedful.runtime.workers import Mailbox
 from heedful.synthetic import Actor, SlowTruthDetector, SlowTruthPose, SyntheticScene
+from heedful.timebase import HOLD_FRAME
 
 FPS = 30.0
 
@@ -246,14 +247,17 @@ def test_a_file_read_fast_lands_each_result_on_the_frame_it_would_live() -> None
     # a 2 FPS file whose frames the loop could take in a millisecond each, the detector on every
     # fourth: a 30 ms detection is back long before the next frame would arrive live (500 ms), so
     # it is fused on the next frame, not on the one the loop has raced to by then (the fourth,
-    # where the policy wants the detector again and waits for it)
+    # where the policy wants the detector again and waits for it); held a frame, on the frame it
+    # was started on
     scene = _scene()
     images = [scene.render(i / 2.0) for i in range(24)]
-    pipe = Pipeline(SlowTruthDetector(scene, 30), None, Config(), policy=IntervalPolicy(4))
-    frames = list(LiveRunner(pipe).frames(ArraySource(images, source_fps=2.0, realtime=False)))
-    lateness = [f.index - f.arrived_from["detector"] for f in frames if "detector" in f.arrived]
-    assert len(frames) == 24 and len(lateness) == 6
-    assert set(lateness) == {1}, lateness
+    for hold, late in ((0.0, 1), (HOLD_FRAME, 0)):
+        pipe = Pipeline(SlowTruthDetector(scene, 30), None, Config(), policy=IntervalPolicy(4))
+        runner = LiveRunner(pipe) if hold == 0.0 else LiveRunner(pipe, hold_s=hold)
+        frames = list(runner.frames(ArraySource(images, source_fps=2.0, realtime=False)))
+        lateness = [f.index - f.arrived_from["detector"] for f in frames if "detector" in f.arrived]
+        assert len(frames) == 24 and len(lateness) == 6
+        assert set(lateness) == {late}, (hold, lateness)
 
 
 def _live_and_simulated(
