@@ -7,7 +7,7 @@ Each clip's trace (``heedful bench``'s: YOLOX-Nano and MediaPipe Holistic on eve
 first 600 frames) is replayed on the simulated clock (heedful.bench.run.bench_trace: the shipped
 cost profile, 21 ms a detection and 76 ms a pose crop; one seed; the trace's poses; the modules
 side by side, ``--device-model separate``, as ``heedful run`` runs them by default) under each
-policy twice: the loop publishing a frame as soon as it is decided (hold 0, today's default) and
+policy twice: the loop publishing a frame as soon as it is decided (hold 0) and
 each frame held up to ``--hold-ms`` for the runs it started (30 ms holds a detection, not a pose
 crop). Figures per policy: box AP, person box AP and keypoint AP against the ``always`` trace,
 compute (ms of module time per second), how long a frame waited for its own runs (mean and 95th

@@ -1,12 +1,14 @@
 """heedful's default against candidate operating points, each against the baselines' envelope.
 
     python benchmarks/operating_point.py [--candidate NAME=JSON ...] [--seeds 1] [--out docs] [--max-frames 600]
+        [--split dev|held-out] [--loops 0,frame]
 
 Replays each shared clip's trace (as ``benchmarks/hold.py`` does: the shipped cost profile, one
 seed, the trace's poses, the modules side by side) under heedful's default and under each
 candidate (``NAME=JSON``: a partial config, e.g. ``pose-worth-0.6={"worth": {"pose": 0.6}}``), in
-both loops: frames published as soon as decided (hold 0, today's default) and held up to a frame
-period for the runs expected to land within it (``--hold-ms frame``); ``--seeds N`` > 1 replays
+both loops (``--loops``): frames published as soon as decided (hold 0) and held up to a frame
+period for the runs expected to land within it (``--hold-ms frame``, the default loop since
+2026-12-25); ``--seeds N`` > 1 replays
 each under N cost-jitter seeds and reports the mean with its 95 % interval (the envelope stays the
 reference's one seed). Each figure is put against
 the upper envelope of the baselines at the policy's own compute, in that loop, read from
@@ -69,12 +71,14 @@ def one_clip(
     reference: dict[str, Any],
     frames: int,
     seeds: int = 1,
+    loops: tuple[str, ...] = tuple(LOOPS),
 ) -> dict[str, Any]:
     labels, _ = CLIPS[clip]
     trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", None, frames, None, False)
     seq = mot.load_mot_sequence(root / "gt" / "mot15" / labels) if labels else None
     out: dict[str, Any] = {}
-    for loop, hold in LOOPS.items():
+    for loop in loops:
+        hold = LOOPS[loop]
         for name, config in configs.items():
             result, _ = bench_trace(
                 trace, ["heedful"], sweeps={}, base=config, device="separate", labels=seq, frontier=False,
@@ -110,7 +114,7 @@ def render(results: dict[str, Any]) -> str:
         "|---|---|---|" + "---|" * (len(names) + 1),
     ]
     for clip, c in results["clips"].items():
-        for loop in LOOPS:
+        for loop in (k for k in LOOPS if k in c):
             policies = c[loop]
             rows.append(
                 f"| {clip} ({c['split']}) | {loop} | compute ms/s | "
@@ -134,7 +138,7 @@ def render(results: dict[str, Any]) -> str:
                 below = [
                     d
                     for c in results["clips"].values()
-                    if c["split"] == split
+                    if c["split"] == split and loop in c
                     for axis in AXES
                     if c[loop][n][axis] is not None and (d := c[loop][n][axis][1]) < 0
                 ]
@@ -155,7 +159,17 @@ def main() -> None:
     ap.add_argument(
         "--split", choices=("dev", "held-out"), default=None, help="only that split's clips (default: all)"
     )
+    ap.add_argument(
+        "--loops",
+        default="0,frame",
+        help="the loops to replay: 0 (published at once), frame (held a frame), or both; a loop left "
+        "out keeps its cells from <out>/operating_point.json when that holds the same candidates and seeds",
+    )
     args = ap.parse_args()
+    labels = {"0": "hold 0 ms", "frame": "hold a frame"}
+    if not args.loops or any(k not in labels for k in args.loops.split(",")):
+        raise SystemExit(f"operating_point: --loops must be 0, frame or 0,frame, got {args.loops!r}")
+    loops = tuple(labels[k] for k in args.loops.split(","))
     root = data_root()
     if root is None:
         raise SystemExit(
@@ -169,22 +183,28 @@ def main() -> None:
     reference = json.loads(REFERENCE.read_text())["clips"]
     configs = {"default": Config(), **{n: config_from_data(c) for n, c in args.candidate}}
     results: dict[str, Any] = {"candidates": dict(args.candidate), "seeds": args.seeds, "clips": {}}
+    kept: dict[str, Any] = {}
+    previous = args.out / "operating_point.json"
+    if len(loops) < len(LOOPS) and previous.exists():
+        old = json.loads(previous.read_text())
+        if old.get("candidates") == results["candidates"] and old.get("seeds") == args.seeds:
+            kept = old["clips"]
     for clip, (_, split) in CLIPS.items():
         if args.split is not None and split != args.split:
             continue
         stem = Path(clip).stem
-        results["clips"][stem] = {
-            "split": split,
-            **one_clip(
-                root,
-                args.cache or default_cache(),
-                clip,
-                configs,
-                reference[stem],
-                args.max_frames,
-                args.seeds,
-            ),
-        }
+        fresh = one_clip(
+            root,
+            args.cache or default_cache(),
+            clip,
+            configs,
+            reference[stem],
+            args.max_frames,
+            args.seeds,
+            loops,
+        )
+        other = {k: v for k, v in kept.get(stem, {}).items() if k in LOOPS and k not in loops}
+        results["clips"][stem] = {"split": split, **other, **fresh}
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "operating_point.json").write_text(json.dumps(results, indent=1) + "\n")
         (args.out / "operating_point.md").write_text(render(results))

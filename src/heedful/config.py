@@ -253,8 +253,8 @@ class Config:
     # heedful: the price per ms of device time of a keypoint stage valued in accuracy (the whole
     # body or a part) with no worth of its own, as a share of the detector's price per ms: a
     # person-frame of keypoint-AP credit is bought at this rate against an object-frame of box-AP
-    # credit. 1 by default; 1/3, chosen on the development split among about 0.22, 1/3, 1/2 and 1,
-    # pays with the frame hold (docs/operating_point.md, docs/rewards.md "A cheaper pose")
+    # credit. 1 by default: 1/3 buys more pose AP but not more against the baselines' envelope
+    # (docs/operating_point.md, docs/rewards.md "A cheaper pose")
     keypoint_price: float = 1.0
 
     def __post_init__(self) -> None:

@@ -120,7 +120,7 @@ class BudgetController:
 
     target_ms_per_s: float
     lam: float
-    gain_per_s: float = 6.0
+    gain_per_s: float = 6.0  # docs/budget.md, "The controller's gain"
     window_s: float = 1.0
     lam_min: float = 1e-6
     lam_max: float = 1e6

@@ -35,16 +35,38 @@ def still() -> tuple[SyntheticScene, list[Frame], Trace]:
 
 
 def _simulate(
-    trace: Trace, frames: list[Frame], det_ms: float, pose_ms: float | None, device: str = "shared"
+    trace: Trace,
+    frames: list[Frame],
+    det_ms: float,
+    pose_ms: float | None,
+    device: str = "shared",
+    hold_s: float | str = 0.0,
 ):
     det = TraceDetector(trace, cost_ms=det_ms)
     pose = TracePose(trace, cost_ms=pose_ms) if pose_ms is not None else None
     pipe = Pipeline(det, pose, Config(), policy=ParallelPolicy())
     # the scheduler's (noisy) wall time is not charged here, so timings are the arithmetic's
     sim = StreamSimulator(
-        pipe, det.run_ms, pose.run_ms if pose else None, device=device, charge_scheduler=False
+        pipe, det.run_ms, pose.run_ms if pose else None, device=device, charge_scheduler=False, hold_s=hold_s
     )
     return sim.run(frames)
+
+
+def test_a_frame_waits_only_for_the_runs_it_started_as_the_live_loop(still) -> None:
+    # held a frame, a 50 ms run is not waited for (its cost does not fit the 33 ms period), and
+    # the frame after it, which started nothing, does not wait for it either: it lands on frame
+    # 2, as it would live (runtime/live.py: only a run just started is held for)
+    _, frames, trace = still
+    out = _simulate(trace, frames, det_ms=50.0, pose_ms=None, hold_s="frame")
+    assert all(f.hold_ms == 0.0 for f in out[:3]) and out[2].arrived == ["detector"]
+    # a fixed hold is waited out for a run just started, up to a frame period, landed or not
+    held = _simulate(trace, frames, det_ms=50.0, pose_ms=None, hold_s=0.06)
+    assert held[0].hold_ms == pytest.approx(1000.0 / FPS) and held[0].arrived == []
+    assert held[1].hold_ms == 0.0 and held[1].arrived == [] and held[2].arrived == ["detector"]
+    # a 20 ms run is held for and fused on its own frame; the frame waited its 20 ms
+    fast = _simulate(trace, frames, det_ms=20.0, pose_ms=None, hold_s="frame")
+    assert fast[1].arrived == ["detector"] and fast[1].started == ["detector"]
+    assert fast[1].hold_ms == pytest.approx(20.0)
 
 
 def test_50ms_module_started_at_frame_0_is_available_from_frame_2(still) -> None:

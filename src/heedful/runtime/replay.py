@@ -138,10 +138,14 @@ class StreamSimulator:
         arrived = self._deliver(ctx, now)
         run_ms: dict[str, float] = {}
         self._latency = {}
-        by = now + hold_window(self.hold_s, pipe.timebase.mean_dt)  # what lands by then is this frame's
+        hold = hold_window(self.hold_s, pipe.timebase.mean_dt)
+        # as the live loop: the frame waits only for a run it started (held for a frame, one whose
+        # cost estimate lands it within the period), up to ``now + hold``; what else finished
+        # meanwhile is fused with it at the end of the frame
+        waited = now
 
         def start(name: str, job: Job) -> None:
-            nonlocal arrived
+            nonlocal arrived, waited
             stage = pipe.stages[name]
             call0 = time.perf_counter()
             result: Any = stage.module(frame, *stage.args(job))
@@ -154,13 +158,18 @@ class StreamSimulator:
                 ms = stage.charge_ms(job)
             self._start(name, job, result, ms, now, wall0)
             run_ms[name] = ms
-            # offline, or held for: fused before the next stage's decision
-            arrived += self._deliver(ctx, by)
+            until = now  # offline (finished at once) or not held for: fused now if it is done
+            fits = np.isfinite(self.hold_s) or stage.charge_ms(job) / 1000.0 <= hold
+            if not self.offline and hold > 0 and fits:  # held for (held for a frame: if it fits)
+                until = min(self._flight[name].finish - self.offset_s, now + hold)
+                waited = max(waited, until)
+            arrived += self._deliver(ctx, until, only=name)  # before the next stage's decision
 
         launch = pipe.decide_and_start(ctx, lambda name: name not in self._flight, start)
         started, wanted = launch.started, launch.wanted
         pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
-        arrived += self._deliver(ctx, by)  # offline pose runs, and those held for
+        arrived += self._deliver(ctx, waited)  # what finished while the frame waited
+        self._held_ms = (waited - now) * 1000.0
         record = pipe.finish(ctx)
         sched_ms = record.scheduler_ms
         age = {m: (now - t) * 1000.0 for m, t in self._last_t.items()}
@@ -198,14 +207,15 @@ class StreamSimulator:
         self._latency[module] = (finish - now - self.offset_s) * 1000.0
         self._flight[module] = _InFlight(job, result, finish, module)
 
-    def _deliver(self, ctx: Any, now: float) -> list[str]:
-        """Fuse every result finished by ``now``, in the order they finished (past the frame's
-        time: held for, ``hold_s``; the wait is the frame's ``hold_ms``)."""
+    def _deliver(self, ctx: Any, now: float, only: str | None = None) -> list[str]:
+        """Fuse every result finished by ``now`` (or ``only`` that module's), in the order they
+        finished (past the frame's time: held for, ``hold_s``)."""
         clock = now + self.offset_s
-        done = sorted((f for f in self._flight.values() if f.finish <= clock), key=lambda f: f.finish)
-        frame_clock = ctx.t + self.offset_s
+        done = sorted(
+            (f for f in self._flight.values() if f.finish <= clock and only in (None, f.module)),
+            key=lambda f: f.finish,
+        )
         for flight in done:
-            self._held_ms = max(self._held_ms, (flight.finish - frame_clock) * 1000.0)
             del self._flight[flight.module]
             self.pipe.stages[flight.module].apply(ctx, flight.job, flight.result)
             self._last_t[flight.module] = flight.job.t
