@@ -142,7 +142,7 @@ class StreamSimulator:
         # as the live loop: the frame waits only for a run it started (held for a frame, one whose
         # cost estimate lands it within the period), up to ``now + hold``; what else finished
         # meanwhile is fused with it at the end of the frame
-        waited = now
+        waited = 0.0  # s past the frame's time it waited
 
         def start(name: str, job: Job) -> None:
             nonlocal arrived, waited
@@ -158,18 +158,19 @@ class StreamSimulator:
                 ms = stage.charge_ms(job)
             self._start(name, job, result, ms, now, wall0)
             run_ms[name] = ms
-            until = now  # offline (finished at once) or not held for: fused now if it is done
+            by = now  # offline (finished at once) or not held for: fused now if it is done
             fits = np.isfinite(self.hold_s) or stage.charge_ms(job) / 1000.0 <= hold
             if not self.offline and hold > 0 and fits:  # held for (held for a frame: if it fits)
-                until = min(self._flight[name].finish - self.offset_s, now + hold)
-                waited = max(waited, until)
-            arrived += self._deliver(ctx, until, only=name)  # before the next stage's decision
+                lands = max(self._flight[name].finish - self.offset_s - now, 0.0)
+                waited = max(waited, min(lands, hold))
+                by = np.inf if lands <= hold else now
+            arrived += self._deliver(ctx, by, only=name)  # before the next stage's decision
 
         launch = pipe.decide_and_start(ctx, lambda name: name not in self._flight, start)
         started, wanted = launch.started, launch.wanted
         pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
-        arrived += self._deliver(ctx, waited)  # what finished while the frame waited
-        self._held_ms = (waited - now) * 1000.0
+        arrived += self._deliver(ctx, now + waited)  # what finished while the frame waited
+        self._held_ms = waited * 1000.0
         record = pipe.finish(ctx)
         sched_ms = record.scheduler_ms
         age = {m: (now - t) * 1000.0 for m, t in self._last_t.items()}
