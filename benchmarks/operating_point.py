@@ -1,7 +1,7 @@
 """heedful's default against candidate operating points, each against the baselines' envelope.
 
     python benchmarks/operating_point.py [--candidate NAME=JSON ...] [--seeds 1] [--out docs] [--max-frames 600]
-        [--split dev|held-out] [--loops 0,frame]
+        [--split dev|held-out] [--loops 0,frame] [--stem operating_point]
 
 Replays each shared clip's trace (as ``benchmarks/hold.py`` does: the shipped cost profile, one
 seed, the trace's poses, the modules side by side) under heedful's default and under each
@@ -15,7 +15,7 @@ the upper envelope of the baselines at the policy's own compute, in that loop, r
 ``docs/hold_frame.json`` (written by ``benchmarks/hold.py --hold-ms frame``: rerun it first when
 the baselines or the loop changed). Splits as docs/results.md declares them: a candidate is chosen
 on the development clips and the others are reported as out of sample. Writes
-``<out>/operating_point.json`` and ``.md``.
+``<out>/<stem>.json`` and ``.md`` (``--stem``, default ``operating_point``).
 """
 
 from __future__ import annotations
@@ -133,6 +133,8 @@ def render(results: dict[str, Any]) -> str:
     ]
     for split in ("dev", "held-out"):
         for loop in LOOPS:
+            if not any(c["split"] == split and loop in c for c in results["clips"].values()):
+                continue  # not replayed
             cells = []
             for n in ["default", *names]:
                 below = [
@@ -163,7 +165,10 @@ def main() -> None:
         "--loops",
         default="0,frame",
         help="the loops to replay: 0 (published at once), frame (held a frame), or both; a loop left "
-        "out keeps its cells from <out>/operating_point.json when that holds the same candidates and seeds",
+        "out keeps its cells from <out>/<stem>.json when that holds the same candidates and seeds",
+    )
+    ap.add_argument(
+        "--stem", default="operating_point", help="the written files' name (default operating_point)"
     )
     args = ap.parse_args()
     labels = {"0": "hold 0 ms", "frame": "hold a frame"}
@@ -184,7 +189,7 @@ def main() -> None:
     configs = {"default": Config(), **{n: config_from_data(c) for n, c in args.candidate}}
     results: dict[str, Any] = {"candidates": dict(args.candidate), "seeds": args.seeds, "clips": {}}
     kept: dict[str, Any] = {}
-    previous = args.out / "operating_point.json"
+    previous = args.out / f"{args.stem}.json"
     if len(loops) < len(LOOPS) and previous.exists():
         old = json.loads(previous.read_text())
         if old.get("candidates") == results["candidates"] and old.get("seeds") == args.seeds:
@@ -206,8 +211,8 @@ def main() -> None:
         other = {k: v for k, v in kept.get(stem, {}).items() if k in LOOPS and k not in loops}
         results["clips"][stem] = {"split": split, **other, **fresh}
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "operating_point.json").write_text(json.dumps(results, indent=1) + "\n")
-        (args.out / "operating_point.md").write_text(render(results))
+        (args.out / f"{args.stem}.json").write_text(json.dumps(results, indent=1) + "\n")
+        (args.out / f"{args.stem}.md").write_text(render(results))
 
 
 if __name__ == "__main__":

@@ -5,8 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from heedful.bench.trace import record_trace
+from heedful.bench.trace_modules import TraceDetector, TracePose
 from heedful.config import Config, PoseRewardParams
 from heedful.pipeline import Pipeline
+from heedful.policy import HeedfulPolicy
+from heedful.runtime.replay import StreamSimulator
 from heedful.synthetic import Actor, SyntheticScene, TruthDetector, TruthPose
 
 
@@ -251,3 +255,42 @@ def test_pose_learn_drift_scales_the_carry_by_what_the_runs_show() -> None:
     drift = learned.policy._parts["pose"].drift  # type: ignore[attr-defined]
     assert drift.runs > 0 and drift.scale_of("body") < 0.5
     assert default.policy._parts["pose"].drift.runs == 0  # type: ignore[attr-defined]
+
+
+def _async_heedful(config: Config) -> list:
+    """heedful on two people (one walking) in the asynchronous loop, at 30 FPS: a 20 ms detection
+    lands on the next frame, a 30 ms pose crop too; the simulated frames."""
+    scene = _two_people()
+    frames = list(scene.frames(3.0))
+    trace = record_trace(frames, TruthDetector(scene), TruthPose(scene), progress=False)
+    det, pose = TraceDetector(trace, cost_ms=20.0), TracePose(trace, cost_ms=30.0)
+    pipe = Pipeline(det, pose, config, policy=HeedfulPolicy())
+    return StreamSimulator(pipe, det.run_ms, pose.run_ms, device="separate", charge_scheduler=False).run(
+        frames
+    )
+
+
+def test_after_detection_a_pose_run_waits_a_frame_for_the_fresh_boxes() -> None:
+    # pose.after_detection: on a frame the detector starts on (back before the next frame), no one
+    # posed before is posed; they are posed on the next frame, from the boxes it corrects
+    def co_started(sims: list) -> list[int]:
+        posed: set[int] = set()
+        out = []
+        for f in sims:
+            if "detector" in f.started and set(f.pose_started) & posed:
+                out.append(f.index)
+            posed |= set(f.pose_started)
+        return out
+
+    plain = _async_heedful(Config())
+    waits = _async_heedful(Config(pose=PoseRewardParams(after_detection=True)))
+    assert co_started(plain), "the scene never wants both at once: the test would prove nothing"
+    assert co_started(waits) == []
+    assert sum(len(f.pose_started) for f in waits) > 0
+    # the runs it held back come one frame later, on the detector's fresh boxes
+    after = [
+        f.index
+        for f in waits
+        if f.pose_started and f.index - 1 in {g.index for g in waits if "detector" in g.started}
+    ]
+    assert after

@@ -138,6 +138,10 @@ class PoseRewardParams:
     # heedful: a detection that corrects a track's box moves its carried pose only by the share the
     # box's error since the run explains (tracking/pose_memory.py: PoseMemory.reanchor)
     reanchor: bool = True
+    # heedful: a pose run on people posed before waits a frame when the detector was started on
+    # this frame and is expected back before the next, so that its crops are cut from the boxes the
+    # detection corrects (policy.py: _fresh_boxes_next; docs/rewards.md)
+    after_detection: bool = False
     # heedful: scale the drift by what the whole-body pose's own runs show (rewards/learned.py,
     # KeypointDriftScale); the body, hands and face stages always learn theirs
     learn_drift: bool = False

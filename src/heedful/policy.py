@@ -147,6 +147,7 @@ class HeedfulPolicy(Policy):
         self._expected_at_start = 0.0  # ... when the run in flight started
         self._detector_started: float | None = None  # time of the last detector start
         self._detector_fused = 0  # detector results fused so far
+        self._detector_starts = 0  # ... and runs started
         # learned online from the detector's own runs (heedful variant; docs/rewards.md)
         self.drift = DriftScale()
         self.arrivals = ArrivalScale()
@@ -361,6 +362,7 @@ class HeedfulPolicy(Policy):
         if self._detector_started is not None:
             self.detector_gap.observe(self._frames_since_start)
         self._frames_since_start = 0
+        self._detector_starts += 1
         if t is not None:
             self._detector_started = t
 
@@ -443,6 +445,8 @@ class HeedfulPolicy(Policy):
                     self._priority(age, gains - price, run_cost, new, stale),
                     self._max_targets(cost),
                 )
+            if self._fresh_boxes_next(ctx):  # people posed before wait a frame for the fresh boxes
+                run &= slots < 0
             g1 = any_new or any_stale
             why = "person entered" if any_new else ("pose stale" if any_stale else "")
             # the frame's reward: the summed reward of the people chosen, else the best one's
@@ -462,6 +466,19 @@ class HeedfulPolicy(Policy):
             part.persons_at_last = persons
         gain = float(sum(g_list))
         return Decision(stage.name, g1, why, gain, total_cost, lam, rho, bool(chosen), per), chosen
+
+    def _fresh_boxes_next(self, ctx: FrameContext) -> bool:
+        """heedful (``pose.after_detection``): whether a pose run on people posed before should wait
+        a frame, because the detector was started on this frame, is not fused yet and is expected
+        (its cost estimate) back before the next frame: the crops are then cut from, and the poses
+        anchored to, the boxes it corrects (docs/rewards.md, "A pose anchored to fresh boxes")."""
+        pipe = self.pipe
+        if pipe.config.variant != "heedful" or not pipe.config.pose.after_detection:
+            return False
+        if self._detector_started != ctx.t or self._detector_starts <= self._detector_fused:
+            return False
+        period = pipe.timebase.mean_dt
+        return bool(np.isfinite(period) and pipe.detector.cost_ms / 1000.0 <= period)
 
     def _floor_target(
         self,
