@@ -7,8 +7,7 @@ Replays each shared clip's trace (as ``benchmarks/hold.py`` does: the shipped co
 seed, the trace's poses, the modules side by side) under heedful's default and under each
 candidate (``NAME=JSON``: a partial config, e.g. ``pose-worth-0.6={"worth": {"pose": 0.6}}``), in
 both loops (``--loops``): frames published as soon as decided (hold 0) and held up to a frame
-period for the runs expected to land within it (``--hold-ms frame``, the default loop since
-2026-12-25); ``--seeds N`` > 1 replays
+period for the runs expected to land within it (``--hold-ms frame``); ``--seeds N`` > 1 replays
 each under N cost-jitter seeds and reports the mean with its 95 % interval (the envelope stays the
 reference's one seed). Each figure is put against
 the upper envelope of the baselines at the policy's own compute, in that loop, read from

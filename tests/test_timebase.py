@@ -123,3 +123,15 @@ def test_a_hold_is_seconds_or_a_frame() -> None:
     for bad in (-0.01, float("nan"), "soon", True, None):
         with pytest.raises(ValueError, match="'frame'"):
             check_hold(bad)  # type: ignore[arg-type]
+
+
+def test_a_held_frame_waits_for_a_run_it_started_only_when_the_hold_allows() -> None:
+    from heedful.timebase import waits_for
+
+    period = 1 / 30
+    # held for a frame: only a run whose estimate lands within the window
+    assert waits_for(float("inf"), period, 0.021) and not waits_for(float("inf"), period, 0.076)
+    # a fixed hold: any run, waited out up to the hold
+    assert waits_for(0.03, 0.03, 0.076)
+    # no window (no hold, or a frame before the period is known): never
+    assert not waits_for(0.0, 0.0, 0.001) and not waits_for(float("inf"), 0.0, 0.001)

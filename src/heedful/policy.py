@@ -147,7 +147,7 @@ class HeedfulPolicy(Policy):
         self._expected_at_start = 0.0  # ... when the run in flight started
         self._detector_started: float | None = None  # time of the last detector start
         self._detector_fused = 0  # detector results fused so far
-        self._detector_starts = 0  # ... and runs started
+        self._fused_since_start = True  # the last detector run started has been fused
         # learned online from the detector's own runs (heedful variant; docs/rewards.md)
         self.drift = DriftScale()
         self.arrivals = ArrivalScale()
@@ -362,7 +362,7 @@ class HeedfulPolicy(Policy):
         if self._detector_started is not None:
             self.detector_gap.observe(self._frames_since_start)
         self._frames_since_start = 0
-        self._detector_starts += 1
+        self._fused_since_start = False
         if t is not None:
             self._detector_started = t
 
@@ -377,6 +377,7 @@ class HeedfulPolicy(Policy):
         if self._detector_fused > 0:
             self.arrivals.observe(self._expected_at_start, len(result.born))
         self._detector_fused += 1
+        self._fused_since_start = True
 
     # -- pose -------------------------------------------------------------------------------
     def pose(self, ctx: FrameContext) -> tuple[Decision, list[int]]:
@@ -475,7 +476,7 @@ class HeedfulPolicy(Policy):
         pipe = self.pipe
         if pipe.config.variant != "heedful" or not pipe.config.pose.after_detection:
             return False
-        if self._detector_started != ctx.t or self._detector_starts <= self._detector_fused:
+        if self._detector_started != ctx.t or self._fused_since_start:
             return False
         period = pipe.timebase.mean_dt
         return bool(np.isfinite(period) and pipe.detector.cost_ms / 1000.0 <= period)

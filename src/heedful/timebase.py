@@ -69,6 +69,17 @@ def hold_window(hold_s: float, period_s: float) -> float:
     return hold_s if np.isfinite(hold_s) else 0.0
 
 
+def waits_for(hold_s: float, window_s: float, estimate_s: float) -> bool:
+    """Whether a frame held ``hold_s`` (:func:`check_hold`'s seconds; ``inf``: a frame) waits for a
+    run it just started, whose cost estimate is ``estimate_s``, given its ``window_s``
+    (:func:`hold_window`): never without a window; held for a frame, only a run its estimate lands
+    within the window; a fixed hold, any run (waited out up to the hold, landed or not). The live
+    loop and the simulator both ask this (runtime/live.py, runtime/replay.py)."""
+    if window_s <= 0:
+        return False
+    return bool(np.isfinite(hold_s) or estimate_s <= window_s)
+
+
 def check_hold(hold_s: float | str) -> float:
     """``hold_s`` as seconds >= 0, ``"frame"`` (or ``inf``) as ``inf``: up to a frame period, for the
     runs expected to land within it; else a ValueError naming it (every driver that holds a frame)."""

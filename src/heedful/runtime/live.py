@@ -47,7 +47,7 @@ from heedful.pipeline import FrameContext, Pipeline
 from heedful.runtime.live_stats import LiveFrame, LiveStats, Sample
 from heedful.runtime.workers import Mailbox, ModuleWorker, RemoteModule, RunResult
 from heedful.stages.base import Job
-from heedful.timebase import check_hold, hold_window
+from heedful.timebase import check_hold, hold_window, waits_for
 from heedful.types import Frame
 
 __all__ = ["DEVICES", "LiveFrame", "LiveRunner", "is_synchronous", "warm_up"]
@@ -301,10 +301,8 @@ class LiveRunner:
             finally:
                 self._by = None
         else:  # live, from the frame's arrival; read fast, from the run's start (as a camera would)
-            frame_hold = not np.isfinite(
-                self.hold_s
-            )  # held for a frame: only a run its estimate lands within
-            if frame_hold and job is not None and self.pipe.stages[name].charge_ms(job) / 1000.0 > hold:
+            estimate = self.pipe.stages[name].charge_ms(job) / 1000.0 if job is not None else 0.0
+            if not waits_for(self.hold_s, hold, estimate):  # held for a frame: only if it fits
                 return 0.0
             live = self.mailbox is not None and self.mailbox.drop
             since = arrival if live else self._submitted.get(name, start)

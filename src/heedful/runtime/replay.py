@@ -34,7 +34,7 @@ from heedful.pipeline import FrameRecord, Pipeline
 from heedful.stages.base import Job
 from heedful.stages.detector import DetectorJob
 from heedful.stages.pose import PoseJob
-from heedful.timebase import check_hold, hold_window
+from heedful.timebase import check_hold, hold_window, waits_for
 from heedful.types import Frame
 
 DEVICES = ("shared", "separate")
@@ -120,7 +120,6 @@ class StreamSimulator:
             self._free_at.setdefault(name, -np.inf)
         self.offset_s = float(offset_s)
         self._latency: dict[str, float] = {}
-        self._held_ms = 0.0  # this frame's wait for results held for (hold_s)
         self._last_t: dict[str, float] = {}
         self._t0: float | None = None
 
@@ -134,7 +133,6 @@ class StreamSimulator:
         now = ctx.t
         if self.loop_ms is not None:  # the loop's own work and the flow's boxes (tracking/flow.py)
             self._frame_loop_ms = self.loop_ms + self.flow_ms * ctx.flow_boxes
-        self._held_ms = 0.0
         arrived = self._deliver(ctx, now)
         run_ms: dict[str, float] = {}
         self._latency = {}
@@ -159,8 +157,7 @@ class StreamSimulator:
             self._start(name, job, result, ms, now, wall0)
             run_ms[name] = ms
             by = now  # offline (finished at once) or not held for: fused now if it is done
-            fits = np.isfinite(self.hold_s) or stage.charge_ms(job) / 1000.0 <= hold
-            if not self.offline and hold > 0 and fits:  # held for (held for a frame: if it fits)
+            if not self.offline and waits_for(self.hold_s, hold, stage.charge_ms(job) / 1000.0):
                 lands = max(self._flight[name].finish - self.offset_s - now, 0.0)
                 waited = max(waited, min(lands, hold))
                 by = np.inf if lands <= hold else now
@@ -170,7 +167,6 @@ class StreamSimulator:
         started, wanted = launch.started, launch.wanted
         pose_started, pose_wanted = launch.pose_started, launch.pose_wanted
         arrived += self._deliver(ctx, now + waited)  # what finished while the frame waited
-        self._held_ms = waited * 1000.0
         record = pipe.finish(ctx)
         sched_ms = record.scheduler_ms
         age = {m: (now - t) * 1000.0 for m, t in self._last_t.items()}
@@ -186,7 +182,7 @@ class StreamSimulator:
             charged = self._frame_loop_ms if self._frame_loop_ms is not None else sched_ms
         return SimFrame(
             frame.index, now, started, wanted, arrived, pose_started, pose_wanted, sched_ms, run_ms, age, record,
-            pose_age, charged, self._latency, self._held_ms,
+            pose_age, charged, self._latency, waited * 1000.0,
         )  # fmt: skip
 
     # -- the clock ---------------------------------------------------------------------------
