@@ -294,3 +294,39 @@ def test_after_detection_a_pose_run_waits_a_frame_for_the_fresh_boxes() -> None:
         if f.pose_started and f.index - 1 in {g.index for g in waits if "detector" in g.started}
     ]
     assert after
+
+
+def _gains_after_a_gesture(clock: str) -> dict[str, float]:
+    """The pose gains, 0.8 s after both were posed, of a person who stood still and of one who
+    moved for 0.3 s right after the run and has stood still since (both still on the frame
+    valued), posed once on the first frame (the price is prohibitive afterwards), boxes detected
+    on every frame."""
+
+    def gesture(s: float) -> tuple[float, float]:
+        return (200.0 * min(max(s - 0.1, 0.0), 0.3), 0.0)
+
+    scene = SyntheticScene(
+        actors=[
+            Actor("person", (60, 120), (80, 200), color=(200, 70, 70)),
+            Actor("person", (250, 100), (80, 200), color=(70, 200, 70), path=gesture),
+        ]
+    )
+    pose = PoseRewardParams(max_age_s=None, max_run_frames=None, drift_clock=clock)
+    pipe = Pipeline(
+        TruthDetector(scene), TruthPose(scene), Config(lambdas={"pose": 1e6, "detector": 1e-9}, pose=pose)
+    )
+    for frame in scene.frames(0.8):
+        rec = pipe.step(frame)
+    per = rec.decisions["pose"].per_target
+    by_x = sorted(per, key=lambda tid: float(pipe.tracker.xyxy[list(pipe.tracker.ids).index(tid), 0]))
+    return {"still": per[by_x[0]]["gain"], "moved": per[by_x[1]]["gain"]}
+
+
+def test_with_the_change_clock_a_pose_ages_with_the_movement_since_its_run() -> None:
+    """``pose.drift_clock: change``: a person who moved after their run and stopped is worth
+    re-posing more than one who never moved, although both are still now; on the time clock their
+    drift is read from the motion status now, the same for both (policy.py: _drift_var)."""
+    by_time, by_change = _gains_after_a_gesture("time"), _gains_after_a_gesture("change")
+    assert by_change["still"] == pytest.approx(by_time["still"], rel=1e-6)  # no movement: no change
+    assert by_change["moved"] > 2.0 * by_time["moved"]
+    assert by_change["moved"] > 2.0 * by_change["still"]

@@ -74,6 +74,7 @@ class MotionNoise:
 
 DETECTOR_VALUES = ("accuracy", "information")
 POSE_VALUES = ("accuracy", "information")
+DRIFT_CLOCKS = ("time", "change")
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,11 @@ class PoseRewardParams:
     max_run_frames: float | None = 1.0
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
+    # heedful: what the articulation drift is integrated over since a person's run: "time" (the
+    # drift of the person's motion status now, times the seconds since), or "change" (the still
+    # drift over the seconds since, plus the moving drift's excess over the seconds of typical
+    # movement the person's patch showed: rewards/learned.py, ChangeClock; docs/rewards.md)
+    drift_clock: str = "time"
     # heedful: a detection that corrects a track's box moves its carried pose only by the share the
     # box's error since the run explains (tracking/pose_memory.py: PoseMemory.reanchor)
     reanchor: bool = True
@@ -156,6 +162,10 @@ class PoseRewardParams:
     def __post_init__(self) -> None:
         if self.value not in POSE_VALUES:
             raise ConfigError(f"PoseRewardParams.value must be one of {POSE_VALUES}, got {self.value!r}")
+        if self.drift_clock not in DRIFT_CLOCKS:
+            raise ConfigError(
+                f"PoseRewardParams.drift_clock must be one of {DRIFT_CLOCKS}, got {_short(self.drift_clock)}"
+            )
         if not 0 < self.confidence_eps < 0.5:
             raise ConfigError(
                 f"PoseRewardParams.confidence_eps must be in (0, 0.5), got {self.confidence_eps!r}"

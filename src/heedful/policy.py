@@ -24,7 +24,7 @@ from heedful.rewards import accuracy as acc_rewards
 from heedful.rewards import detection as det_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.rewards.common import reward
-from heedful.rewards.learned import ArrivalScale, DriftScale, GroupDriftScales, RunGap
+from heedful.rewards.learned import ArrivalScale, ChangeClock, DriftScale, GroupDriftScales, RunGap
 from heedful.scheduler import (
     SHARED_REFERENCE_PERIOD_S,
     BudgetController,
@@ -93,6 +93,7 @@ class _Part:
     gap: RunGap = field(default_factory=RunGap)
     persons_at_last: set[int] = field(default_factory=set)
     last_start: float | None = None  # when a run of it last started (on anyone)
+    change_at_run: dict[int, float] = field(default_factory=dict)  # each person's ChangeClock then
 
 
 class HeedfulPolicy(Policy):
@@ -163,6 +164,9 @@ class HeedfulPolicy(Policy):
         self._held_t: float | None = None
         self._frames_since_start = 0
         self.detector_gap = RunGap()  # frames between detector starts, learned online
+        # the seconds of movement each track's patch showed (pose.drift_clock "change")
+        self.change_clock = ChangeClock(cfg.scene.epsilon)
+        self._change_t: float | None = None  # the frame it was last advanced on
 
     @property
     def lams(self) -> dict[str, float]:
@@ -388,6 +392,7 @@ class HeedfulPolicy(Policy):
         information) a run would restore against its price, with heedful's triggers."""
         pipe, part = self.pipe, self._parts[stage.name]
         stage = cast("PoseStage", stage)  # a keypoint stage: its memory and runs in flight
+        self._advance_change(ctx)
         memory = stage.memory
         cfg, tr = pipe.config, pipe.tracker
         idx = pipe.person_index()
@@ -613,18 +618,14 @@ class HeedfulPolicy(Policy):
         if len(rows):
             assert table is not None
             s = slots[rows]
-            moving = ctx.moving
-            drift = np.array(
-                [
-                    pp.drift_moving if moving.get(person_ids[row], True) else pp.drift_still
-                    for row in rows.tolist()
-                ]
-            )
             box_var = tr.position_var(idx[rows])
             wh_rows = wh[rows]
+            drift_var = self._drift_var(
+                ctx, [person_ids[row] for row in rows.tolist()], t - table.t_last[s], stage
+            )
             grow = pose_rewards.carry_variance(
                 box_var - table.box_var_at_run[s],
-                drift * drift * (wh_rows[:, 0] * wh_rows[:, 1]) * np.maximum(t - table.t_last[s], 0.0),
+                drift_var * (wh_rows[:, 0] * wh_rows[:, 1]),
                 pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
             )
             if cfg.variant == "heedful" and (stage.learns_drift or pp.learn_drift):
@@ -655,6 +656,45 @@ class HeedfulPolicy(Policy):
             return success * rel * share * horizon * loss
         return success * pose_rewards.gain_heedful(held_var, sigma, box_ent, produced, rel)
 
+    def _drift_var(
+        self, ctx: FrameContext, ids: list[int], age_s: np.ndarray, stage: PoseStage
+    ) -> np.ndarray:
+        """(n,) the articulation drift's variance, per unit of box area, that the carried poses of
+        the people ``ids`` (posed ``age_s`` seconds ago) gathered since their runs. ``pose.drift_clock``
+        "time": the drift of each person's motion status on this frame, times the seconds since;
+        "change" (heedful): the still drift over the seconds since, plus the moving drift's excess
+        over the seconds of typical movement their patch showed since (:class:`ChangeClock`; a
+        person whose clock at the run is unknown falls back to "time")."""
+        pp = self.pipe.config.pose
+        age_s = np.maximum(age_s, 0.0)
+        moving = ctx.moving
+        drift = np.array([pp.drift_moving if moving.get(tid, True) else pp.drift_still for tid in ids])
+        by_time = drift * drift * age_s
+        if pp.drift_clock != "change" or self.pipe.config.variant != "heedful" or not ids:
+            return by_time
+        at_run = self._parts[stage.name].change_at_run
+        then = np.array([at_run.get(tid, np.nan) for tid in ids])
+        moved = np.maximum(self.change_clock.read(ids) - then, 0.0)
+        still = pp.drift_still * pp.drift_still
+        by_change = still * age_s + max(pp.drift_moving * pp.drift_moving - still, 0.0) * moved
+        return np.where(np.isfinite(then), by_change, by_time)
+
+    def _advance_change(self, ctx: FrameContext) -> None:
+        """Once a frame (pose.drift_clock "change"): each track's :class:`ChangeClock` by its
+        patch's change ratio on this frame (the scene analysis's, of the previous frame's tracks)."""
+        if self._change_t == ctx.t or self.pipe.config.pose.drift_clock != "change":
+            return
+        self._change_t = ctx.t
+        ids = list(ctx.moving)
+        cr = ctx.analysis.patch_cr
+        if ctx.dt is None or len(cr) != len(ids):
+            return
+        alive = set(self.pipe.tracker.ids.tolist())
+        self.change_clock.advance(ids, cr, ctx.dt, alive)
+        for part in self._parts.values():
+            for tid in [tid for tid in part.change_at_run if tid not in alive]:
+                del part.change_at_run[tid]
+
     def _frames(self, seconds: np.ndarray) -> np.ndarray:
         """Seconds as frame periods of the source (its mean frame time; 1 frame while unknown)."""
         period = self.pipe.timebase.mean_dt
@@ -672,7 +712,10 @@ class HeedfulPolicy(Policy):
     def keypoints_submitted(self, stage: PoseStage, targets: list[int], t: float) -> None:
         """A run of keypoint ``stage`` was started on ``targets`` at ``t``: the frames since each
         one's last run are what its horizon learns from (people never run on have none)."""
-        self._parts[stage.name].last_start = t
+        part = self._parts[stage.name]
+        part.last_start = t
+        if self.pipe.config.pose.drift_clock == "change":
+            part.change_at_run.update(zip(targets, self.change_clock.read(targets).tolist()))
         table = stage.memory.table
         if table is None:
             return
@@ -706,6 +749,7 @@ class HeedfulPolicy(Policy):
 
     # -- budget -----------------------------------------------------------------------------
     def account(self, ctx: FrameContext, charged_ms: dict[str, float]) -> None:
+        self._advance_change(ctx)  # on a frame no keypoint stage was decided on too
         if ctx.dt is None:
             return
         pipe = self.pipe

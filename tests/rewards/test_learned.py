@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heedful.rewards.learned import ArrivalScale, DriftScale
+from heedful.rewards.learned import ArrivalScale, ChangeClock, DriftScale
 from heedful.tracking.tracker import Residuals
 
 
@@ -123,3 +123,24 @@ def test_each_keypoint_group_learns_its_own_carry_scale() -> None:
     assert drift.runs == 80
     drift.observe(np.zeros(1), np.ones(1), np.ones(1), np.array([0]))  # only the body seen
     assert drift.scales[0].runs == 81 and drift.scales[2].runs == 80
+
+
+def test_the_change_clock_runs_at_the_typical_movement_and_learns_what_is_typical() -> None:
+    """A patch changing as the stream's typical moving patch ages a second a second (the prior's
+    typical change is twice the moving threshold), a still one not at all, one changing twice as
+    much twice as fast, up to the cap; the typical change follows what the stream shows."""
+    clock = ChangeClock(epsilon=0.05, prior_n=30.0, cap=10.0)
+    assert clock.reference == pytest.approx(0.1)
+    clock.advance([1, 2, 3, 4], np.array([0.1, 0.0, 0.2, 5.0]), 0.5, alive={1, 2, 3, 4})
+    first = clock.reference  # three moving patches of 0.1, 0.2 and 5.0 have joined the prior
+    assert first == pytest.approx((0.1 * 30 + 5.3) / 33)
+    np.testing.assert_allclose(clock.read([1, 2, 3, 4]), [0.05 / first, 0.0, 0.1 / first, 5.0])
+    for _ in range(2000):  # a stream whose moving patches all change by 0.3
+        clock.advance([1], np.array([0.3]), 0.01, alive={1})
+    assert clock.reference == pytest.approx(0.3, rel=0.02)
+    assert clock.read([2, 3, 4]).tolist() == [0.0, 0.0, 0.0]  # gone tracks are forgotten
+
+
+def test_the_change_clock_checks_its_parameters() -> None:
+    with pytest.raises(ValueError, match="epsilon"):
+        ChangeClock(epsilon=0.0)

@@ -214,3 +214,51 @@ class GroupDriftScales:
             self.scales[g].observe(
                 np.asarray(squared)[rows], np.asarray(carry_var)[rows], np.asarray(own_var)[rows]
             )
+
+
+@dataclass
+class ChangeClock:
+    """Per track, the seconds of movement its carried pose has been exposed to: each frame's
+    ``dt`` weighted by how much the track's patch changed on it (the change ratio CR of Eq. 2)
+    relative to the stream's typical moving patch, learned online as the mean CR of the patches
+    above ``epsilon`` (the paper's moving threshold, Eq. 3; prior ``2 epsilon`` worth ``prior_n``
+    patch-frames). A patch at the typical moving change ages a pose one second a second, a still
+    one hardly at all, a gesture faster (capped at ``cap``): the pose's articulation drift is
+    integrated over the frames since its run instead of read from the motion status of the
+    frame it is valued on (docs/rewards.md, "A pose clock that runs with the change")."""
+
+    epsilon: float
+    prior_n: float = 30.0
+    cap: float = 10.0
+    _sum: float = field(init=False, default=0.0)
+    _n: float = field(init=False, default=0.0)
+    _clock: dict[int, float] = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.epsilon > 0 or not self.prior_n > 0 or not self.cap > 0:
+            raise ValueError(
+                f"ChangeClock needs epsilon, prior_n and cap > 0, got {self.epsilon}, {self.prior_n}, {self.cap}"
+            )
+
+    @property
+    def reference(self) -> float:
+        """The typical moving patch's change ratio so far."""
+        return (2.0 * self.epsilon * self.prior_n + self._sum) / (self.prior_n + self._n)
+
+    def advance(self, ids: list[int], change_ratio: np.ndarray, dt: float, alive: set[int]) -> None:
+        """One frame: ``change_ratio`` (n,) of the tracks ``ids`` over ``dt`` seconds; the clocks of
+        tracks not in ``alive`` are forgotten."""
+        cr = np.asarray(change_ratio, dtype=float)
+        moving = cr > self.epsilon
+        self._sum += float(cr[moving].sum())
+        self._n += float(moving.sum())
+        weight = np.minimum(cr / self.reference, self.cap) * dt
+        clock = self._clock
+        for tid, w in zip(ids, weight.tolist()):
+            clock[tid] = clock.get(tid, 0.0) + w
+        for tid in [tid for tid in clock if tid not in alive]:
+            del clock[tid]
+
+    def read(self, ids: list[int]) -> np.ndarray:
+        """(n,) each track's clock (seconds of typical movement since it was first seen)."""
+        return np.array([self._clock.get(tid, 0.0) for tid in ids], dtype=float)
