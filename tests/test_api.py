@@ -90,6 +90,7 @@ def test_results_are_the_records_as_arrays(shared_data: Path) -> None:
             kp = np.array(pose["keypoints"])
             np.testing.assert_allclose(p.xy[i], kp[:, :2])
             np.testing.assert_allclose(p.confidence[i], kp[:, 2])
+            assert p.score[i] == pytest.approx(pose["score"]) and 0 <= p.score[i] <= kp[:, 2].mean() + 1e-4
             assert (p.confidence[i] > KEYPOINT_MIN_CONF).any()  # no empty pose
             measured_pose += bool(p.measured[i])
         if len(p):
@@ -129,6 +130,7 @@ def test_to_supervision(shared_data: Path) -> None:
     assert dets.data["measured"].tolist() == r.detections.measured.tolist()
     np.testing.assert_allclose(kps.xy, r.poses.xy, atol=1e-3)
     assert kps.data["tracker_id"].tolist() == r.poses.tracker_id.tolist()
+    np.testing.assert_allclose(kps.data["score"], r.poses.score)
     assert dets[dets.data["class_name"] == "person"].xyxy.shape[1] == 4  # supervision's own filtering
 
 
@@ -229,3 +231,13 @@ def test_a_frame_held_for_a_frame_holds_its_own_detection(tmp_path: Path) -> Non
         )  # fmt: skip
         arrived = [(k, r.record["arrived_from"].get("detector")) for k, r in enumerate(results)]
         assert [source for k, source in arrived if source is not None] == [k - lag for k, _ in arrived[lag:]]
+
+
+def test_keypoints_of_records_before_schema_1_3_score_their_mean_confidence() -> None:
+    from heedful.results import KeyPoints
+
+    old = {"track_id": 3, "layout": "coco17", "keypoints": [[1.0, 2.0, 0.5]] * 16 + [[1.0, 2.0, 0.0]],
+           "measured": False, "age_ms": 33.3}  # fmt: skip
+    new = {**old, "score": 0.25}
+    kp = KeyPoints.from_records([old, new])
+    np.testing.assert_allclose(kp.score, [0.5 * 16 / 17, 0.25])

@@ -16,6 +16,7 @@ from heedful.pipeline import FrameRecord, Pipeline
 from heedful.stages import plugins
 from heedful.stages.base import in_dependency_order
 from heedful.stages.parts import build_part_stages, merge_wholebody
+from heedful.types import Poses
 
 pytest.importorskip("mediapipe")
 PARTS = ["body", "hands", "face"]
@@ -141,3 +142,21 @@ def test_heedful_run_writes_the_parts_as_the_whole_body(shared_data: Path, tmp_p
         ValueError, match="unknown module 'elbow'; modules: detector, pose, body, hands, face"
     ):
         parse_costs("detector=20,elbow=3")
+
+
+def test_the_merged_whole_bodys_score_keeps_each_parts_trust() -> None:
+    """merge_wholebody: each of the 133 points is trusted as its part's carry left it (the part's
+    score over its mean confidence), so a carried face lowers the merged score by its share."""
+    from heedful.layouts import get_layout
+
+    body, face = get_layout("mediapipe33"), get_layout("wholebody_face68")
+    ids = np.array([5])
+    fresh_body = Poses(np.ones((1, 33, 2)), np.full((1, 33), 0.8), body, np.array([[0, 0, 9, 9.0]]), ids)
+    carried_face = Poses(np.ones((1, 68, 2)), np.full((1, 68), 0.8), face, np.array([[0, 0, 9, 9.0]]), ids,
+                         estimated=np.array([True]), score=np.array([0.2]))  # fmt: skip
+    merged = merge_wholebody({"body": fresh_body, "face": carried_face})
+    assert merged is not None
+    conf = merged.confidence[0]
+    expected = (conf[:23].sum() + conf[23:91].sum() * 0.2 / 0.8) / 133
+    assert merged.score[0] == pytest.approx(expected)
+    assert merge_wholebody({"body": fresh_body}).score[0] == pytest.approx(conf[:23].sum() / 133)

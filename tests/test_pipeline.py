@@ -748,3 +748,24 @@ def test_a_box_correction_after_a_pose_run_leaves_the_pose_on_the_person(reancho
         assert err < 5.0
     else:  # carried with the box (the paper's estimate), they moved by its correction
         assert err > 20.0
+
+
+def test_a_carried_poses_score_falls_with_the_carry_and_a_fresh_ones_is_its_confidence() -> None:
+    """types.Poses.score: on the frame its run lands a pose scores its mean keypoint confidence;
+    carried after, with its walking person's box, it scores less on every frame, and the record
+    writes it (stages/pose.py: _carried_trust)."""
+    scene = SyntheticScene(actors=[Actor("person", (60, 120), (80, 200), (60.0, 0.0))])
+    cfg = Config(lambdas={"pose": 1e6, "detector": 1e-9}, pose=PoseRewardParams(max_age_s=None))
+    pipe = Pipeline(TruthDetector(scene), TruthPose(scene), cfg)
+    scores, measured = [], []
+    for frame in scene.frames(1.0):
+        rec = pipe.step(frame)
+        if rec.poses is not None and len(rec.poses):
+            scores.append(float(rec.poses.score[0]))
+            measured.append(bool(rec.poses.measured[0]))
+            line = rec.to_dict()["poses"][0]
+            assert line["score"] == pytest.approx(scores[-1], abs=1e-4)
+            if measured[-1]:
+                assert scores[-1] == pytest.approx(float(rec.poses.confidence[0].mean()))
+    assert measured[0] and not any(measured[1:]) and len(scores) > 20
+    assert np.all(np.diff(scores) <= 1e-12) and scores[-1] < 0.8 * scores[0]

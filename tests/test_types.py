@@ -113,7 +113,7 @@ def test_poses_of_checked_holds_what_the_constructor_would_make() -> None:
     age = np.array([66.7, 0.0, 33.3])
     checked = Poses(xy, conf, COCO17, box, ids, estimated, age)
     trusted = Poses.of_checked(xy, conf, COCO17, box, ids, estimated, age)
-    for name in ("xy", "confidence", "box", "track_id", "estimated", "age_ms"):
+    for name in ("xy", "confidence", "box", "track_id", "estimated", "age_ms", "score"):
         got, want = getattr(trusted, name), getattr(checked, name)
         assert got.dtype == want.dtype and got.shape == want.shape
         np.testing.assert_array_equal(got, want)
@@ -126,3 +126,15 @@ def test_poses_refuse_a_negative_or_nan_age() -> None:
     for bad in (-1.0, np.nan):
         with pytest.raises(ValueError, match="age_ms"):
             Poses(xy, conf, COCO17, age_ms=np.array([bad]))
+
+
+def test_a_poses_score_is_its_mean_confidence_unless_given_and_travels_with_it() -> None:
+    conf = np.array([[0.2] * 17, [0.8] * 17])
+    poses = Poses(np.ones((2, 17, 2)), conf, COCO17)
+    np.testing.assert_allclose(poses.score, [0.2, 0.8])
+    given = Poses(np.ones((2, 17, 2)), conf, COCO17, score=np.array([0.1, 0.5]))
+    np.testing.assert_array_equal(given[[1]].score, [0.5])
+    np.testing.assert_array_equal(Poses.concatenate([given, poses], COCO17).score, [0.1, 0.5, 0.2, 0.8])
+    for bad in (1.5, np.nan):
+        with pytest.raises(ValueError, match="score"):
+            Poses(np.ones((1, 17, 2)), conf[:1], COCO17, score=np.array([bad]))

@@ -98,6 +98,7 @@ class FrameRecord:
                     "keypoints": _keypoints(self.poses.xy[i], self.poses.confidence[i]),
                     "measured": not bool(self.poses.estimated[i]),
                     "age_ms": round(float(self.poses.age_ms[i]), 1),
+                    "score": round(float(self.poses.score[i]), 4),
                 }
                 if tid in self.pose_measurements:
                     pose["measured_keypoints"] = _keypoints(*self.pose_measurements[tid])

@@ -75,8 +75,11 @@ class Boxes:
 class KeyPoints:
     """The frame's poses, one row per person (the layout of ``supervision.KeyPoints``): ``xy``
     (n, k, 2) pixels and ``confidence`` (n, k) at the frame's time, ``tracker_id`` (the person's
-    track), ``measured`` (a pose run on the person arrived on this frame), ``age_ms``, and the
-    keypoint ``layout`` (names and skeleton: :attr:`keypoint_names`, :attr:`skeleton`)."""
+    track), ``measured`` (a pose run on the person arrived on this frame), ``age_ms``, the
+    keypoint ``layout`` (names and skeleton: :attr:`keypoint_names`, :attr:`skeleton`) and
+    ``score`` (n,): how far to trust each pose, its mean keypoint confidence times, for a carried
+    pose, the share of its keypoint-AP credit the carry is expected to have kept (records older
+    than schema 1.3: the mean confidence)."""
 
     xy: np.ndarray
     confidence: np.ndarray
@@ -84,6 +87,12 @@ class KeyPoints:
     measured: np.ndarray
     age_ms: np.ndarray
     layout: KeypointLayout | None = None
+    score: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+
+    def __post_init__(self) -> None:
+        if self.score is None:
+            n = len(self.xy)
+            self.score = self.confidence.reshape(n, -1).mean(axis=1) if n else np.zeros(0)
 
     @classmethod
     def from_records(cls, poses: Sequence[dict[str, Any]]) -> KeyPoints:
@@ -97,6 +106,7 @@ class KeyPoints:
             np.array([p["measured"] for p in poses], dtype=bool),
             np.array([p["age_ms"] for p in poses], dtype=np.float64),
             layout,
+            np.array([p.get("score", _mean_confidence(p["keypoints"])) for p in poses], dtype=np.float64),
         )
 
     @property
@@ -183,6 +193,13 @@ class Result:
             xy=p.xy.astype(np.float32).reshape(len(p), k, 2),
             keypoint_confidence=p.confidence.astype(np.float32).reshape(len(p), k),
             class_id=np.zeros(len(p), dtype=int),
-            data={"tracker_id": p.tracker_id, "measured": p.measured, "age_ms": p.age_ms},
+            data={"tracker_id": p.tracker_id, "measured": p.measured, "age_ms": p.age_ms, "score": p.score},
         )
         return detections, keypoints
+
+
+def _mean_confidence(keypoints: Sequence[Any]) -> float:
+    """A record's pose's score where the record has none (before schema 1.3): its keypoints' mean
+    confidence (``keypoints``: [x, y, confidence] per keypoint)."""
+    conf = np.asarray(keypoints, dtype=np.float64).reshape(-1, 3)[:, 2]
+    return float(conf.mean()) if len(conf) else 0.0

@@ -134,7 +134,10 @@ class Poses:
     the track it belongs to (-1 if none), ``estimated`` whether it was moved by prediction or
     carried (else it is *measured*: the model's output unchanged, however late it arrived) and
     ``age_ms`` the time since the source frame the keypoints were computed on (0 for a run on
-    this frame). A keypoint the backend did not produce has confidence 0.
+    this frame). A keypoint the backend did not produce has confidence 0. ``score`` (n,) in
+    [0, 1] is how far to trust each pose as a whole: its mean keypoint confidence (the default),
+    times, for a carried pose, the share of its keypoint-AP credit the carry is expected to have
+    kept (stages/pose.py: the loop's poses; docs/output.md).
     """
 
     xy: np.ndarray
@@ -144,6 +147,7 @@ class Poses:
     track_id: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
     estimated: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
     age_ms: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+    score: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
 
     def __post_init__(self) -> None:
         k = self.layout.num_keypoints
@@ -179,6 +183,12 @@ class Poses:
         # min and max carry a NaN through and fail both comparisons, so this also rejects NaN and inf
         if self.confidence.size and not (self.confidence.min() >= 0 and self.confidence.max() <= 1):
             raise ValueError("Poses.confidence must be finite and within [0, 1]")
+        if self.score is None:
+            self.score = self.confidence.mean(axis=1) if n else np.zeros(0)
+        self.score = np.asarray(self.score, dtype=np.float64).reshape(-1)
+        _check_shape("Poses.score", self.score, (n,))
+        if n and not (self.score.min() >= 0 and self.score.max() <= 1):
+            raise ValueError("Poses.score must be finite and within [0, 1]")
 
     @classmethod
     def empty(cls, layout: KeypointLayout) -> Poses:
@@ -188,15 +198,16 @@ class Poses:
     @classmethod
     def of_checked(
         cls, xy: np.ndarray, confidence: np.ndarray, layout: KeypointLayout, box: np.ndarray,
-        track_id: np.ndarray, estimated: np.ndarray, age_ms: np.ndarray,
+        track_id: np.ndarray, estimated: np.ndarray, age_ms: np.ndarray, score: np.ndarray | None = None,
     ) -> Poses:  # fmt: skip
         """Poses from arrays that already are what the constructor would make of them (float64
         (n, k, 2) / (n, k) / (n, 4), int64, bool and float64 (n,)) and hold checked values: the
         loop's poses of a frame, each row a validated run or a carry of one; the checks are not
-        repeated."""
+        repeated (``score`` None: the mean confidences)."""
         poses = cls.__new__(cls)
         poses.xy, poses.confidence, poses.layout = xy, confidence, layout
         poses.box, poses.track_id, poses.estimated, poses.age_ms = box, track_id, estimated, age_ms
+        poses.score = confidence.mean(axis=1) if score is None else score
         return poses
 
     @property
@@ -216,6 +227,7 @@ class Poses:
             self.track_id[index],
             self.estimated[index],
             self.age_ms[index],
+            self.score[index],
         )
 
     @staticmethod
@@ -233,6 +245,7 @@ class Poses:
             np.concatenate([p.track_id for p in parts]),
             np.concatenate([p.estimated for p in parts]),
             np.concatenate([p.age_ms for p in parts]),
+            np.concatenate([p.score for p in parts]),
         )
 
 

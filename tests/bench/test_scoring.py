@@ -386,3 +386,23 @@ def test_the_labels_are_those_of_the_frame_of_the_same_index() -> None:
         and s["hota"] == pytest.approx(1.0)
     )
     assert s["tracking"]["gt_dets"] == 2
+
+
+def test_poses_are_ranked_by_their_score_so_a_stale_pose_scored_low_costs_less() -> None:
+    """policy_poses scores each pose by ``Poses.score`` (not its keypoints' mean confidence): of
+    two frames, one with the exact pose and one with a pose 40 px off, keypoint AP is higher when
+    the wrong one is scored below the right one (a carried pose's score falls with its carry)."""
+    xy, conf = pose_in(A)
+    trace = make_trace([{"dets": _dets(A), "crops": [(A, 7, xy, conf)]}] * 2)
+    right, wrong = xy.astype(np.float64), xy.astype(np.float64) + [40.0, 0.0]
+
+    def ap(right_score: float, wrong_score: float) -> float:
+        frames = []
+        for k, (pts, score) in enumerate(((right, right_score), (wrong, wrong_score))):
+            poses = Poses(pts[None], np.full((1, 17), 0.9), COCO17, box=np.array([A]), track_id=np.array([1]),
+                          score=np.array([score]))  # fmt: skip
+            frames.append(_frame(k, [_track(1, A)], poses))
+        assert policy_poses(frames[1], 17).score.tolist() == [wrong_score]
+        return stream_scores(frames, trace, SCORE_HI, CONF_MIN)["stream_pose_ap"]
+
+    assert ap(0.9, 0.3) > ap(0.3, 0.9) + 0.2

@@ -290,7 +290,10 @@ def test_serve_streams_to_a_client_and_stops(run, env, tmp_path: Path) -> None:
             if saved.exists() and saved.stat().st_size:
                 with warnings.catch_warnings():  # no footer yet: the reader warns, and reads it
                     warnings.simplefilter("ignore")
-                    chunks = RrdReader(saved).stream().to_chunks()
+                    try:
+                        chunks = RrdReader(saved).stream().to_chunks()
+                    except ValueError:  # the client has not written its recording's header yet
+                        continue
                 received = sum(c.num_rows for c in chunks if c.entity_path == "/camera/image")
     finally:
         client.terminate()

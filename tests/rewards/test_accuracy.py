@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from heedful.config import ConfigError, DetectionRewardParams
+from heedful.rewards import accuracy as acc
 from heedful.rewards.accuracy import (
     COCO_IOU_THRESHOLDS,
     box_credit,
@@ -106,3 +107,19 @@ def test_metric_shares_are_each_targets_share_of_the_frames_ap() -> None:
     np.testing.assert_allclose(metric_shares(np.array([5, 5, 5, 5])), [0.25] * 4)  # one class: 1 / people
     assert metric_shares(np.array([], dtype=np.int64)).shape == (0,)
     assert metric_shares(np.array([0, 41, 41, 73])).sum() == pytest.approx(1.0)  # the frame's AP, shared
+
+
+def test_a_carried_pose_keeps_all_its_trust_without_carry_and_less_the_more_it_was_carried() -> None:
+    """carried_trust: the share of the credit a carry kept, 1 with none, falling with the carry's
+    variance, the same ratio keypoint_credit gives; 1 for a pose with no credit to keep."""
+    base = np.full((4, 17), 10.0)
+    own = np.full((4, 17), 4.0)
+    weight = np.ones((4, 17))
+    shared = np.array([0.0, 10.0, 100.0, 1000.0])
+    trust = acc.carried_trust(own, shared, base, weight)
+    assert trust[0] == 1.0 and np.all(np.diff(trust) < 0) and trust[-1] < 0.05
+    kept = acc.keypoint_credit(own, shared, base, weight) / acc.keypoint_credit(
+        own, np.zeros(4), base, weight
+    )
+    np.testing.assert_allclose(trust, kept)
+    assert acc.carried_trust(own[:1], shared[:1], base[:1], np.zeros((1, 17))).tolist() == [1.0]

@@ -22,7 +22,9 @@ the state the system holds then (the latest finished results, fused and predicte
   ids (:func:`heedful.bench.mot.tracking_metrics`).
 - **Poses against the ``always`` trace** (``stream_pose_ap``, ``stream_pose_ap50`` and per part
   ``stream_pose_ap_parts``): COCO keypoint AP (:func:`heedful.bench.coco.keypoint_ap`) with the
-  layout's sigmas of the poses in use (scored by their mean keypoint confidence) against the
+  layout's sigmas of the poses in use (scored by their ``score``: the mean keypoint confidence,
+  decayed by the carry for a carried pose, since 2026-12-25; before, a carried pose kept the
+  confidence extrapolated from its last two runs, which ranked stale poses at random) against the
   trace's poses (keypoints with confidence > ``NeedParams.conf_min``; OKS area: the crop box's);
   the parts are the layout's groups (COCO-WholeBody: body, foot, face, left and right hand), each
   with its own keypoints and sigmas, as COCO-WholeBody's evaluation does. A person without a pose
@@ -126,8 +128,9 @@ def reference_poses(trace: Trace, conf_min: float) -> list[coco.PoseFrame]:
 
 
 def policy_poses(frame: SimFrame, k: int) -> coco.PoseFrame:
-    """The poses in use on ``frame``: keypoints with confidence > 0 visible, scored by the mean
-    confidence of the keypoints; a pose with none is nobody (left out)."""
+    """The poses in use on ``frame``: keypoints with confidence > 0 visible, scored by the pose's
+    ``score`` (its mean keypoint confidence, times for a carried pose the share of its credit the
+    carry is expected to have kept: types.Poses); a pose with none is nobody (left out)."""
     poses = frame.record.poses
     if poses is None or not len(poses):
         return coco.PoseFrame(np.zeros((0, k, 2)), np.zeros((0, k), bool), np.zeros((0, 4)), np.zeros(0))
@@ -137,7 +140,7 @@ def policy_poses(frame: SimFrame, k: int) -> coco.PoseFrame:
         np.asarray(poses.xy, np.float64)[keep],
         visible[keep],
         _proper(np.asarray(poses.box, np.float64)[keep]),
-        np.asarray(poses.confidence, np.float64)[keep].mean(axis=1),
+        np.asarray(poses.score, np.float64)[keep],
     )
 
 

@@ -14,7 +14,9 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-SCHEMA_VERSION = "1.2"  # 1.1: outputs of declared modules; 1.2: tracks' velocity, age, hits
+SCHEMA_VERSION = (
+    "1.3"  # 1.1: outputs of declared modules; 1.2: tracks' velocity, age, hits; 1.3: poses' score
+)
 
 
 def stream_info(

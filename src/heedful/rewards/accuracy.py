@@ -144,6 +144,18 @@ def keypoint_credit(
     return passed.mean(axis=(1, 2))
 
 
+def carried_trust(
+    own_var: np.ndarray, shared_var: np.ndarray, base: np.ndarray, weight: np.ndarray
+) -> np.ndarray:
+    """(n,) the share of a pose's keypoint-AP credit its carry is expected to have kept:
+    :func:`keypoint_credit` with the carry's variance ``shared_var`` over the same without it (1
+    for a pose with no credit to keep). A held pose's score is its run's times this, so that a
+    pose carried through movement ranks below a fresh one of the same confidence (docs/output.md)."""
+    kept = keypoint_credit(own_var, shared_var, base, weight)
+    whole = keypoint_credit(own_var, np.zeros(len(kept)), base, weight)
+    return np.where(whole > 0, np.clip(kept / np.maximum(whole, 1e-12), 0.0, 1.0), 1.0)
+
+
 def pose_loss(
     own_var: np.ndarray,
     shared_var: np.ndarray,

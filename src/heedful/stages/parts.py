@@ -110,7 +110,9 @@ def merge_wholebody(parts: dict[str, Poses]) -> Poses | None:
     any part has: body 0-16 and feet 17-22 from ``body``'s 33 landmarks, face 23-90 and hands
     91-132 from theirs; a part a person lacks has confidence 0, placed on the body's nose / wrist
     (or the person box's centre). A person's pose is measured when every part they have was
-    measured on this frame, and its age is its oldest part's."""
+    measured on this frame, and its age is its oldest part's; its score the mean over the 133
+    points of each one's confidence times the trust its part's carry kept (the part's score over
+    its mean confidence)."""
     present = {name: poses for name, poses in parts.items() if name in PARTS and len(poses)}
     if not present:
         return None
@@ -124,8 +126,13 @@ def merge_wholebody(parts: dict[str, Poses]) -> Poses | None:
     estimated = np.zeros(n, bool)
     age = np.zeros(n)
     filled = np.zeros((n, 3), bool)  # body, face, hands
+    trust = np.ones((n, 133))  # each point's part's kept trust
     for name, poses in present.items():
         rows = np.array([row_of[int(t)] for t in poses.track_id.tolist()], dtype=int)
+        mean = poses.confidence.mean(axis=1)
+        kept = np.where(mean > 0, np.minimum(poses.score / np.maximum(mean, 1e-12), 1.0), 1.0)
+        lo, hi = (0, 23) if name == "body" else RANGES[name]
+        trust[rows, lo:hi] = kept[:, None]
         boxes[rows] = poses.box
         estimated[rows] |= poses.estimated
         age[rows] = np.maximum(age[rows], poses.age_ms)
@@ -155,4 +162,5 @@ def merge_wholebody(parts: dict[str, Poses]) -> Poses | None:
         track_id=np.array(ids, dtype=np.int64),
         estimated=estimated,
         age_ms=age,
+        score=(conf * trust).mean(axis=1),
     )

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from heedful.rewards import accuracy as acc_rewards
 from heedful.rewards import pose as pose_rewards
 from heedful.stages.base import Boxes, Job, Stage
 from heedful.tracking.pose_memory import PoseMemory
@@ -200,6 +201,39 @@ class PoseStage(Stage):
         if pipe.config.variant == "heedful" and pipe.config.pose.reanchor:
             self.memory.reanchor(ids, old.xyxy, old.var, new.xyxy, new.var)
 
+    def _carried_trust(
+        self,
+        ctx: FrameContext,
+        ids: list[int],
+        rows: np.ndarray,
+        slots: np.ndarray,
+        carried: np.ndarray,
+        conf: np.ndarray,
+    ) -> np.ndarray:
+        """(m,) the share of its keypoint-AP credit each carried pose (``carried``: indices into
+        ``ids`` / tracker ``rows`` / memory ``slots``) is expected to have kept
+        (rewards/accuracy.py: carried_trust), its carry's variance as the loop models it for every
+        policy: the box's positional variance gained since the run, the articulation drift of the
+        person's motion status over the seconds since (``pose.drift_moving`` / ``drift_still``)
+        and the reshape error; the run's own error from its confidences."""
+        pipe = self.pipe
+        assert pipe is not None
+        table = self.memory.table
+        assert table is not None
+        tr, pp = pipe.tracker, pipe.config.pose
+        r, s = rows[carried], slots[carried]
+        wh = np.maximum(tr.mean[r, 2:4], 1.0)
+        drift = np.array(
+            [pp.drift_moving if ctx.moving.get(ids[i], True) else pp.drift_still for i in carried]
+        )
+        shared = pose_rewards.carry_variance(
+            tr.position_var(r) - table.box_var_at_run[s],
+            drift * drift * wh[:, 0] * wh[:, 1] * np.maximum(ctx.t - table.t_last[s], 0.0),
+            pose_rewards.reshape_variance(wh, table.box_wh[s], pp.reshape_var),
+        )
+        base = pose_rewards.sigma_base(self.module.layout.sigma_array, wh[:, 0], wh[:, 1])
+        return acc_rewards.carried_trust(table.sigma_last[s] ** 2, shared, base, conf[carried])
+
     def _carried_poses(self, ctx: FrameContext) -> Poses:
         """Every person's pose on this frame, with its age (since its source frame): measured where a
         run on them arrived here, estimated (carried) elsewhere; people never posed have none. The
@@ -239,7 +273,11 @@ class PoseStage(Stage):
         for row in np.flatnonzero(on_frame).tolist():
             xy[row], conf[row], source_t[row] = fresh[ids[row]]
         age_ms = np.maximum(ctx.t - source_t, 0.0) * 1000.0
-        poses = Poses.of_checked(xy, conf, layout, boxes, np.array(ids, dtype=np.int64), ~is_fresh, age_ms)
+        score = conf.mean(axis=1)
+        if len(carried):
+            score[carried] *= self._carried_trust(ctx, ids, rows, slots, carried, conf)
+        tids = np.array(ids, dtype=np.int64)
+        poses = Poses.of_checked(xy, conf, layout, boxes, tids, ~is_fresh, age_ms, score)
         if self.whole:  # what relevance reads of the last frame's poses
             pipe.last_poses = {tid: (xy[i], conf[i]) for i, tid in enumerate(ids)}
         return poses
