@@ -164,7 +164,8 @@ def main() -> None:
         "--loops",
         default="0,frame",
         help="the loops to replay: 0 (published at once), frame (held a frame), or both; a loop left "
-        "out keeps its cells from <out>/<stem>.json when that holds the same candidates and seeds",
+        "out keeps its cells (of the loops and the split not replayed) from <out>/<stem>.json when that holds "
+        "the same candidates and seeds",
     )
     ap.add_argument(
         "--stem", default="operating_point", help="the written files' name (default operating_point)"
@@ -189,12 +190,14 @@ def main() -> None:
     results: dict[str, Any] = {"candidates": dict(args.candidate), "seeds": args.seeds, "clips": {}}
     kept: dict[str, Any] = {}
     previous = args.out / f"{args.stem}.json"
-    if len(loops) < len(LOOPS) and previous.exists():
+    if (len(loops) < len(LOOPS) or args.split is not None) and previous.exists():
         old = json.loads(previous.read_text())
         if old.get("candidates") == results["candidates"] and old.get("seeds") == args.seeds:
             kept = old["clips"]
     for clip, (_, split) in CLIPS.items():
         if args.split is not None and split != args.split:
+            if Path(clip).stem in kept:  # the other split's cells, from an earlier run
+                results["clips"][Path(clip).stem] = kept[Path(clip).stem]
             continue
         stem = Path(clip).stem
         fresh = one_clip(

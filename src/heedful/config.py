@@ -136,11 +136,12 @@ class PoseRewardParams:
     max_run_frames: float | None = 1.0
     drift_moving: float = 0.25  # heedful: articulation drift, fraction of person scale per sqrt(s)
     drift_still: float = 0.05
-    # heedful: what the articulation drift is integrated over since a person's run: "time" (the
-    # drift of the person's motion status now, times the seconds since), or "change" (the still
-    # drift over the seconds since, plus the moving drift's excess over the seconds of typical
-    # movement the person's patch showed: rewards/learned.py, ChangeClock; docs/rewards.md)
-    drift_clock: str = "time"
+    # heedful: what the articulation drift is integrated over since a person's run: "change" (the
+    # still drift over the seconds since, plus the moving drift's excess over the seconds of
+    # typical movement the person's patch showed: rewards/learned.py, ChangeClock; docs/rewards.md,
+    # the default since 2026-12-25), or "time" (the drift of the person's motion status now, times
+    # the seconds since)
+    drift_clock: str = "change"
     # heedful: a detection that corrects a track's box moves its carried pose only by the share the
     # box's error since the run explains (tracking/pose_memory.py: PoseMemory.reanchor)
     reanchor: bool = True
