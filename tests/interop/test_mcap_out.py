@@ -247,6 +247,7 @@ def test_json_channels_follow_their_schemas_and_carry_the_records(
         assert [p["track_id"] for p in shown] == [p["track_id"] for p in record["poses"]]
         for pose, given in zip(shown, record["poses"]):
             assert np.column_stack([pose["x"], pose["y"], pose["confidence"]]).tolist() == given["keypoints"]
+            assert pose["score"] == given["score"]
     for (_, _, message), record in zip(messages[TRACKS_TOPIC], records):
         given = [{k: v for k, v in track.items() if v is not None} for track in record["tracks"]]
         assert json.loads(message.data)["tracks"] == given

@@ -62,7 +62,7 @@ def _keypoints(pose: dict[str, Any]) -> dict[str, Any]:
     conf = kp[:, 2] if kp.shape[1] > 2 else np.ones(len(kp))
     bad = ~(np.all(np.isfinite(kp[:, :2]), axis=1) & np.isfinite(conf))
     xy, conf = np.where(bad[:, None], 0.0, kp[:, :2]), np.where(bad, 0.0, conf)
-    out = {k: pose[k] for k in ("track_id", "layout", "measured", "age_ms") if pose.get(k) is not None}
+    out = {k: pose[k] for k in ("track_id", "layout", "measured", "age_ms", "score") if pose.get(k) is not None}
     return {**out, "x": xy[:, 0].tolist(), "y": xy[:, 1].tolist(), "confidence": conf.tolist()}
 
 
@@ -128,7 +128,7 @@ def json_schemas(record: dict[str, Any]) -> dict[str, tuple[str, dict[str, Any]]
         ("id", "xyxy", "measured"),
     )
     pose = _object(
-        {"track_id": _INTEGER, "layout": _STRING, "measured": _BOOLEAN, "age_ms": _NUMBER}
+        {"track_id": _INTEGER, "layout": _STRING, "measured": _BOOLEAN, "age_ms": _NUMBER, "score": _NUMBER}
         | {"x": _NUMBERS, "y": _NUMBERS, "confidence": _NUMBERS},
         ("x", "y", "confidence"),
     )
