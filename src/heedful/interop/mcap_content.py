@@ -62,7 +62,9 @@ def _keypoints(pose: dict[str, Any]) -> dict[str, Any]:
     conf = kp[:, 2] if kp.shape[1] > 2 else np.ones(len(kp))
     bad = ~(np.all(np.isfinite(kp[:, :2]), axis=1) & np.isfinite(conf))
     xy, conf = np.where(bad[:, None], 0.0, kp[:, :2]), np.where(bad, 0.0, conf)
-    out = {k: pose[k] for k in ("track_id", "layout", "measured", "age_ms", "score") if pose.get(k) is not None}
+    out = {
+        k: pose[k] for k in ("track_id", "layout", "measured", "age_ms", "score") if pose.get(k) is not None
+    }
     return {**out, "x": xy[:, 0].tolist(), "y": xy[:, 1].tolist(), "confidence": conf.tolist()}
 
 
