@@ -41,10 +41,7 @@ WITHIN = (3, 6, 10)  # lags reported on their own
 
 def clocks(trace: Trace) -> tuple[dict[int, dict[int, int]], dict[tuple[int, int], float]]:
     """Each track's crop rows by frame, and its change clock on each frame it is on."""
-    rows: dict[int, dict[int, int]] = {}
-    for k in range(len(trace)):
-        for j in range(int(trace.crop_offsets[k]), int(trace.crop_offsets[k + 1])):
-            rows.setdefault(int(trace.crop_track_id[j]), {})[k] = j
+    rows = trace.crop_rows_by_track()
     params = SceneParams()
     scene, clock = SceneAnalyzer(params), ChangeClock(params.epsilon)
     read: dict[tuple[int, int], float] = {}

@@ -32,12 +32,8 @@ MIN_PAIRS = 20
 
 def pairs(trace: Trace) -> np.ndarray:
     """(n, 3) rows of (lag s, mse / L^2, speed in body scales per s) over every usable pose pair."""
-    by_track: dict[int, dict[int, int]] = {}
-    for k in range(len(trace)):
-        for j in range(int(trace.crop_offsets[k]), int(trace.crop_offsets[k + 1])):
-            by_track.setdefault(int(trace.crop_track_id[j]), {})[k] = j
     rows = []
-    for frames in by_track.values():
+    for frames in trace.crop_rows_by_track().values():
         for a, ja in frames.items():
             for lag in LAGS:
                 jb = frames.get(a + lag)

@@ -618,16 +618,10 @@ class HeedfulPolicy(Policy):
         if len(rows):
             assert table is not None
             s = slots[rows]
-            box_var = tr.position_var(idx[rows])
-            wh_rows = wh[rows]
             drift_var = self._drift_var(
                 ctx, [person_ids[row] for row in rows.tolist()], t - table.t_last[s], stage
             )
-            grow = pose_rewards.carry_variance(
-                box_var - table.box_var_at_run[s],
-                drift_var * (wh_rows[:, 0] * wh_rows[:, 1]),
-                pose_rewards.reshape_variance(wh_rows, table.box_wh[s], pp.reshape_var),
-            )
+            grow = stage.carry_var(idx[rows], s, drift_var)
             if cfg.variant == "heedful" and (stage.learns_drift or pp.learn_drift):
                 # as its own runs show it, per keypoint group: (rows, K)
                 grow = grow[:, None] * self._parts[stage.name].drift.per_keypoint()[None, :]
@@ -667,9 +661,7 @@ class HeedfulPolicy(Policy):
         person whose clock at the run is unknown falls back to "time")."""
         pp = self.pipe.config.pose
         age_s = np.maximum(age_s, 0.0)
-        moving = ctx.moving
-        drift = np.array([pp.drift_moving if moving.get(tid, True) else pp.drift_still for tid in ids])
-        by_time = drift * drift * age_s
+        by_time = pose_rewards.status_drift_var(ctx.moving, ids, pp.drift_moving, pp.drift_still, age_s)
         if pp.drift_clock != "change" or self.pipe.config.variant != "heedful" or not ids:
             return by_time
         at_run = self._parts[stage.name].change_at_run

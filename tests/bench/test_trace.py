@@ -95,6 +95,16 @@ def test_crops_are_the_tracked_person_boxes(recorded: tuple[SyntheticScene, Trac
     assert trace.pose_conf.shape == (tracked, 17) and np.all(trace.crop_ms >= 0)
 
 
+def test_crop_rows_by_track_index_each_tracks_crops_by_frame(recorded: tuple[SyntheticScene, Trace]) -> None:
+    _, trace = recorded
+    by_track = trace.crop_rows_by_track()
+    assert sum(len(frames) for frames in by_track.values()) == len(trace.crop_xyxy)
+    for tid, frames in by_track.items():
+        for k, row in frames.items():
+            assert trace.crop_offsets[k] <= row < trace.crop_offsets[k + 1]
+            assert trace.crop_track_id[row] == tid
+
+
 def test_plain_iterable_of_frames_gives_the_same_trace(recorded: tuple[SyntheticScene, Trace]) -> None:
     scene, trace = recorded
     again = record_trace(list(scene.frames(2.0)), TruthDetector(scene), TruthPose(scene), progress=False)

@@ -149,6 +149,14 @@ class Trace:
         s = self._rows(self.crop_offsets, k)
         return self.crop_xyxy[s].copy(), self.crop_track_id[s].copy()
 
+    def crop_rows_by_track(self) -> dict[int, dict[int, int]]:
+        """Every track's pose crops: track id -> {frame index: crop row}."""
+        out: dict[int, dict[int, int]] = {}
+        for k in range(len(self)):
+            for j in range(int(self.crop_offsets[k]), int(self.crop_offsets[k + 1])):
+                out.setdefault(int(self.crop_track_id[j]), {})[k] = j
+        return out
+
     def poses(self, k: int) -> Poses:
         """The pose model's output on frame ``k`` (one pose per crop)."""
         layout = self.layout

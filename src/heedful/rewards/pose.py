@@ -155,6 +155,16 @@ def held_variance(
     return sigma * sigma + carry_variance(box_var_growth, drift_var, reshape_var)[:, None]
 
 
+def status_drift_var(
+    moving: dict[int, bool], ids: list[int], drift_moving: float, drift_still: float, age_s: np.ndarray
+) -> np.ndarray:
+    """(n,) the articulation drift's variance, per unit of box area, of the people ``ids`` over
+    ``age_s`` seconds at the drift of each one's motion status (``moving``: track id -> moving on
+    this frame; a person not in it counts as moving): ``drift^2 tau`` (docs/rewards.md)."""
+    drift = np.array([drift_moving if moving.get(tid, True) else drift_still for tid in ids], dtype=float)
+    return drift * drift * np.maximum(np.asarray(age_s, float), 0.0)
+
+
 def carry_variance(
     box_var_growth: np.ndarray, drift_var: np.ndarray, reshape_var: np.ndarray | float = 0.0
 ) -> np.ndarray:

@@ -201,6 +201,24 @@ class PoseStage(Stage):
         if pipe.config.variant == "heedful" and pipe.config.pose.reanchor:
             self.memory.reanchor(ids, old.xyxy, old.var, new.xyxy, new.var)
 
+    def carry_var(self, rows: np.ndarray, slots: np.ndarray, drift_var: np.ndarray) -> np.ndarray:
+        """(m,) per-coordinate variance (px^2) the carry added to the memos at table ``slots``,
+        carried with the tracks at tracker ``rows``: the box's positional variance gained since the
+        run, the articulation drift ``drift_var`` (per unit of box area) times the box's area, and
+        the reshape error (rewards/pose.py: carry_variance). The one carry model of the policy's
+        pose value and of the poses' score."""
+        pipe = self.pipe
+        assert pipe is not None
+        table = self.memory.table
+        assert table is not None
+        tr = pipe.tracker
+        wh = np.maximum(tr.mean[rows, 2:4], 1.0)
+        return pose_rewards.carry_variance(
+            tr.position_var(rows) - table.box_var_at_run[slots],
+            drift_var * (wh[:, 0] * wh[:, 1]),
+            pose_rewards.reshape_variance(wh, table.box_wh[slots], pipe.config.pose.reshape_var),
+        )
+
     def _carried_trust(
         self,
         ctx: FrameContext,
@@ -213,26 +231,24 @@ class PoseStage(Stage):
         """(m,) the share of its keypoint-AP credit each carried pose (``carried``: indices into
         ``ids`` / tracker ``rows`` / memory ``slots``) is expected to have kept
         (rewards/accuracy.py: carried_trust), its carry's variance as the loop models it for every
-        policy: the box's positional variance gained since the run, the articulation drift of the
-        person's motion status over the seconds since (``pose.drift_moving`` / ``drift_still``)
-        and the reshape error; the run's own error from its confidences."""
+        policy (:meth:`carry_var`, the articulation drift of the person's motion status over the
+        seconds since: ``pose.drift_moving`` / ``drift_still``); the run's own error from its
+        confidences."""
         pipe = self.pipe
         assert pipe is not None
         table = self.memory.table
         assert table is not None
-        tr, pp = pipe.tracker, pipe.config.pose
+        pp = pipe.config.pose
         r, s = rows[carried], slots[carried]
-        wh = np.maximum(tr.mean[r, 2:4], 1.0)
-        drift = np.array(
-            [pp.drift_moving if ctx.moving.get(ids[i], True) else pp.drift_still for i in carried]
+        age_s = ctx.t - table.t_last[s]
+        drift_var = pose_rewards.status_drift_var(
+            ctx.moving, [ids[i] for i in carried.tolist()], pp.drift_moving, pp.drift_still, age_s
         )
-        shared = pose_rewards.carry_variance(
-            tr.position_var(r) - table.box_var_at_run[s],
-            drift * drift * wh[:, 0] * wh[:, 1] * np.maximum(ctx.t - table.t_last[s], 0.0),
-            pose_rewards.reshape_variance(wh, table.box_wh[s], pp.reshape_var),
-        )
+        wh = np.maximum(pipe.tracker.mean[r, 2:4], 1.0)
         base = pose_rewards.sigma_base(self.module.layout.sigma_array, wh[:, 0], wh[:, 1])
-        return acc_rewards.carried_trust(table.sigma_last[s] ** 2, shared, base, conf[carried])
+        return acc_rewards.carried_trust(
+            table.sigma_last[s] ** 2, self.carry_var(r, s, drift_var), base, conf[carried]
+        )
 
     def _carried_poses(self, ctx: FrameContext) -> Poses:
         """Every person's pose on this frame, with its age (since its source frame): measured where a
