@@ -448,6 +448,22 @@ def test_a_device_budget_the_scene_cannot_spend_is_spent_by_age(share: float) ->
     assert any(r.decisions["detector"].terms.get("age", 0.0) > 0 for r in records)
 
 
+def test_a_device_budget_above_what_the_scene_can_use_holds_its_price() -> None:
+    """Anti-windup (docs/budget.md): with a budget above the detector's every-frame compute, the
+    empty room's under-spend lowers the price only until the detector runs on every frame; a rate
+    window later nothing more could be bought and the price holds, instead of winding down toward zero
+    (the price a person walking in then meets: it had fallen 300-fold on one-by-one-person)."""
+    scene = SyntheticScene(actors=[Actor("person", (60, 120), (90, 220), velocity=(30.0, 0.0), t_in=4.0)])
+    _, records = run(scene, Config(budget={"device": BudgetSpec(share=0.75)}), seconds=6.0, pose=True)
+    empty = [r for r in records if r.t < 4.0]
+    every = [i for i in range(len(empty)) if all("detector" in r.ran for r in empty[i:])]
+    assert every and empty[every[0]].t < 2.5  # the detector ran on every frame from then on
+    held = {r.decisions["detector"].lam for r in empty[every[0] + int(FPS) + 1 :]}  # a window later
+    assert len(held) == 1, sorted(held)
+    entered = [r for r in records if r.t >= 4.0]
+    assert any(r.pose_targets for r in entered[:3])  # the person is posed as they walk in
+
+
 def test_under_a_dear_device_a_stale_detector_waits_until_it_is_that_overdue() -> None:
     """Under a device budget the detector's age trigger is priced: its value floor is the base
     price times age / max_age, so with device time five times dearer (the price pinned at 5) it

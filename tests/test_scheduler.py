@@ -13,6 +13,7 @@ from heedful.scheduler import (
     cap_targets,
     decide,
     decide_targets,
+    priced_out,
     select_within_budget,
 )
 
@@ -175,6 +176,37 @@ def test_budget_controller_ignores_non_positive_dt_and_clips() -> None:
     for _ in range(1000):
         c.update(1.0, 1e6)
     assert c.lam == 1.5
+
+
+def test_budget_controller_holds_an_under_spend_nothing_more_could_buy() -> None:
+    """Anti-windup: under budget with no run declined by the price (everything wanted ran) for a
+    whole rate window, the price holds; one declined run lets it fall again; over budget it rises
+    either way."""
+    c = BudgetController(target_ms_per_s=100.0, lam=1.0, window_s=0.5)
+    lams = [c.update(0.1, 1.0, priced_out=False) for _ in range(10)]
+    assert all(b < a for a, b in zip(lams[:3], lams[1:4]))  # saturated for less than a window: falls
+    assert len(set(lams[5:])) == 1  # then held
+    low = c.update(0.1, 1.0, priced_out=True)
+    assert low < lams[-1] and c.update(0.1, 1.0, priced_out=False) < low
+    before = c.lam
+    assert c.update(0.1, 1000.0, priced_out=False) > before  # over budget: rises
+
+
+def _decision(module: str, gain: float, lam: float, run: bool, per: dict | None = None) -> Decision:
+    return Decision(module, False, "", gain, 10.0, lam, gain - lam * 10.0, run, per or {})
+
+
+def test_priced_out_is_a_positive_gain_the_price_declined() -> None:
+    assert priced_out([_decision("detector", 2.0, 1.0, run=False)])  # 2 < 10: declined by the price
+    assert not priced_out([_decision("detector", 2.0, 1.0, run=True)])
+    assert not priced_out([_decision("detector", 0.0, 1.0, run=False)])  # nothing to buy at any price
+    assert not priced_out([_decision("detector", 20.0, 1.0, run=False)])  # worth it, not started: busy
+    assert not priced_out([])
+    per = {1: {"gain": 5.0, "reward": -5.0, "run": True}, 2: {"gain": 3.0, "reward": 1.0, "run": False}}
+    # person 2 beat its price and was left out (one run holds so many): not the price's doing
+    assert not priced_out([_decision("pose", 8.0, 1.0, run=True, per=per)])
+    per[2] = {"gain": 3.0, "reward": -7.0, "run": False}
+    assert priced_out([_decision("pose", 8.0, 1.0, run=True, per=per)])
 
 
 @pytest.mark.parametrize(

@@ -33,6 +33,7 @@ from heedful.scheduler import (
     cap_targets,
     decide,
     decide_targets,
+    priced_out,
 )
 from heedful.tracking import kalman
 
@@ -745,7 +746,11 @@ class HeedfulPolicy(Policy):
         if ctx.dt is None:
             return
         pipe = self.pipe
-        if self.device_budget is not None:
+        if isinstance(self.device_budget, BudgetController):
+            self.device_price = self.device_budget.update(
+                ctx.dt, float(sum(charged_ms.values())), priced_out(ctx.decisions.values())
+            )
+        elif self.device_budget is not None:  # a price shared with other streams
             self.device_price = self.device_budget.update(ctx.dt, float(sum(charged_ms.values())))
         for name, ctrl in self.budgets.items():
             spec = pipe.config.budget[name]
@@ -755,4 +760,5 @@ class HeedfulPolicy(Policy):
                     continue
                 count = 1 if name == "detector" else max(len(pipe.person_index()), 1)
                 ctrl.target_ms_per_s = spec.share * module.cost_ms * count / max(pipe.timebase.mean_dt, 1e-6)
-            self._lams[name] = ctrl.update(ctx.dt, charged_ms.get(name, 0.0))
+            own = [ctx.decisions[name]] if name in ctx.decisions else []
+            self._lams[name] = ctrl.update(ctx.dt, charged_ms.get(name, 0.0), priced_out(own))

@@ -13,7 +13,7 @@ compute meets a target in ms of module time per second of video (docs/budget.md)
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -61,6 +61,20 @@ class Decision:
         else:  # a schedule without prices (a baseline) that did not run the module
             why = ""
         return {"run": self.run, "why": why}
+
+
+def priced_out(decisions: Iterable[Decision]) -> bool:
+    """Whether the price alone declined a run among ``decisions`` (one frame's): a module, or a
+    target of one, not run although its gain was positive and did not beat its price, so that a
+    lower price would have bought it. A run the policy wanted but could not start (in flight, or
+    past the targets one run may hold) is not declined by the price."""
+    for d in decisions:
+        if d.per_target:
+            if any(not v["run"] and v["gain"] > 0 and v["reward"] <= 0 for v in d.per_target.values()):
+                return True
+        elif not d.run and d.gain > 0 and d.reward <= 0:
+            return True
+    return False
 
 
 def decide(reward: float, g1: bool) -> bool:
@@ -126,6 +140,7 @@ class BudgetController:
     lam_max: float = 1e6
     max_error: float = 4.0
     rate: float = float("nan")
+    saturated_s: float = 0.0  # seconds since a run was last declined by the price
 
     def __post_init__(self) -> None:
         if not self.target_ms_per_s > 0:
@@ -133,8 +148,12 @@ class BudgetController:
         if not self.lam > 0:
             raise ValueError(f"BudgetController.lam must be > 0, got {self.lam}")
 
-    def update(self, dt: float, ms_used: float) -> float:
-        """Account ``ms_used`` spent on a frame lasting ``dt`` s; returns the new lambda."""
+    def update(self, dt: float, ms_used: float, priced_out: bool = True) -> float:
+        """Account ``ms_used`` spent on a frame lasting ``dt`` s; returns the new lambda.
+        ``priced_out``: some run on this frame was declined by the price alone (a lower price
+        would have bought it). When none was for a whole rate window (``window_s``), the modules
+        are saturated and an under-spend does not lower the price: lowering it could buy nothing
+        more (anti-windup, docs/budget.md "Anti-windup")."""
         if dt <= 0:
             return self.lam
         inst = min(ms_used / dt, 1e300)  # a step below float resolution must not make the rate inf
@@ -152,6 +171,9 @@ class BudgetController:
         # a 250 ms/s device budget on one-by-one-person. Capped above so that one burst cannot
         # throw lambda off by orders of magnitude.
         error = min(self.rate / self.target_ms_per_s - 1.0, self.max_error)
+        self.saturated_s = 0.0 if priced_out else self.saturated_s + dt
+        if error < 0 and self.saturated_s >= self.window_s:
+            return self.lam
         # clipped in log space: a long step (a stream gap) must not overflow exp
         log_lam = np.log(self.lam) + self.gain_per_s * dt * error
         self.lam = float(np.exp(np.clip(log_lam, np.log(self.lam_min), np.log(self.lam_max))))
