@@ -1,7 +1,7 @@
 """Each frame held for the runs it started (``--hold-ms``) against the asynchronous loop, on every
 shared clip and the benchmark's yardstick (docs/streaming.md, "Holding a frame").
 
-    python benchmarks/hold.py [--hold-ms 30] [--out docs] [--max-frames 600]
+    python benchmarks/hold.py [--hold-ms 30] [--out docs] [--max-frames 600] [--fps 30]
 
 Each clip's trace (``heedful bench``'s: YOLOX-Nano and MediaPipe Holistic on every frame, its
 first 600 frames) is replayed on the simulated clock (heedful.bench.run.bench_trace: the shipped
@@ -18,8 +18,9 @@ compute (``heedful.bench.frontier.envelope_at`` on ``total_ms_per_s``: the Paret
 ``parallel`` and the bench's baseline sweeps, ``interval-N``, ``diff-T``, ``detect-when-lost-*``,
 joined by lines from (0, 0)) in each loop, each loop's baselines replayed in that loop; one seed,
 so no tolerance. Replayed in two worker processes (the figures do not depend on it). Splits as
-docs/results.md declares them. Writes ``<out>/hold_<H>ms.json`` and ``.md`` (``hold_frame`` for
-``--hold-ms frame``).
+docs/results.md declares them. ``--fps F`` re-times each clip to F frames per second (the bench's
+second rate; its own trace); ``--hold-ms 0`` replays the one loop. Writes ``<out>/hold_<H>ms.json``
+and ``.md`` (``hold_frame`` for ``--hold-ms frame``; ``_<F>fps`` appended under ``--fps``).
 """
 
 from __future__ import annotations
@@ -66,12 +67,18 @@ AXES = {
 
 
 def one_clip(
-    root: Path, cache: Path, clip: str, labels: str | None, hold_ms: float, frames: int
+    root: Path,
+    cache: Path,
+    clip: str,
+    labels: str | None,
+    hold_ms: float,
+    frames: int,
+    fps: float | None = None,
 ) -> dict[str, Any]:
-    trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", None, frames, None, False)
+    trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", fps, frames, None, False)
     seq = mot.load_mot_sequence(root / "gt" / "mot15" / labels) if labels else None
     out: dict[str, Any] = {"frames": len(trace)}
-    for hold in (0.0, hold_ms):
+    for hold in (0.0, hold_ms) if hold_ms else (0.0,):
         names = (*POLICIES, *(q for q in ENVELOPE if q not in POLICIES))
         result, _ = bench_trace(
             trace,
@@ -171,6 +178,7 @@ def main() -> None:
     ap.add_argument("--hold-ms", default="30", help="ms, or 'frame' (heedful run --hold-ms)")
     ap.add_argument("--max-frames", type=int, default=600)
     ap.add_argument("--cache", type=Path, default=None, help="trace cache (default: the bench's)")
+    ap.add_argument("--fps", type=float, default=None, help="re-time the clips to F frames per second")
     args = ap.parse_args()
     root = data_root()
     if root is None:
@@ -178,14 +186,19 @@ def main() -> None:
     warnings.filterwarnings("ignore", category=FutureWarning)
     cache = args.cache or default_cache()
     hold = float("inf") if args.hold_ms == HOLD_FRAME else float(args.hold_ms)
-    results: dict[str, Any] = {"hold_ms": args.hold_ms if hold == float("inf") else hold, "clips": {}}
+    results: dict[str, Any] = {
+        "hold_ms": args.hold_ms if hold == float("inf") else hold,
+        "fps": args.fps,
+        "clips": {},
+    }
     for clip, (labels, split) in CLIPS.items():
         results["clips"][Path(clip).stem] = {
             "split": split,
-            **one_clip(root, cache, clip, labels, hold, args.max_frames),
+            **one_clip(root, cache, clip, labels, hold, args.max_frames, args.fps),
         }
         args.out.mkdir(parents=True, exist_ok=True)
         stem = f"hold_{hold:g}ms" if np.isfinite(hold) else "hold_frame"
+        stem += f"_{args.fps:g}fps" if args.fps else ""
         (args.out / f"{stem}.json").write_text(json.dumps(results, indent=1) + "\n")
         (args.out / f"{stem}.md").write_text(render(results))
 

@@ -1,7 +1,7 @@
 """heedful's default against candidate operating points, each against the baselines' envelope.
 
     python benchmarks/operating_point.py [--candidate NAME=JSON ...] [--seeds 1] [--out docs] [--max-frames 600]
-        [--split dev|held-out] [--loops 0,frame] [--stem operating_point]
+        [--split dev|held-out] [--loops 0,frame] [--stem operating_point] [--fps 30 --reference FILE]
 
 Replays each shared clip's trace (as ``benchmarks/hold.py`` does: the shipped cost profile, one
 seed, the trace's poses, the modules side by side) under heedful's default and under each
@@ -14,7 +14,9 @@ the upper envelope of the baselines at the policy's own compute, in that loop, r
 ``docs/hold_frame.json`` (written by ``benchmarks/hold.py --hold-ms frame``: rerun it first when
 the baselines or the loop changed). Splits as docs/results.md declares them: a candidate is chosen
 on the development clips and the others are reported as out of sample. Writes
-``<out>/<stem>.json`` and ``.md`` (``--stem``, default ``operating_point``).
+``<out>/<stem>.json`` and ``.md`` (``--stem``, default ``operating_point``). ``--fps F`` re-times
+the clips to F frames per second, against a ``--reference`` written at that rate
+(``benchmarks/hold.py --hold-ms 0 --fps F`` writes ``docs/hold_0ms_<F>fps.json``).
 """
 
 from __future__ import annotations
@@ -71,9 +73,10 @@ def one_clip(
     frames: int,
     seeds: int = 1,
     loops: tuple[str, ...] = tuple(LOOPS),
+    fps: float | None = None,
 ) -> dict[str, Any]:
     labels, _ = CLIPS[clip]
-    trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", None, frames, None, False)
+    trace = cached_trace(cache, root / "clips" / clip, "auto", "wholebody", fps, frames, None, False)
     seq = mot.load_mot_sequence(root / "gt" / "mot15" / labels) if labels else None
     out: dict[str, Any] = {}
     for loop in loops:
@@ -107,6 +110,7 @@ def render(results: dict[str, Any]) -> str:
         "(module and loop ms/s). Simulated clock, the trace's poses, the modules side by side;",
         f"{results.get('seeds', 1)} cost-jitter seed(s) a replay (more than one: the mean ± its 95 % interval;",
         "the envelope is the reference's one seed).",
+        *([f"Clips re-timed to {results['fps']:g} frames per second."] if results.get("fps") else []),
         "Candidates: " + "; ".join(f"`{n}` = `{json.dumps(c)}`" for n, c in names.items()) + ".",
         "",
         "| clip (split) | loop | axis | " + " | ".join(["default", *names]) + " |",
@@ -170,6 +174,13 @@ def main() -> None:
     ap.add_argument(
         "--stem", default="operating_point", help="the written files' name (default operating_point)"
     )
+    ap.add_argument("--fps", type=float, default=None, help="re-time the clips to F frames per second")
+    ap.add_argument(
+        "--reference",
+        type=Path,
+        default=REFERENCE,
+        help="the baselines' figures (default docs/hold_frame.json)",
+    )
     args = ap.parse_args()
     labels = {"0": "hold 0 ms", "frame": "hold a frame"}
     if not args.loops or any(k not in labels for k in args.loops.split(",")):
@@ -180,19 +191,34 @@ def main() -> None:
         raise SystemExit(
             "operating_point: ../shared/data not found (HEEDFUL_DATA or the shared folder beside the repo)"
         )
-    if not REFERENCE.exists():
+    if not args.reference.exists():
         raise SystemExit(
-            f"operating_point: {REFERENCE} is missing: run python benchmarks/hold.py --hold-ms frame"
+            f"operating_point: {args.reference} is missing: run python benchmarks/hold.py --hold-ms frame"
+            + (f" --fps {args.fps:g}" if args.fps else "")
         )
     warnings.filterwarnings("ignore", category=FutureWarning)
-    reference = json.loads(REFERENCE.read_text())["clips"]
+    data = json.loads(args.reference.read_text())
+    if data.get("fps") != args.fps:
+        raise SystemExit(
+            f"operating_point: {args.reference} holds the baselines at fps {data.get('fps')}, not {args.fps}"
+        )
+    reference = data["clips"]
+    missing = [lp for lp in loops if any(lp not in c for c in reference.values())]
+    if missing:
+        raise SystemExit(f"operating_point: {args.reference} has no {missing[0]!r} loop: choose --loops")
     configs = {"default": Config(), **{n: config_from_data(c) for n, c in args.candidate}}
-    results: dict[str, Any] = {"candidates": dict(args.candidate), "seeds": args.seeds, "clips": {}}
+    results: dict[str, Any] = {
+        "candidates": dict(args.candidate),
+        "seeds": args.seeds,
+        "fps": args.fps,
+        "clips": {},
+    }
     kept: dict[str, Any] = {}
     previous = args.out / f"{args.stem}.json"
     if (len(loops) < len(LOOPS) or args.split is not None) and previous.exists():
         old = json.loads(previous.read_text())
-        if old.get("candidates") == results["candidates"] and old.get("seeds") == args.seeds:
+        same = (old.get("candidates"), old.get("seeds"), old.get("fps"))
+        if same == (results["candidates"], args.seeds, args.fps):
             kept = old["clips"]
     for clip, (_, split) in CLIPS.items():
         if args.split is not None and split != args.split:
@@ -209,6 +235,7 @@ def main() -> None:
             args.max_frames,
             args.seeds,
             loops,
+            args.fps,
         )
         other = {k: v for k, v in kept.get(stem, {}).items() if k in LOOPS and k not in loops}
         results["clips"][stem] = {"split": split, **other, **fresh}

@@ -356,3 +356,30 @@ def test_show_draws_each_annotated_frame_and_q_stops(
     assert shown[0][1][0] > int(cv2.VideoCapture(str(clip)).get(cv2.CAP_PROP_FRAME_HEIGHT))  # with the strip
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_by"] == "closed by the user (q)" and summary["frames"] == 12
+
+
+def test_budget_spend_sets_every_budget_given_and_needs_one() -> None:
+    from heedful.cli import _config_data, build_parser
+
+    args = build_parser().parse_args(
+        [
+            "run",
+            "--source",
+            "x.mp4",
+            "--out",
+            "o",
+            "--budget",
+            "40%",
+            "--budget-pose",
+            "20%",
+            "--budget-spend",
+            "up-to",
+        ]
+    )
+    data = _config_data(args)
+    assert data["budget"]["device"] == {"share": 0.4, "spend": "up-to"}
+    assert data["budget"]["pose"] == {"share": 0.2, "spend": "up-to"}
+    with pytest.raises(SystemExit, match="--budget-spend needs a budget"):
+        _config_data(
+            build_parser().parse_args(["run", "--source", "x.mp4", "--out", "o", "--budget-spend", "all"])
+        )

@@ -131,6 +131,15 @@ def test_budget_spec_needs_exactly_one(spec: dict) -> None:
         config_from_dict({"budget": {"detector": spec}})
 
 
+def test_budget_spend_is_all_or_up_to_from_a_file_and_named_when_wrong() -> None:
+    from heedful.config import config_from_data
+
+    cfg = config_from_data({"budget": {"device": {"share": 0.5, "spend": "up-to"}}})
+    assert cfg.budget["device"].spend == "up-to"
+    with pytest.raises(ConfigError, match="BudgetSpec.spend must be one of all, up-to, got 'most'"):
+        config_from_data({"budget": {"device": {"share": 0.5, "spend": "most"}}})
+
+
 def test_config_error_is_a_value_error() -> None:
     assert issubclass(ConfigError, ValueError)
     with pytest.raises(ValueError):

@@ -436,11 +436,12 @@ def test_device_budget_meets_its_share_of_the_device(share: float) -> None:
 def test_a_device_budget_the_scene_cannot_spend_is_spent_by_age(share: float) -> None:
     """An empty scene offers the detector almost nothing (the discovery prior, and the arrivals
     its runs never find teach it less): unbudgeted it runs every max age. Under a device budget
-    its value is at least the base price times its age over its maximum age, so the controller,
+    spent in full (``spend="all"``) its value is at least the base price times its age over its maximum age, so the controller,
     lowering the price of device time, spends the budget by age: within 5 % once settled."""
     scene = SyntheticScene(actors=[])
     _, free = run(scene, Config(), seconds=10.0, pose=True)
-    _, records = run(scene, Config(budget={"device": BudgetSpec(share=share)}), seconds=10.0, pose=True)
+    spent = Config(budget={"device": BudgetSpec(share=share, spend="all")})
+    _, records = run(scene, spent, seconds=10.0, pose=True)
     target = share * 1000.0
     assert device_ms_per_s(free) < 0.5 * target  # the scene's value alone spends less than half
     rate = device_ms_per_s(records[int(3 * FPS) :])
@@ -448,13 +449,33 @@ def test_a_device_budget_the_scene_cannot_spend_is_spent_by_age(share: float) ->
     assert any(r.decisions["detector"].terms.get("age", 0.0) > 0 for r in records)
 
 
+def test_a_budget_spent_up_to_is_a_ceiling_the_empty_scene_leaves_unspent() -> None:
+    """``BudgetSpec.spend="up-to"`` (docs/budget.md "Up to the budget"): the price of device time
+    never falls below the base one, so an empty scene, which spends the budget by age under
+    ``"all"``, spends what it would without a budget; a scene that needs more is held to it."""
+    empty = SyntheticScene(actors=[])
+    _, free = run(empty, Config(), seconds=6.0, pose=True)
+    up_to = Config(budget={"device": BudgetSpec(share=0.25, spend="up-to")})
+    _, records = run(empty, up_to, seconds=6.0, pose=True)
+    assert all(r.decisions["detector"].lam >= free[0].decisions["detector"].lam for r in records)
+    assert device_ms_per_s(records) <= 1.2 * device_ms_per_s(free) < 0.5 * 250.0
+    _, busy = run(
+        budget_scene(),
+        Config(budget={"device": BudgetSpec(share=0.15, spend="up-to")}),
+        seconds=12.0,
+        pose=True,
+    )
+    assert abs(device_ms_per_s(busy[int(3 * FPS) :]) - 150.0) <= 0.05 * 150.0
+
+
 def test_a_device_budget_above_what_the_scene_can_use_holds_its_price() -> None:
-    """Anti-windup (docs/budget.md): with a budget above the detector's every-frame compute, the
-    empty room's under-spend lowers the price only until the detector runs on every frame; a rate
+    """Anti-windup (docs/budget.md): with a budget spent in full above the detector's every-frame
+    compute, the empty room's under-spend lowers the price only until the detector runs on every frame; a rate
     window later nothing more could be bought and the price holds, instead of winding down toward zero
     (the price a person walking in then meets: it had fallen 300-fold on one-by-one-person)."""
     scene = SyntheticScene(actors=[Actor("person", (60, 120), (90, 220), velocity=(30.0, 0.0), t_in=4.0)])
-    _, records = run(scene, Config(budget={"device": BudgetSpec(share=0.75)}), seconds=6.0, pose=True)
+    spent = Config(budget={"device": BudgetSpec(share=0.75, spend="all")})
+    _, records = run(scene, spent, seconds=6.0, pose=True)
     empty = [r for r in records if r.t < 4.0]
     every = [i for i in range(len(empty)) if all("detector" in r.ran for r in empty[i:])]
     assert every and empty[every[0]].t < 2.5  # the detector ran on every frame from then on

@@ -35,6 +35,14 @@ def _config_data(args: argparse.Namespace) -> dict[str, Any]:
             data.setdefault("budget", {})[module] = _budget(budget, f"--budget-{module}")
     if getattr(args, "budget", None) is not None:
         data.setdefault("budget", {})["device"] = _budget(args.budget, "--budget")
+    spend = getattr(args, "budget_spend", None)
+    if spend is not None:
+        if not data.get("budget"):
+            raise SystemExit(
+                "--budget-spend needs a budget: give --budget (or --budget-detector / --budget-pose)"
+            )
+        for spec in data["budget"].values():
+            spec["spend"] = spend
     return data
 
 
@@ -602,6 +610,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the device's budget for all modules together: ms of compute per s of video, or a share "
         "of the device's time like 50%% (one price on device time, docs/budget.md)",
+    )
+    run.add_argument(
+        "--budget-spend",
+        choices=("all", "up-to"),  # heedful.config.BUDGET_SPENDS (not imported: startup time)
+        default=None,
+        help="all: spend the budget, on the oldest estimates when the scene needs less; up-to: a "
+        "ceiling, never priced below the base price (docs/budget.md, default: BudgetSpec's)",
     )
     run.add_argument("--budget-detector", default=None, help="ms per s of video, or a share like 30%%")
     run.add_argument("--budget-pose", default=None, help="ms per s of video, or a share like 30%%")

@@ -191,13 +191,21 @@ class PoseRewardParams:
             _positive(self, "max_run_frames")
 
 
+BUDGET_SPENDS = ("all", "up-to")  # BudgetSpec.spend
+
+
 @dataclass(frozen=True)
 class BudgetSpec:
     """A compute target for one module: ``ms_per_s`` of module time per second of video, or
-    ``share``, the fraction of what running on every frame would cost."""
+    ``share``, the fraction of what running on every frame would cost. ``spend``: ``"up-to"``, the
+    default (a ceiling: the price never falls below the base price, so a scene that needs less
+    than the budget is scheduled as without one), or ``"all"`` (the budget is spent, on the oldest
+    estimates when the scene's value would spend less: the price may fall below the base price;
+    docs/budget.md "Up to the budget")."""
 
     ms_per_s: float | None = None
     share: float | None = None
+    spend: str = "up-to"  # docs/budget.md "Up to the budget": measured better than "all"
 
     def __post_init__(self) -> None:
         if (self.ms_per_s is None) == (self.share is None):
@@ -210,6 +218,10 @@ class BudgetSpec:
             raise ConfigError(f"BudgetSpec.ms_per_s must be a finite number > 0, got {self.ms_per_s!r}")
         if self.share is not None and not 0 < self.share <= 1:
             raise ConfigError(f"BudgetSpec.share must be in (0, 1], got {self.share!r}")
+        if self.spend not in BUDGET_SPENDS:
+            raise ConfigError(
+                f"BudgetSpec.spend must be one of {', '.join(BUDGET_SPENDS)}, got {_short(self.spend)}"
+            )
 
 
 # the floor of several streams on one device (Config.max_overdue, docs/scale.md): past 4 times its
@@ -473,10 +485,10 @@ def config_from_data(data: dict[str, Any]) -> Config:
         for name, spec in budget.items():
             if not isinstance(spec, dict):
                 raise ConfigError(f"budget.{name} must be a table with ms_per_s or share, got {_short(spec)}")
-            unknown = sorted(set(spec) - {"ms_per_s", "share"})
+            unknown = sorted(set(spec) - {"ms_per_s", "share", "spend"})
             if unknown:
                 raise ConfigError(
-                    f"budget.{name}: unknown field {unknown[0]!r}; valid fields: ms_per_s, share"
+                    f"budget.{name}: unknown field {unknown[0]!r}; valid fields: ms_per_s, share, spend"
                 )
             try:
                 specs[name] = BudgetSpec(**spec)

@@ -129,8 +129,13 @@ class HeedfulPolicy(Policy):
                 self._lams[name] = cfg.lam(
                     name, stage.module.cost.prior_ms, detector_ms=pipe.detector.cost.prior_ms
                 )
+        # a budget spent "up-to" is a ceiling: its price never falls below the base one
         self.budgets = {
-            name: BudgetController(target_ms_per_s=spec.ms_per_s or 1.0, lam=self._lams[name])
+            name: BudgetController(
+                target_ms_per_s=spec.ms_per_s or 1.0,
+                lam=self._lams[name],
+                lam_min=self._lams[name] if spec.spend == "up-to" else BudgetController.lam_min,
+            )
             for name, spec in cfg.budget.items()
             if name in self._lams
         }
@@ -142,7 +147,11 @@ class HeedfulPolicy(Policy):
         self.device_budget: BudgetController | DevicePrice | None = (
             None
             if spec is None
-            else BudgetController(target_ms_per_s=spec.ms_per_s or 1000.0 * (spec.share or 1.0), lam=1.0)
+            else BudgetController(
+                target_ms_per_s=spec.ms_per_s or 1000.0 * (spec.share or 1.0),
+                lam=1.0,
+                lam_min=1.0 if spec.spend == "up-to" else BudgetController.lam_min,
+            )
         )
         self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran
         self._arrivals_t: float | None = None  # the frame they were last integrated on
