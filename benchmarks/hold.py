@@ -106,7 +106,7 @@ def one_clip(
 def _cell(a: Any, b: Any, digits: int = 3) -> str:
     if a is None or b is None:
         return "-"
-    return f"{a:.{digits}f} -> {b:.{digits}f}"
+    return f"{a:.{digits}f}" if a is b else f"{a:.{digits}f} -> {b:.{digits}f}"
 
 
 def render(results: dict[str, Any]) -> str:
@@ -118,7 +118,10 @@ def render(results: dict[str, Any]) -> str:
         "",
         "Written by `python benchmarks/hold.py` (its docstring says what is run); figures in the JSON beside it.",
         "Simulated clock, 21 ms a detection, 76 ms a pose crop, one seed, the trace's poses, the modules",
-        f"side by side. Each cell: no hold -> held {how}.",
+        f"side by side. Each cell: no hold -> held {how}."
+        if h
+        else "side by side. Frames not held (one loop).",
+        *([f"Clips re-timed to {results['fps']:g} frames per second."] if results.get("fps") else []),
         "",
         "| clip (split) | policy | detector runs | box AP | person box AP | pose AP | compute ms/s | wait ms, mean / p95 | box age ms | MOTA | IDF1 |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
@@ -127,7 +130,7 @@ def render(results: dict[str, Any]) -> str:
         a_all, b_all = c["hold 0 ms"], c[held]
         for policy in POLICIES:
             a, b = a_all[policy], b_all[policy]
-            cells = [f"{a['detector_runs']} -> {b['detector_runs']}"]
+            cells = [f"{a['detector_runs']}" if a is b else f"{a['detector_runs']} -> {b['detector_runs']}"]
             cells += [_cell(a.get(k), b.get(k)) for k in ("stream_ap", "stream_ap_person", "stream_pose_ap")]
             cells.append(_cell(a.get("compute_ms_per_s"), b.get("compute_ms_per_s"), 0))
             cells.append(f"{b['hold_wait_ms_mean']:.0f} / {b['hold_wait_ms_p95']:.0f}")
@@ -139,12 +142,12 @@ def render(results: dict[str, Any]) -> str:
         "Heedful against the baselines' envelope at its own compute (module and loop ms/s), each loop's",
         "baselines in that loop: heedful's figure / the envelope's there (their difference; positive: above).",
         "",
-        "| clip (split) | axis | no hold | held |",
-        "|---|---|---|---|",
+        "| clip (split) | axis | no hold | held |" if h else "| clip (split) | axis | no hold |",
+        "|---|---|---|---|" if h else "|---|---|---|",
     ]
     for clip, c in results["clips"].items():
         for axis, key in AXES.items():
-            cells = [_against_envelope(c[loop], key) for loop in ("hold 0 ms", held)]
+            cells = [_against_envelope(c[loop], key) for loop in dict.fromkeys(("hold 0 ms", held))]
             if any(cell != "-" for cell in cells):
                 rows.append(f"| {clip} ({c['split']}) | {axis} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + "\n"
