@@ -56,7 +56,12 @@ def _against(figures: dict[str, Any], baselines: dict[str, Any]) -> dict[str, An
     interval over seeds or None)."""
     x = figures["total_ms_per_s"]
     ci = figures.get("ci95") or {}
-    out: dict[str, Any] = {"total_ms_per_s": x, "detector_runs": figures["runs"]["detector"]}
+    out: dict[str, Any] = {
+        "total_ms_per_s": x,
+        "detector_runs": figures["runs"]["detector"],
+        # the modules' compute after the first 3 s: what a budget is held to (docs/budget.md)
+        "settled_ms_per_s": figures.get("compute_ms_per_s_settled"),
+    }
     for axis, key in AXES.items():
         y = figures.get(key)
         env = envelope_of(baselines, key, x) if y is not None else None
@@ -124,6 +129,12 @@ def render(results: dict[str, Any]) -> str:
                 + " | ".join(f"{policies[n]['total_ms_per_s']:.0f}" for n in policies)
                 + " |"
             )
+            if all(policies[n].get("settled_ms_per_s") is not None for n in policies):
+                rows.append(
+                    f"| {clip} ({c['split']}) | {loop} | modules ms/s after 3 s | "
+                    + " | ".join(f"{policies[n]['settled_ms_per_s']:.0f}" for n in policies)
+                    + " |"
+                )
             for axis in AXES:
                 if all(policies[n][axis] is None for n in policies):
                     continue
