@@ -14,7 +14,8 @@ the upper envelope of the baselines at the policy's own compute, in that loop, r
 ``docs/hold_frame.json`` (written by ``benchmarks/hold.py --hold-ms frame``: rerun it first when
 the baselines or the loop changed). Splits as docs/results.md declares them: a candidate is chosen
 on the development clips and the others are reported as out of sample. Writes
-``<out>/<stem>.json`` and ``.md`` (``--stem``, default ``operating_point``). ``--fps F`` re-times
+``<out>/<stem>.json`` and ``.md`` (``--stem``, default ``operating_point``); a ``--split`` run keeps
+the other split's cells the file holds when it writes, so both splits may run at once. ``--fps F`` re-times
 the clips to F frames per second, against a ``--reference`` written at that rate
 (``benchmarks/hold.py --hold-ms 0 --fps F`` writes ``docs/hold_0ms_<F>fps.json``).
 """
@@ -163,6 +164,20 @@ def render(results: dict[str, Any]) -> str:
     return "\n".join(rows) + "\n"
 
 
+def _kept(previous: Path, results: dict[str, Any]) -> dict[str, Any]:
+    """The clips of an earlier ``<stem>.json`` when it holds the same candidates, seeds and rate."""
+    if not previous.exists():
+        return {}
+    old = json.loads(previous.read_text())
+    same = (old.get("candidates"), old.get("seeds"), old.get("fps"))
+    return old["clips"] if same == (results["candidates"], results["seeds"], results["fps"]) else {}
+
+
+def _in_clip_order(clips: dict[str, Any]) -> dict[str, Any]:
+    order = [Path(c).stem for c in CLIPS]
+    return {c: clips[c] for c in sorted(clips, key=lambda c: order.index(c) if c in order else len(order))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--candidate", action="append", type=_candidate, default=[], help="NAME=JSON config")
@@ -224,17 +239,11 @@ def main() -> None:
         "fps": args.fps,
         "clips": {},
     }
-    kept: dict[str, Any] = {}
     previous = args.out / f"{args.stem}.json"
-    if (len(loops) < len(LOOPS) or args.split is not None) and previous.exists():
-        old = json.loads(previous.read_text())
-        same = (old.get("candidates"), old.get("seeds"), old.get("fps"))
-        if same == (results["candidates"], args.seeds, args.fps):
-            kept = old["clips"]
+    partial = len(loops) < len(LOOPS) or args.split is not None
+    kept = _kept(previous, results) if partial else {}
     for clip, (_, split) in CLIPS.items():
         if args.split is not None and split != args.split:
-            if Path(clip).stem in kept:  # the other split's cells, from an earlier run
-                results["clips"][Path(clip).stem] = kept[Path(clip).stem]
             continue
         stem = Path(clip).stem
         fresh = one_clip(
@@ -250,6 +259,10 @@ def main() -> None:
         )
         other = {k: v for k, v in kept.get(stem, {}).items() if k in LOOPS and k not in loops}
         results["clips"][stem] = {"split": split, **other, **fresh}
+        if args.split is not None:  # the other split's cells, as the file holds them now: a run
+            # of the other split at the same time writes them there too
+            others = {c: v for c, v in _kept(previous, results).items() if v.get("split") != args.split}
+            results["clips"] = _in_clip_order({**others, **results["clips"]})
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / f"{args.stem}.json").write_text(json.dumps(results, indent=1) + "\n")
         (args.out / f"{args.stem}.md").write_text(render(results))
