@@ -157,6 +157,12 @@ def _label(hold: float) -> str:
     return f"hold {hold:g} ms" if np.isfinite(hold) else "hold a frame"
 
 
+def in_clip_order(clips: dict[str, Any]) -> dict[str, Any]:
+    """``clips`` (by clip stem) in :data:`CLIPS`'s order, any other after them."""
+    order = [Path(c).stem for c in CLIPS]
+    return {c: clips[c] for c in sorted(clips, key=lambda c: order.index(c) if c in order else len(order))}
+
+
 def envelope_of(baselines: dict[str, Any], key: str, x: float | None) -> float | None:
     """The upper envelope of the ENVELOPE policies among ``baselines`` (figures by name) on
     ``key`` at compute ``x`` (total ms/s); None where there is nothing to read."""

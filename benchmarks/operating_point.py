@@ -28,7 +28,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from hold import AXES, CLIPS, envelope_of
+from hold import AXES, CLIPS, envelope_of, in_clip_order
 
 from heedful.bench import mot
 from heedful.bench.command import default_cache
@@ -173,11 +173,6 @@ def _kept(previous: Path, results: dict[str, Any]) -> dict[str, Any]:
     return old["clips"] if same == (results["candidates"], results["seeds"], results["fps"]) else {}
 
 
-def _in_clip_order(clips: dict[str, Any]) -> dict[str, Any]:
-    order = [Path(c).stem for c in CLIPS]
-    return {c: clips[c] for c in sorted(clips, key=lambda c: order.index(c) if c in order else len(order))}
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--candidate", action="append", type=_candidate, default=[], help="NAME=JSON config")
@@ -262,7 +257,7 @@ def main() -> None:
         if args.split is not None:  # the other split's cells, as the file holds them now: a run
             # of the other split at the same time writes them there too
             others = {c: v for c, v in _kept(previous, results).items() if v.get("split") != args.split}
-            results["clips"] = _in_clip_order({**others, **results["clips"]})
+            results["clips"] = in_clip_order({**others, **results["clips"]})
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / f"{args.stem}.json").write_text(json.dumps(results, indent=1) + "\n")
         (args.out / f"{args.stem}.md").write_text(render(results))

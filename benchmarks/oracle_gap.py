@@ -20,9 +20,10 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from hold import CLIPS
+from hold import CLIPS, in_clip_order
 
 from heedful.bench.command import default_cache
+from heedful.bench.frontier import compute_to_reach
 from heedful.bench.run import bench_trace
 from heedful.bench.trace_io import cached_trace
 from heedful.config import Config
@@ -30,15 +31,6 @@ from heedful.paths import data_root
 
 KEYS = {"box AP": "stream_ap", "person box AP": "stream_ap_person", "pose AP": "stream_pose_ap"}
 ONE_OR_TWO = ("one-by-one-person.mp4", "carphone-seated.mp4", "seated-webcam.mp4", "bottles-hand.mp4")
-
-
-def needed(curve: list[dict[str, Any]], key: str, y: float) -> float | None:
-    """The least compute (total ms/s) at which the frontier ``curve`` reaches ``y`` on ``key``."""
-    points = sorted((p["total_ms_per_s"], p[key]) for p in curve if p.get(key) is not None)
-    for (x0, y0), (x1, y1) in zip([(0.0, 0.0), *points], points):
-        if y1 >= y:
-            return x0 + (x1 - x0) * ((y - y0) / (y1 - y0) if y1 > y0 else 1.0)
-    return None
 
 
 def one_clip(root: Path, cache: Path, clip: str, frames: int) -> dict[str, Any]:
@@ -49,7 +41,8 @@ def one_clip(root: Path, cache: Path, clip: str, frames: int) -> dict[str, Any]:
     out: dict[str, Any] = {"split": CLIPS[clip][1], "heedful_ms_per_s": x, "oracle_points": len(curve)}
     for axis, key in KEYS.items():
         y = heedful.get(key)
-        need = needed(curve, key, y) if y is not None else None
+        points = [(p["total_ms_per_s"], p[key], 0.0) for p in curve if p.get(key) is not None]
+        need = compute_to_reach(points, y) if y is not None else None
         out[axis] = (
             None
             if need is None
@@ -100,9 +93,7 @@ def main() -> None:
     for clip in args.clips.split(","):
         fresh = one_clip(root, args.cache or default_cache(), clip, args.max_frames)
         clips = json.loads(path.read_text())["clips"] if path.exists() else {}
-        clips[Path(clip).stem] = fresh
-        order = [Path(c).stem for c in CLIPS]
-        clips = {c: clips[c] for c in sorted(clips, key=order.index)}
+        clips = in_clip_order({**clips, Path(clip).stem: fresh})
         args.out.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"clips": clips}, indent=1) + "\n")
         (args.out / "oracle_gap.md").write_text(render(clips))
