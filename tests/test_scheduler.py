@@ -192,6 +192,12 @@ def test_budget_controller_holds_an_under_spend_nothing_more_could_buy() -> None
     assert c.update(0.1, 1000.0, priced_out=False) > before  # over budget: rises
 
 
+def test_budget_controller_as_a_ceiling_never_prices_below_its_start() -> None:
+    c = BudgetController(target_ms_per_s=100.0, lam=0.5, ceiling=True)
+    assert min(c.update(0.1, 0.0) for _ in range(50)) == 0.5  # an under-spend leaves the base price
+    assert c.update(0.1, 100.0) > 0.5  # an over-spend still raises it
+
+
 def _decision(module: str, gain: float, lam: float, run: bool, per: dict | None = None) -> Decision:
     return Decision(module, False, "", gain, 10.0, lam, gain - lam * 10.0, run, per or {})
 

@@ -129,12 +129,11 @@ class HeedfulPolicy(Policy):
                 self._lams[name] = cfg.lam(
                     name, stage.module.cost.prior_ms, detector_ms=pipe.detector.cost.prior_ms
                 )
-        # a budget spent "up-to" is a ceiling: its price never falls below the base one
         self.budgets = {
             name: BudgetController(
                 target_ms_per_s=spec.ms_per_s or 1.0,
                 lam=self._lams[name],
-                lam_min=self._lams[name] if spec.spend == "up-to" else BudgetController.lam_min,
+                ceiling=spec.spend == "up-to",
             )
             for name, spec in cfg.budget.items()
             if name in self._lams
@@ -150,7 +149,7 @@ class HeedfulPolicy(Policy):
             else BudgetController(
                 target_ms_per_s=spec.ms_per_s or 1000.0 * (spec.share or 1.0),
                 lam=1.0,
-                lam_min=1.0 if spec.spend == "up-to" else BudgetController.lam_min,
+                ceiling=spec.spend == "up-to",
             )
         )
         self._expected_arrivals = 0.0  # unseen arrivals expected since the detector last ran

@@ -141,12 +141,16 @@ class BudgetController:
     max_error: float = 4.0
     rate: float = float("nan")
     saturated_s: float = 0.0  # seconds since a run was last declined by the price
+    # a budget that is a ceiling (BudgetSpec.spend "up-to"): lambda never falls below its start
+    ceiling: bool = False
 
     def __post_init__(self) -> None:
         if not self.target_ms_per_s > 0:
             raise ValueError(f"budget target must be > 0 ms per second, got {self.target_ms_per_s}")
         if not self.lam > 0:
             raise ValueError(f"BudgetController.lam must be > 0, got {self.lam}")
+        if self.ceiling:
+            self.lam_min = self.lam
 
     def update(self, dt: float, ms_used: float, priced_out: bool = True) -> float:
         """Account ``ms_used`` spent on a frame lasting ``dt`` s; returns the new lambda.
@@ -208,9 +212,15 @@ class SharedBudget:
     ``clock()`` seconds."""
 
     def __init__(
-        self, target_ms_per_s: float, clock: Callable[[], float] | None = None, **controller: float
+        self,
+        target_ms_per_s: float,
+        clock: Callable[[], float] | None = None,
+        ceiling: bool = False,
+        **controller: float,
     ) -> None:
-        self.controller = BudgetController(target_ms_per_s=target_ms_per_s, lam=1.0, **controller)
+        self.controller = BudgetController(
+            target_ms_per_s=target_ms_per_s, lam=1.0, ceiling=ceiling, **controller
+        )
         self.clock = clock
         self._pending = 0.0
         self._t: float | None = None

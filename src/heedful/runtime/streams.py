@@ -99,13 +99,15 @@ def arbitrate(pipelines: list[Pipeline], arbiter: str = "shared") -> SharedBudge
     if not all(isinstance(p, HeedfulPolicy) for p in policies):
         raise ValueError("a device budget across streams needs heedful's policy (--policy heedful)")
     total = spec.ms_per_s or 1000.0 * (spec.share or 1.0)
-    floor = {"lam_min": 1.0} if spec.spend == "up-to" else {}  # a ceiling: never below the base price
+    ceiling = spec.spend == "up-to"
     if arbiter == "independent":
         for policy in policies:
             assert isinstance(policy, HeedfulPolicy)
-            policy.share_device(BudgetController(target_ms_per_s=total / len(policies), lam=1.0, **floor))
+            policy.share_device(
+                BudgetController(target_ms_per_s=total / len(policies), lam=1.0, ceiling=ceiling)
+            )
         return None
-    shared = SharedBudget(total, clock=time.perf_counter, **floor)
+    shared = SharedBudget(total, clock=time.perf_counter, ceiling=ceiling)
     for policy in policies:
         assert isinstance(policy, HeedfulPolicy)
         policy.share_device(shared.member())
